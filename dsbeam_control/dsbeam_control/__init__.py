@@ -1,0 +1,1 @@
+"""dsbeam_control: kinematics library, controller, CAN driver and CLI of the dsbeam arm."""
