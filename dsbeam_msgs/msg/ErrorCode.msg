@@ -3,7 +3,7 @@
 # A response always pairs the code with a human-readable message that says what was wrong
 # and what is allowed.
 
-int32 SUCCESS = 0
+int32 SUCCESS = 0                 # the request was carried out
 int32 INVALID_INPUT = -1          # NaN, inf, wrong array length, unknown name or tier
 int32 OUT_OF_LIMITS = -2          # a value outside a rack, length or bend limit
 int32 UNREACHABLE = -3            # inverse kinematics found no configuration within tolerance
@@ -18,4 +18,4 @@ int32 INVALID_SCENE = -11         # a simulator scene was malformed; the running
 int32 BUSY = -12                  # the request conflicts with an operation in progress
 int32 INTERNAL = -99              # an unexpected error; the node stays up and holds position
 
-int32 value
+int32 value                       # one of the constants above

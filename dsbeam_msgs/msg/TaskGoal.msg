@@ -1,7 +1,7 @@
 # A task-space goal: either a configuration or a tip target, with a speed scaling or a duration.
 
-uint8 TYPE_CONFIGURATION = 0
-uint8 TYPE_TIP_TARGET = 1
+uint8 TYPE_CONFIGURATION = 0      # goal by configuration (L, a, b)
+uint8 TYPE_TIP_TARGET = 1         # goal by tip position and pointing direction
 
 uint8 type                        # which of the two fields below is the goal
 ArmConfiguration configuration    # used when type == TYPE_CONFIGURATION
