@@ -1,0 +1,1 @@
+"""The ``dsbeam`` command line."""

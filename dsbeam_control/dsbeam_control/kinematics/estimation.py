@@ -1,0 +1,163 @@
+"""Six rack positions to the configuration (L, a, b), the consistency residual and sensitivity.
+
+Six racks carry five kinematic degrees of freedom (L, U, V) plus one consistency condition
+(model.md section 4), so q -> x is an overdetermined problem. The choice made here:
+
+- **Equal-weight least squares in rack space.** Every rack is measured by the same kind of
+  encoder, so the configuration returned is the one whose exact rack set is nearest (Euclidean,
+  metres) to the measured one. The 6x5 Jacobian has full column rank but badly scaled columns
+  (V is seen only through the small convergent slope |d'|): each Gauss-Newton step is solved
+  by SVD of the column-scaled Jacobian, never by the normal equations.
+- **The residual is reported, never hidden.** What is left, q - q(x*), is orthogonal to the
+  Jacobian's range: it lies along the left null vector n (the consistency direction). Its signed
+  length n . (q - q(x*)) is the consistency residual [m]; zero for a consistent rack set.
+- **Start** from the closed first-order inverse (L = mean of the parallel racks exactly, U from
+  their differences, V from the convergent racks), then Gauss-Newton on the exact tier.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .configuration import (check_configuration, configuration_from_integrals,
+                            configuration_problem, cross2, min_fold_margin)
+from .racks import (DEFAULT_NODES, _exact, _first_order, _jacobian_exact,
+                    _jacobian_first_order)
+from .validation import ConfigurationError, KinematicsError, finite_array
+
+_COLUMN_SCALE_LENGTH = 0.1  # [m]: puts L, a, b on comparable scales for the SVD solve
+
+
+@dataclasses.dataclass(frozen=True)
+class RackEstimate:
+    """Result of :func:`configuration_from_racks`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (5,)
+        The configuration [L, ax, ay, bx, by].
+    residual : float
+        Signed consistency residual along the consistency direction [m].
+    residual_vector : ndarray, shape (6,)
+        q_measured - q(x) [m].
+    consistency_direction : ndarray, shape (6,)
+        Unit left null vector of dq/dx at x.
+    iterations : int
+    """
+
+    x: np.ndarray
+    residual: float
+    residual_vector: np.ndarray
+    consistency_direction: np.ndarray
+    iterations: int
+
+
+def first_order_inverse(geometry, racks):
+    """Closed-form inverse of the first-order rack map (exact in L and U), shape (5,)."""
+    parallel = geometry.parallel_offsets
+    length = racks[:3].mean()
+    # l_pi - L = U x P_i = Py Ux - Px Uy; the three rows sum to zero (sum P = 0): rank 2.
+    perp_p = np.stack([parallel[:, 1], -parallel[:, 0]], axis=1)
+    u_int = np.linalg.lstsq(perp_p, racks[:3] - length, rcond=None)[0]
+    d0 = geometry.rack_offsets_at_guide(length)[3:]
+    e = geometry.convergent_slopes
+    c = np.sqrt(1 + np.sum(e ** 2, axis=1))
+    rhs = c * racks[3:] - length * c ** 2 - cross2(u_int, d0)
+    perp_e = np.stack([e[:, 1], -e[:, 0]], axis=1)
+    v_int = np.linalg.lstsq(perp_e, rhs, rcond=None)[0]
+    return configuration_from_integrals(length, u_int, v_int)
+
+
+def _solve_scaled(jac, rhs):
+    scale = np.array([1.0, 1 / _COLUMN_SCALE_LENGTH, 1 / _COLUMN_SCALE_LENGTH,
+                      1 / _COLUMN_SCALE_LENGTH ** 2, 1 / _COLUMN_SCALE_LENGTH ** 2])
+    step, *_ = np.linalg.lstsq(jac * scale, rhs, rcond=None)
+    return step * scale
+
+
+def consistency_direction(jac):
+    """Unit left null vector of a (6, 5) Jacobian, sign fixed so its convergent sum is >= 0."""
+    u, _, _ = np.linalg.svd(jac, full_matrices=True)
+    n = u[:, -1]
+    return n if n[3:].sum() >= 0 else -n
+
+
+def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODES,
+                             tol=1e-13, max_iterations=20, validate=True):
+    """Estimate the configuration from six rack positions (least squares in rack space).
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    racks : array_like, shape (6,)
+        Rack coordinates q [m], order p0, p1, p2, c0, c1, c2.
+    method : {'exact', 'first_order'}
+        Rack map to invert.
+    tol : float
+        Stop when the Gauss-Newton step changes no rack length by more than ``tol`` [m].
+    validate : bool
+        Refuse (ConfigurationError) an estimate outside the arm's limits.
+
+    Returns
+    -------
+    RackEstimate
+    """
+    q = finite_array('racks', racks, (6,))
+    if method not in ('exact', 'first_order'):
+        raise KinematicsError("method must be 'exact' or 'first_order', got %r" % (method,))
+    if q[:3].mean() <= 0:
+        raise ConfigurationError('racks give an exposed length L = mean(parallel racks) = %.6g m;'
+                                 ' it must be positive' % q[:3].mean())
+    x = first_order_inverse(geometry, q)
+    if method == 'first_order':
+        forward, jacobian = _first_order, _jacobian_first_order
+        iterations = 0
+    else:
+        def forward(g, xx):
+            return _exact(g, xx, nodes)
+
+        def jacobian(g, xx):
+            return _jacobian_exact(g, xx, nodes)
+        iterations = max_iterations
+    for it in range(iterations):
+        if x[0] <= 0 or min_fold_margin(geometry, x) <= 0:
+            break  # outside the rack formula's domain: stop iterating, report below
+        jac = jacobian(geometry, x)
+        step = _solve_scaled(jac, q - forward(geometry, x))
+        x = x + step
+        if np.max(np.abs(jac @ step)) < tol:
+            iterations = it + 1
+            break
+    if validate:
+        problem = configuration_problem(geometry, x)
+        if problem:
+            raise ConfigurationError('rack set %s m is outside the arm: %s'
+                                     % (np.array2string(q, precision=6), problem))
+    jac = jacobian(geometry, x)
+    residual_vector = q - forward(geometry, x)
+    n = consistency_direction(jac)
+    return RackEstimate(x, float(n @ residual_vector), residual_vector, n, iterations)
+
+
+def encoder_sensitivity(geometry, x, tip_jacobian, nodes=DEFAULT_NODES):
+    """Tip error caused by one encoder count on each rack.
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    x : ndarray, shape (5,)
+    tip_jacobian : ndarray, shape (6, 5)
+        d(tip position, tip rotation vector)/dx of the tier in use.
+
+    Returns
+    -------
+    position : ndarray, shape (6,)
+        Tip position change per count on each rack [m].
+    angle : ndarray, shape (6,)
+        Tip rotation per count on each rack [rad].
+    """
+    check_configuration(geometry, x)
+    jac = _jacobian_exact(geometry, x, nodes)
+    dx_dq = np.linalg.pinv(jac)                      # least-squares inverse, (5, 6)
+    per_count = tip_jacobian @ dx_dq * geometry.encoder_step
+    return np.linalg.norm(per_count[:3], axis=0), np.linalg.norm(per_count[3:], axis=0)

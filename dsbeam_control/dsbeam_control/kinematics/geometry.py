@@ -1,0 +1,190 @@
+"""Arm geometry: the validated, immutable parameters of one arm and its rack layout.
+
+Frames and layout follow model.md sections 2 and 3: parallel rack i sits at
+``P_i = rho (cos phi_i, sin phi_i)``, ``phi_i = pi/2 + 2 pi i / 3``; convergent rack i runs from
+``P_{i+1}`` at the proximal end of the body to ``P_i`` at the tip.
+"""
+
+import dataclasses
+import math
+from importlib import resources
+
+import numpy as np
+import yaml
+
+from .validation import GeometryError
+
+RACK_NAMES = ('rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2')
+
+# Allowed ranges (inclusive unless noted), wide enough for any arm of this family.
+_RANGES = {
+    'rack_circumradius': (1e-4, 0.1),
+    'body_length': (1e-3, 5.0),
+    'length_min': (1e-4, 5.0),
+    'length_max': (1e-4, 5.0),
+    'disk_pitch': (1e-4, 0.5),
+    'pinion_radius': (1e-4, 0.1),
+    'encoder_counts': (1, 2**31),
+    'bend_limit': (1e-6, 0.999),
+    'rack_max_velocity': (1e-6, 10.0),
+    'rack_max_acceleration': (1e-6, 1000.0),
+    'rack_max_jerk': (1e-6, 1e6),
+    'rack_youngs_modulus': (1e6, 1e13),
+    'rack_core_diameter': (1e-5, 0.05),
+    'bending_stiffness': (1e-9, 1e6),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmGeometry:
+    """Parameters of one six-rack arm (SI units); see model.md section 10 for the default.
+
+    Build it with :meth:`default` or :meth:`load`; direct construction validates too.
+    ``bending_stiffness`` None means the six NiTi cores: ``6 E pi d^4 / 64``.
+    """
+
+    rack_circumradius: float
+    body_length: float
+    length_min: float
+    length_max: float
+    disk_pitch: float
+    pinion_radius: float
+    encoder_counts: int
+    bend_limit: float
+    rack_max_velocity: float
+    rack_max_acceleration: float
+    rack_max_jerk: float
+    rack_youngs_modulus: float
+    rack_core_diameter: float
+    bending_stiffness: float | None = None
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if field.name == 'bending_stiffness' and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise GeometryError('geometry parameter %s must be a number, got %r'
+                                    % (field.name, value))
+            low, high = _RANGES[field.name]
+            if not (math.isfinite(value) and low <= value <= high):
+                raise GeometryError('geometry parameter %s = %r is outside the allowed range '
+                                    '[%g, %g]' % (field.name, value, low, high))
+        if isinstance(self.encoder_counts, float) and not self.encoder_counts.is_integer():
+            raise GeometryError('geometry parameter encoder_counts = %r must be an integer'
+                                % self.encoder_counts)
+        if not self.length_min < self.length_max <= self.body_length:
+            raise GeometryError(
+                'geometry needs length_min < length_max <= body_length, got length_min = %g, '
+                'length_max = %g, body_length = %g' % (self.length_min, self.length_max,
+                                                       self.body_length))
+        object.__setattr__(self, 'encoder_counts', int(self.encoder_counts))
+        # Derived layout, computed once: the object is immutable.
+        phi = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
+        parallel = self.rack_circumradius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
+        slope = (parallel - np.roll(parallel, -1, axis=0)) / self.body_length
+        for arr in (parallel, slope):
+            arr.setflags(write=False)
+        object.__setattr__(self, '_parallel', parallel)
+        object.__setattr__(self, '_slope', slope)
+
+    # ----------------------------------------------------------------------------- construction
+    @classmethod
+    def default(cls):
+        """Return the embedded default arm (``data/default_arm.yaml``)."""
+        return cls.load()
+
+    @classmethod
+    def load(cls, path=None, **overrides):
+        """Load a geometry YAML file (default: the embedded arm) and apply keyword overrides.
+
+        Parameters
+        ----------
+        path : str or None
+            A YAML mapping of parameter names to values; missing names take the default.
+        **overrides
+            Parameter values that replace those of the file.
+
+        Raises
+        ------
+        GeometryError
+            For an unreadable file, an unknown parameter name or a value out of range.
+        """
+        text = resources.files(__package__).joinpath('data/default_arm.yaml').read_text()
+        params = yaml.safe_load(text)
+        if path is not None:
+            try:
+                with open(path) as stream:
+                    loaded = yaml.safe_load(stream)
+            except (OSError, yaml.YAMLError) as exc:
+                raise GeometryError('cannot read geometry file %s: %s' % (path, exc)) from None
+            if loaded is None:
+                loaded = {}
+            if not isinstance(loaded, dict):
+                raise GeometryError('geometry file %s must hold a mapping of parameter names, '
+                                    'got %s' % (path, type(loaded).__name__))
+            params.update(loaded)
+        params.update(overrides)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise GeometryError('unknown geometry parameter(s) %s; allowed: %s'
+                                % (', '.join(unknown), ', '.join(sorted(known))))
+        return cls(**params)
+
+    def as_dict(self):
+        """Return the parameters as a plain dict (YAML-ready)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+
+    # ------------------------------------------------------------------------------- derived
+    @property
+    def ei(self):
+        """Bending stiffness EI of the arm [N m^2]."""
+        if self.bending_stiffness is not None:
+            return float(self.bending_stiffness)
+        return 6 * self.rack_youngs_modulus * math.pi * self.rack_core_diameter ** 4 / 64
+
+    @property
+    def rack_area(self):
+        """Cross-section area of one rack core [m^2]."""
+        return math.pi * self.rack_core_diameter ** 2 / 4
+
+    @property
+    def encoder_step(self):
+        """Rack travel of one encoder count [m]: 2 pi r_pinion / counts."""
+        return 2 * math.pi * self.pinion_radius / self.encoder_counts
+
+    @property
+    def max_curvature(self):
+        """Largest allowed |u(s)| [1/m]: bend_limit / rho."""
+        return self.bend_limit / self.rack_circumradius
+
+    @property
+    def parallel_offsets(self):
+        """Body offsets P_i of the parallel racks, shape (3, 2) [m]."""
+        return self._parallel
+
+    @property
+    def convergent_slopes(self):
+        """Constant slope d' = (P_i - P_{i+1}) / Lam of each convergent rack, shape (3, 2) [1]."""
+        return self._slope
+
+    def rack_offsets_at_guide(self, length):
+        """Body offsets d_j(0) of all six racks at the guide (s = 0), shape (6, 2) [m].
+
+        Parameters
+        ----------
+        length : float or ndarray, shape (N,)
+            Exposed length L [m]; an array gives shape (N, 6, 2).
+        """
+        length = np.asarray(length, dtype=float)
+        parallel = self._parallel
+        nxt = np.roll(parallel, -1, axis=0)
+        frac = (self.body_length - length)[..., None, None] / self.body_length
+        conv = nxt + frac * (parallel - nxt)
+        par = np.broadcast_to(parallel, conv.shape)
+        return np.concatenate([par, conv], axis=-2)
+
+    def rack_slopes(self):
+        """Slopes d'_j of all six racks along s, shape (6, 2) (zero for parallel racks) [1]."""
+        return np.concatenate([np.zeros((3, 2)), self._slope])

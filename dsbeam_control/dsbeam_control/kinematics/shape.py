@@ -1,0 +1,229 @@
+"""Backbone shape and tip pose: the planar closed form and 3D integration, with tip Jacobians.
+
+Body frame R(s): dR/ds = R [u]x, dr/ds = R e_z, r(0) = 0, R(0) = I, u(s) = a + b s (no twist).
+
+- **planar** (commuting rotations): R(s) = exp([theta(s)]x) with theta(s) = a s + b s^2 / 2.
+  Exact whenever a and b are parallel (planar bending, straight included), because rotations
+  about one axis commute; for other configurations it is an approximation whose error the
+  benchmark measures. The tip position is the Gauss-Legendre quadrature of R(s) e_z, which
+  has no division anywhere, so it is exact through b -> 0 and straight.
+- **3d**: the true kinematics, integrated by a fourth-order Magnus (Lie-group) scheme with
+  ``steps`` steps, Gauss quadrature of the position inside each step; or by an adaptive
+  Dormand-Prince 8 solver to a tolerance (:func:`tip_pose_3d_adaptive`), the tight reference.
+
+Tip Jacobians have shape (6, 5): rows are d(tip position) [m] and the spatial rotation change
+[rad], columns d/d[L, ax, ay, bx, by].
+"""
+
+import numpy as np
+from scipy import integrate
+
+from .racks import gauss_legendre
+from .so3 import exp_so3, hat, left_jacobian_so3, sinc, sinc_derivative_over_phi
+from .validation import KinematicsError
+
+DEFAULT_PLANAR_NODES = 24
+DEFAULT_STEPS = 48
+DEFAULT_JACOBIAN_NODES = 24
+_GAUSS3_T, _GAUSS3_W = gauss_legendre(3)
+
+
+# ------------------------------------------------------------------------------- planar tier
+def _tangent(theta):
+    """t = exp([theta]x) e_z for theta = (tx, ty, 0) given as (..., 2); shape (..., 3)."""
+    phi = np.hypot(theta[..., 0], theta[..., 1])
+    sc = sinc(phi)
+    return np.stack([sc * theta[..., 1], -sc * theta[..., 0], np.cos(phi)], axis=-1)
+
+
+def _tangent_derivative(theta):
+    """dt/dtheta, shape (..., 3, 2)."""
+    tx, ty = theta[..., 0], theta[..., 1]
+    phi = np.hypot(tx, ty)
+    sc = sinc(phi)
+    g = sinc_derivative_over_phi(phi)
+    col_x = np.stack([g * tx * ty, -(g * tx * tx + sc), -sc * tx], axis=-1)
+    col_y = np.stack([g * ty * ty + sc, -g * tx * ty, -sc * ty], axis=-1)
+    return np.stack([col_x, col_y], axis=-1)
+
+
+def _theta(x, s):
+    """theta(s) = a s + b s^2 / 2 for s of shape (..., n) and x of shape (..., 5) -> (..., n, 2)."""
+    return x[..., None, 1:3] * s[..., None] + x[..., None, 3:5] * (s[..., None] ** 2 / 2)
+
+
+def _with_z(v2):
+    return np.concatenate([v2, np.zeros(v2.shape[:-1] + (1,))], axis=-1)
+
+
+def tip_pose_planar(x, nodes=DEFAULT_PLANAR_NODES):
+    """Tip pose in the planar (commuting-rotation) tier.
+
+    Parameters
+    ----------
+    x : ndarray, shape (..., 5)
+        Validated configuration(s).
+    nodes : int
+        Gauss-Legendre nodes along [0, L].
+
+    Returns
+    -------
+    position : ndarray, shape (..., 3) [m]
+    rotation : ndarray, shape (..., 3, 3)
+    """
+    t, w = gauss_legendre(nodes)
+    length = x[..., 0:1]
+    s = length * t
+    tangents = _tangent(_theta(x, s))
+    position = np.einsum('...nk,n->...k', tangents, w) * length
+    u_int = x[..., 1:3] * length + x[..., 3:5] * length ** 2 / 2
+    return position, exp_so3(_with_z(u_int))
+
+
+def backbone_planar(x, s, nodes=DEFAULT_PLANAR_NODES):
+    """Backbone positions (K, 3) and frames (K, 3, 3) at arc lengths s (K,), planar tier."""
+    t, w = gauss_legendre(nodes)
+    s = np.asarray(s, dtype=float)
+    inner = s[:, None] * t[None, :]                         # (K, n)
+    tangents = _tangent(_theta(x, inner))                    # (K, n, 3)
+    positions = np.einsum('knj,n->kj', tangents, w) * s[:, None]
+    thetas = _theta(x, s)                                    # (K, 2)
+    return positions, exp_so3(_with_z(thetas))
+
+
+def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
+    """Analytic Jacobian (6, 5) of the planar tier's tip pose."""
+    t, w = gauss_legendre(nodes)
+    length = x[0]
+    s = length * t
+    dt = _tangent_derivative(_theta(x, s))                  # (n, 3, 2)
+    jac = np.empty((6, 5))
+    u_tip = x[1:3] + x[3:5] * length
+    theta_tip = x[1:3] * length + x[3:5] * length ** 2 / 2
+    jac[:3, 0] = _tangent(theta_tip)
+    jac[:3, 1:3] = length * np.einsum('nij,n->ij', dt, w * s)
+    jac[:3, 3:5] = length * np.einsum('nij,n->ij', dt, w * s * s / 2)
+    jl = left_jacobian_so3(_with_z(theta_tip))[:, :2]      # spatial d(rot)/dU, (3, 2)
+    jac[3:, 0] = jl @ u_tip
+    jac[3:, 1:3] = jl * length
+    jac[3:, 3:5] = jl * length ** 2 / 2
+    return jac
+
+
+# ----------------------------------------------------------------------------------- 3D tier
+def _magnus(x, s0, h):
+    """Fourth-order Magnus increment over [s0, s0 + h] for u = a + b s (shapes broadcast).
+
+    For dR/ds = R [u]x with u linear in s the fourth-order Magnus exponent is
+    h u(mid) - (h^3 / 12) b x u(mid); the cross term is the twist that non-parallel bending
+    creates, which the planar tier leaves out.
+    """
+    a = _with_z(x[..., 1:3])
+    b = _with_z(x[..., 3:5])
+    mid = s0 + h / 2
+    u_mid = a + b * mid[..., None]
+    return h[..., None] * u_mid - (h ** 3 / 12)[..., None] * np.cross(b, u_mid)
+
+
+def _step_grid(length, s_points, steps):
+    """Step boundaries covering [0, L] with every requested point on a boundary."""
+    points = np.unique(np.concatenate([[0.0], np.asarray(s_points, dtype=float)]))
+    grid = [0.0]
+    max_step = length / steps
+    for lo, hi in zip(points[:-1], points[1:]):
+        n = max(1, int(np.ceil((hi - lo) / max_step - 1e-9)))
+        grid.extend(np.linspace(lo, hi, n + 1)[1:])
+    return np.array(grid), points
+
+
+def _integrate_magnus(x, grid):
+    """Poses at every grid point: positions (G, 3), rotations (G, 3, 3), for one x (5,)."""
+    s0, h = grid[:-1], np.diff(grid)
+    step_rot = exp_so3(_magnus(x, s0, h))                               # (S, 3, 3)
+    # Position increment of each step in the step's start frame: 3-point Gauss quadrature
+    # of E(sigma) e_z, with E(sigma) the Magnus increment from the step start to sigma.
+    sig = h[:, None] * _GAUSS3_T[None, :]                               # (S, 3)
+    partial = exp_so3(_magnus(x, np.broadcast_to(s0[:, None], sig.shape), sig))  # (S, 3, 3, 3)
+    local = np.einsum('sg,sgk->sk', _GAUSS3_W[None, :] * h[:, None], partial[..., :, 2])
+    positions = np.zeros((len(grid), 3))
+    rotations = np.empty((len(grid), 3, 3))
+    rotations[0] = np.eye(3)
+    rot = rotations[0]
+    pos = positions[0]
+    for k in range(len(h)):
+        pos = pos + rot @ local[k]
+        rot = rot @ step_rot[k]
+        positions[k + 1] = pos
+        rotations[k + 1] = rot
+    return positions, rotations
+
+
+def _check_steps(steps):
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= 100000:
+        raise KinematicsError('ODE step count must be an integer in [1, 100000], got %r' % (steps,))
+
+
+def backbone_3d(x, s, steps=DEFAULT_STEPS):
+    """Backbone positions (K, 3) and frames (K, 3, 3) at arc lengths s (K,), 3D tier."""
+    _check_steps(steps)
+    s = np.asarray(s, dtype=float)
+    grid, points = _step_grid(x[0], s, steps)
+    positions, rotations = _integrate_magnus(x, grid)
+    index = np.searchsorted(grid, s)
+    index = np.clip(index, 0, len(grid) - 1)
+    # Each requested point is a grid point; pick the nearest to be robust to rounding.
+    lower = np.clip(index - 1, 0, len(grid) - 1)
+    pick = np.where(np.abs(grid[lower] - s) < np.abs(grid[index] - s), lower, index)
+    return positions[pick], rotations[pick]
+
+
+def tip_pose_3d(x, steps=DEFAULT_STEPS):
+    """Tip pose by fourth-order Magnus integration with ``steps`` steps: ((3,), (3, 3))."""
+    _check_steps(steps)
+    grid = np.linspace(0.0, x[0], steps + 1)
+    positions, rotations = _integrate_magnus(x, grid)
+    return positions[-1], rotations[-1]
+
+
+def tip_pose_3d_adaptive(x, rtol=1e-12):
+    """Tip pose by adaptive DOP853 integration of (r, R) to relative tolerance ``rtol``."""
+    if not (isinstance(rtol, float) and 1e-14 <= rtol <= 1e-3):
+        raise KinematicsError('ODE tolerance must be a float in [1e-14, 1e-3], got %r' % (rtol,))
+    a = _with_z(x[1:3])
+    b = _with_z(x[3:5])
+
+    def rhs(s, y):
+        rot = y[3:].reshape(3, 3)
+        return np.concatenate([rot[:, 2], (rot @ hat(a + b * s)).ravel()])
+
+    y0 = np.concatenate([np.zeros(3), np.eye(3).ravel()])
+    sol = integrate.solve_ivp(rhs, (0.0, x[0]), y0, method='DOP853', rtol=rtol,
+                              atol=rtol * 1e-3)
+    y = sol.y[:, -1]
+    return y[:3], y[3:].reshape(3, 3)
+
+
+def tip_jacobian_3d(x, steps=DEFAULT_STEPS, nodes=DEFAULT_JACOBIAN_NODES):
+    """Analytic Jacobian (6, 5) of the true tip pose from the variational equations.
+
+    A change du(s) rotates the tip (spatially) by int R(s) du ds and moves it by
+    int (R(s) du) x (r(L) - r(s)) ds; both integrals use Gauss-Legendre nodes on the
+    Magnus-integrated backbone.
+    """
+    t, w = gauss_legendre(nodes)
+    length = x[0]
+    s = length * t
+    positions, rotations = backbone_3d(x, np.concatenate([s, [length]]), steps)
+    r_tip, rot_tip = positions[-1], rotations[-1]
+    cols = rotations[:-1, :, :2]                         # R(s) e_x, R(s) e_y: (n, 3, 2)
+    lever = r_tip - positions[:-1]                       # (n, 3)
+    dpos = np.cross(np.moveaxis(cols, -1, -2), lever[:, None, :])  # (n, 2, 3)
+    jac = np.empty((6, 5))
+    u_tip = _with_z(x[1:3] + x[3:5] * length)
+    jac[:3, 0] = rot_tip[:, 2]
+    jac[3:, 0] = rot_tip @ u_tip
+    jac[:3, 1:3] = length * np.einsum('nij,n->ji', dpos, w)
+    jac[:3, 3:5] = length * np.einsum('nij,n->ji', dpos, w * s)
+    jac[3:, 1:3] = length * np.einsum('nij,n->ij', cols, w)
+    jac[3:, 3:5] = length * np.einsum('nij,n->ij', cols, w * s)
+    return jac

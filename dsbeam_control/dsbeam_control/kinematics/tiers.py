@@ -1,0 +1,190 @@
+"""Model tiers: named, resolution-tunable combinations of a rack map and a tip model.
+
+Pick by need (the benchmark in ``benchmarks/kinematics_benchmark.py`` measures each):
+
+==============  ==========================================  ==================================
+tier            racks                                       tip
+==============  ==========================================  ==================================
+first_order     closed form, first order in u                planar closed form, 12 nodes
+planar          exact, Gauss-Legendre (8 nodes)              planar closed form, 24 nodes
+exact_3d        exact, Gauss-Legendre (8 nodes)              3D Magnus integration (48 steps)
+disk_chain      straight chords between disk holes           disk-chain joint product
+reference       exact, adaptive quadrature to 1e-13 m        3D adaptive DOP853 (rtol 1e-12)
+==============  ==========================================  ==================================
+
+Every tier method validates its configuration and refuses an invalid one.
+"""
+
+import dataclasses
+import functools
+
+import numpy as np
+
+from . import disk_chain, racks, shape
+from .configuration import as_config_vector, check_configuration
+from .validation import KinematicsError
+
+
+def _finite_difference_jacobian(pose, x, step=1e-7):
+    """Central differences of a pose function (x -> (p, R)) as a (6, 5) Jacobian."""
+    from .so3 import log_so3
+    cols = []
+    for i in range(5):
+        h = step * max(1.0, abs(x[i]))
+        e = np.zeros(5)
+        e[i] = h
+        pp, rp = pose(x + e)
+        pm, rm = pose(x - e)
+        cols.append(np.concatenate([(pp - pm) / (2 * h), log_so3(rp @ rm.T) / (2 * h)]))
+    return np.array(cols).T
+
+
+@dataclasses.dataclass(frozen=True)
+class Tier:
+    """A model tier bound to its resolution. Methods take (geometry, x) with x of shape (5,).
+
+    Attributes
+    ----------
+    name, description : str
+    resolution : dict
+        The knobs this tier was built with (``nodes``, ``steps``, ``tol``, ...).
+    """
+
+    name: str
+    description: str
+    resolution: dict
+    _racks: object = dataclasses.field(repr=False)
+    _rack_jacobian: object = dataclasses.field(repr=False)
+    _tip: object = dataclasses.field(repr=False)
+    _tip_jacobian: object = dataclasses.field(repr=False)
+    _backbone: object = dataclasses.field(repr=False)
+
+    def _checked(self, geometry, x):
+        x = as_config_vector(x)
+        check_configuration(geometry, x)
+        return x
+
+    def rack_lengths(self, geometry, x):
+        """Rack coordinates q(x), shape (6,) [m]."""
+        return self._racks(geometry, self._checked(geometry, x))
+
+    def rack_jacobian(self, geometry, x):
+        """dq/dx, shape (6, 5)."""
+        return self._rack_jacobian(geometry, self._checked(geometry, x))
+
+    def tip_pose(self, geometry, x):
+        """Tip position (3,) [m] and rotation (3, 3) in dsbeam_base."""
+        return self._tip(geometry, self._checked(geometry, x))
+
+    def tip_jacobian(self, geometry, x):
+        """d(tip position, spatial tip rotation)/dx, shape (6, 5)."""
+        return self._tip_jacobian(geometry, self._checked(geometry, x))
+
+    def backbone(self, geometry, x, s):
+        """Backbone positions (K, 3) and frames (K, 3, 3) at arc lengths s (K,) [m]."""
+        x = self._checked(geometry, x)
+        s = np.asarray(s, dtype=float)
+        if s.ndim != 1 or not np.all(np.isfinite(s)) or np.any(s < 0) or np.any(s > x[0]):
+            raise KinematicsError('sample arc lengths must be a 1-D array of finite values in '
+                                  '[0, L] = [0, %g] m, got %r' % (x[0], s))
+        return self._backbone(geometry, x, s)
+
+
+def _planar_backbone(nodes):
+    return lambda g, x, s: shape.backbone_planar(x, s, nodes)
+
+
+def _disk_chain_backbone(geometry, x, s):
+    # Samples between stations lie on the straight half-links of the chain.
+    st, positions, rotations = disk_chain.backbone_disk_chain(geometry, x)
+    k = np.clip(np.searchsorted(st, s, side='right') - 1, 0, len(st) - 2)
+    h = st[k + 1] - st[k]
+    off = s - st[k]
+    first_half = off <= h / 2
+    out_p = np.where(first_half[:, None],
+                     positions[k] + rotations[k][:, :, 2] * off[:, None],
+                     positions[k + 1] - rotations[k + 1][:, :, 2] * (st[k + 1] - s)[:, None])
+    out_r = np.where(first_half[:, None, None], rotations[k], rotations[k + 1])
+    at_end = s >= st[-1]
+    out_p[at_end], out_r[at_end] = positions[-1], rotations[-1]
+    return out_p, out_r
+
+
+@functools.lru_cache(maxsize=128)
+def make_tier(name, nodes=None, steps=None, tol=None):
+    """Build tier ``name`` with an optional resolution override.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`TIER_NAMES`.
+    nodes : int, optional
+        Gauss-Legendre nodes (rack integrals for ``planar``/``exact_3d``; tip quadrature for
+        ``first_order``).
+    steps : int, optional
+        Magnus steps of ``exact_3d``.
+    tol : float, optional
+        Rack quadrature tolerance [m] of ``reference``.
+    """
+    if name == 'first_order':
+        n = nodes or 12
+        return Tier(name, 'first-order closed-form racks; planar closed-form tip', {'nodes': n},
+                    lambda g, x: racks._first_order(g, x),
+                    lambda g, x: racks._jacobian_first_order(g, x),
+                    lambda g, x: shape.tip_pose_planar(x, n),
+                    lambda g, x: shape.tip_jacobian_planar(x, n),
+                    _planar_backbone(n))
+    if name == 'planar':
+        n = nodes or racks.DEFAULT_NODES
+        return Tier(name, 'exact racks (Gauss-Legendre); planar closed-form tip (exact when a '
+                    'and b are parallel)', {'nodes': n},
+                    lambda g, x: racks._exact(g, x, n),
+                    lambda g, x: racks._jacobian_exact(g, x, n),
+                    lambda g, x: shape.tip_pose_planar(x),
+                    lambda g, x: shape.tip_jacobian_planar(x),
+                    _planar_backbone(shape.DEFAULT_PLANAR_NODES))
+    if name == 'exact_3d':
+        n = nodes or racks.DEFAULT_NODES
+        k = steps or shape.DEFAULT_STEPS
+        return Tier(name, 'exact racks (Gauss-Legendre); 3D Magnus integration of the tip',
+                    {'nodes': n, 'steps': k},
+                    lambda g, x: racks._exact(g, x, n),
+                    lambda g, x: racks._jacobian_exact(g, x, n),
+                    lambda g, x: shape.tip_pose_3d(x, k),
+                    lambda g, x: shape.tip_jacobian_3d(x, k),
+                    lambda g, x, s: shape.backbone_3d(x, s, k))
+    if name == 'disk_chain':
+        def pose(g):
+            return lambda xx: disk_chain.tip_pose_disk_chain(g, xx)
+        return Tier(name, 'disk chain: straight rack chords between disk holes, joint product '
+                    'tip (the hardware discretisation)', {'disk_pitch': 'geometry'},
+                    disk_chain.rack_lengths_disk_chain,
+                    lambda g, x: _fd_rack_jacobian(lambda xx: disk_chain.rack_lengths_disk_chain(
+                        g, xx), x),
+                    disk_chain.tip_pose_disk_chain,
+                    lambda g, x: _finite_difference_jacobian(pose(g), x),
+                    _disk_chain_backbone)
+    if name == 'reference':
+        t = tol or 1e-13
+        return Tier(name, 'tight reference: adaptive rack quadrature, adaptive 3D ODE tip',
+                    {'tol': t, 'rtol': 1e-12},
+                    lambda g, x: racks.rack_lengths_adaptive(g, x, t),
+                    lambda g, x: racks._jacobian_exact(g, x, 64),
+                    lambda g, x: shape.tip_pose_3d_adaptive(x, 1e-12),
+                    lambda g, x: shape.tip_jacobian_3d(x, 400, 48),
+                    lambda g, x, s: shape.backbone_3d(x, s, 2000))
+    raise KinematicsError('unknown tier %r; the tiers are: %s' % (name, ', '.join(TIER_NAMES)))
+
+
+def _fd_rack_jacobian(fn, x, step=1e-7):
+    return np.array([(fn(x + step * e) - fn(x - step * e)) / (2 * step)
+                     for e in np.eye(5)]).T
+
+
+TIER_NAMES = ('first_order', 'planar', 'exact_3d', 'disk_chain', 'reference')
+DEFAULT_TIER = 'exact_3d'
+
+
+def describe_tiers():
+    """Return ``[(name, description), ...]`` for every tier."""
+    return [(n, make_tier(n).description) for n in TIER_NAMES]
