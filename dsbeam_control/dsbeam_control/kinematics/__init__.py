@@ -17,8 +17,13 @@ from .configuration import Configuration, check_configuration, configuration_pro
 from .estimation import configuration_from_racks, encoder_sensitivity
 from .geometry import RACK_NAMES, ArmGeometry
 from .ik import IKResult, solve_ik, solve_ik_planar
-from .racks import (rack_jacobian, rack_lengths_adaptive, rack_lengths_batch,
-                    rack_lengths_exact, rack_lengths_first_order)
+from .racks import (
+                    rack_jacobian,
+                    rack_lengths_adaptive,
+                    rack_lengths_batch,
+                    rack_lengths_exact,
+                    rack_lengths_first_order,
+)
 from .tiers import DEFAULT_TIER, TIER_NAMES, Tier, describe_tiers, make_tier
 from .validation import ConfigurationError, GeometryError, KinematicsError
 

@@ -5,6 +5,7 @@ shape (N, 5)); :class:`Configuration` is the named form for user code.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -147,20 +148,27 @@ _LIMIT_SLACK = 1e-12
 
 
 def configuration_problem(geometry, x):
-    """Return why ``x`` (shape (5,)) is invalid, or an empty string when it is valid."""
-    length = x[0]
+    """Return why ``x`` (shape (5,)) is invalid, or an empty string when it is valid.
+
+    Pure-Python arithmetic: this runs on every call of every public function.
+    """
+    length, ax, ay, bx, by = x.tolist() if hasattr(x, 'tolist') else x
     if not geometry.length_min * (1 - _LIMIT_SLACK) <= length <= geometry.length_max * (
             1 + _LIMIT_SLACK):
         return ('exposed length L = %.9g m is outside [%g, %g] m'
                 % (length, geometry.length_min, geometry.length_max))
-    ratio = float(bend_ratio(geometry, x))
+    ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
+                                             math.hypot(ax + bx * length, ay + by * length))
     if ratio > geometry.bend_limit * (1 + _LIMIT_SLACK):
         return ('bend too strong: rho |u(s)| reaches %.6g, the limit is %g (|u| <= %.6g 1/m; '
                 'a = [%.6g, %.6g] 1/m, b = [%.6g, %.6g] 1/m^2)'
-                % (ratio, geometry.bend_limit, geometry.max_curvature, *x[1:5]))
-    margin = float(min_fold_margin(geometry, x))
-    if margin <= 0.0:
-        return 'a rack folds: its offset curve has w = %.3g <= 0 (w must stay positive)' % margin
+                % (ratio, geometry.bend_limit, geometry.max_curvature, ax, ay, bx, by))
+    # No rack folds: every rack hole lies within rho of the backbone (parallel racks at the
+    # vertices, convergent racks on the sides of the triangle), so w = 1 + u x d >= 1 - rho |u|,
+    # which the bend limit (< 1, enforced by ArmGeometry) keeps positive. min_fold_margin gives
+    # the exact margin; the tests check this bound on random configurations.
+    if ratio >= 1.0:
+        return 'a rack folds: rho |u(s)| = %.6g >= 1 lets w = 1 + u x d reach 0' % ratio
     return ''
 
 

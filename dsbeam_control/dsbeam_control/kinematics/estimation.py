@@ -19,10 +19,14 @@ import dataclasses
 
 import numpy as np
 
-from .configuration import (check_configuration, configuration_from_integrals,
-                            configuration_problem, cross2, min_fold_margin)
-from .racks import (DEFAULT_NODES, _exact, _first_order, _jacobian_exact,
-                    _jacobian_first_order)
+from .configuration import (
+    check_configuration,
+    configuration_from_integrals,
+    configuration_problem,
+    cross2,
+    min_fold_margin,
+)
+from .racks import DEFAULT_NODES, _exact, _first_order, _jacobian_exact, _jacobian_first_order
 from .validation import ConfigurationError, KinematicsError, finite_array
 
 _COLUMN_SCALE_LENGTH = 0.1  # [m]: puts L, a, b on comparable scales for the SVD solve
@@ -76,7 +80,7 @@ def _solve_scaled(jac, rhs):
 
 
 def consistency_direction(jac):
-    """Unit left null vector of a (6, 5) Jacobian, sign fixed so its convergent sum is >= 0."""
+    """Return the unit left null vector of a (6, 5) Jacobian (convergent sum >= 0)."""
     u, _, _ = np.linalg.svd(jac, full_matrices=True)
     n = u[:, -1]
     return n if n[3:].sum() >= 0 else -n

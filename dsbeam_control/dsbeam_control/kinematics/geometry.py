@@ -83,10 +83,21 @@ class ArmGeometry:
         phi = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
         parallel = self.rack_circumradius * np.stack([np.cos(phi), np.sin(phi)], axis=1)
         slope = (parallel - np.roll(parallel, -1, axis=0)) / self.body_length
-        for arr in (parallel, slope):
+        proximal = np.roll(parallel, -1, axis=0)       # P_{i+1}: convergent rack i at sigma = 0
+        for arr in (parallel, slope, proximal):
             arr.setflags(write=False)
         object.__setattr__(self, '_parallel', parallel)
         object.__setattr__(self, '_slope', slope)
+        object.__setattr__(self, '_proximal', proximal)
+        object.__setattr__(self, '_slopes6', np.concatenate([np.zeros((3, 2)), slope]))
+        # "perp" matrices turn the 2D cross product u x d into a matrix product perp(d) @ u.
+        for name, arr in (('parallel', parallel), ('proximal', proximal), ('slope', slope)):
+            perp = np.stack([arr[:, 1], -arr[:, 0]], axis=1)
+            perp.setflags(write=False)
+            object.__setattr__(self, '_perp_' + name, perp)
+        stretch = np.sqrt(1 + np.sum(slope ** 2, axis=1))
+        stretch.setflags(write=False)
+        object.__setattr__(self, '_convergent_stretch', stretch)
 
     # ----------------------------------------------------------------------------- construction
     @classmethod
@@ -169,22 +180,24 @@ class ArmGeometry:
         """Constant slope d' = (P_i - P_{i+1}) / Lam of each convergent rack, shape (3, 2) [1]."""
         return self._slope
 
-    def rack_offsets_at_guide(self, length):
-        """Body offsets d_j(0) of all six racks at the guide (s = 0), shape (6, 2) [m].
+    def convergent_offsets_at_guide(self, length):
+        """Body offsets d_ci(0) = P_{i+1} + ((Lam - L) / Lam) (P_i - P_{i+1}), shape (..., 3, 2).
 
         Parameters
         ----------
         length : float or ndarray, shape (N,)
-            Exposed length L [m]; an array gives shape (N, 6, 2).
+            Exposed length L [m].
         """
-        length = np.asarray(length, dtype=float)
-        parallel = self._parallel
-        nxt = np.roll(parallel, -1, axis=0)
-        frac = (self.body_length - length)[..., None, None] / self.body_length
-        conv = nxt + frac * (parallel - nxt)
-        par = np.broadcast_to(parallel, conv.shape)
-        return np.concatenate([par, conv], axis=-2)
+        if np.ndim(length) == 0:
+            return self._proximal + (self.body_length - length) * self._slope
+        retract = (self.body_length - np.asarray(length))[..., None, None]
+        return self._proximal + retract * self._slope
+
+    def rack_offsets_at_guide(self, length):
+        """Body offsets d_j(0) of all six racks at the guide (s = 0), shape (..., 6, 2) [m]."""
+        conv = self.convergent_offsets_at_guide(length)
+        return np.concatenate([np.broadcast_to(self._parallel, conv.shape), conv], axis=-2)
 
     def rack_slopes(self):
         """Slopes d'_j of all six racks along s, shape (6, 2) (zero for parallel racks) [1]."""
-        return np.concatenate([np.zeros((3, 2)), self._slope])
+        return self._slopes6

@@ -64,6 +64,23 @@ def arc_guess(geometry, position):
     return _project(geometry, np.array([length, a[0], a[1], 0.0, 0.0]))
 
 
+def fallback_starts(geometry, position):
+    """Return further deterministic starts, tried only when the first ones fail.
+
+    A coarse grid of lengths and constant bends towards the target's side, plus S-shaped bends.
+    """
+    azimuth = np.arctan2(position[1], position[0]) if np.hypot(position[0], position[1]) > 0 else 0
+    # Curvature direction whose bending turns the tangent towards the azimuth.
+    towards = np.array([-np.sin(azimuth), np.cos(azimuth)])
+    kmax = geometry.max_curvature
+    starts = []
+    for length in np.linspace(geometry.length_min, geometry.length_max, 4)[1:]:
+        for frac in (0.15, 0.45, 0.8):
+            starts.append([length, *(frac * kmax * towards), 0.0, 0.0])
+        starts.append([length, *(-0.6 * kmax * towards), *(1.5 * kmax / length * towards)])
+    return [_project(geometry, np.array(x, dtype=float)) for x in starts]
+
+
 def _project(geometry, x):
     x = x.copy()
     x[0] = np.clip(x[0], geometry.length_min, geometry.length_max)
@@ -114,8 +131,8 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     """
     target_p, target_d = validate_target(position, direction)
     model = make_tier(tier) if isinstance(tier, str) else tier
-    starts = ([_project(geometry, as_config_vector(seed))] if seed is not None else []) + [
-        arc_guess(geometry, target_p)]
+    first = [_project(geometry, as_config_vector(seed))] if seed is not None else []
+    starts = first + [arc_guess(geometry, target_p)] + fallback_starts(geometry, target_p)
     best = None
     total_iterations = 0
     for start in starts:

@@ -17,8 +17,14 @@ import functools
 import numpy as np
 from scipy import integrate
 
-from .configuration import (as_config_batch, as_config_vector, check_configuration, cross2,
-                            curvature_integrals, fold_margin_coefficients, valid_mask)
+from .configuration import (
+    as_config_batch,
+    as_config_vector,
+    check_configuration,
+    cross2,
+    curvature_integrals,
+    valid_mask,
+)
 from .validation import ConfigurationError, KinematicsError
 
 DEFAULT_NODES = 8
@@ -42,29 +48,71 @@ def _parallel(geometry, x):
     return x[..., 0:1] + cross2(u_int[..., None, :], geometry.parallel_offsets)
 
 
+def _integrals_single(x):
+    length, ax, ay, bx, by = x.tolist()
+    l2, l3 = length * length, length ** 3
+    u_int = np.array([ax * length + bx * l2 / 2, ay * length + by * l2 / 2])
+    v_int = np.array([ax * l2 / 2 + bx * l3 / 3, ay * l2 / 2 + by * l3 / 3])
+    return length, u_int, v_int
+
+
 def _first_order(geometry, x):
     """Rack lengths to first order in u, shape (..., 6)."""
+    if x.ndim == 1:
+        length, u_int, v_int = _integrals_single(x)
+        perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
+        c = geometry._convergent_stretch
+        conv = length * c + (perp_d0 @ u_int + geometry._perp_slope @ v_int) / c
+        return np.concatenate([length + geometry._perp_parallel @ u_int, conv])
     u_int, v_int = curvature_integrals(x)
-    d0 = geometry.rack_offsets_at_guide(x[..., 0])[..., 3:, :]
+    d0 = geometry.convergent_offsets_at_guide(x[..., 0])
     e = geometry.convergent_slopes
-    c = np.sqrt(1 + np.sum(e ** 2, axis=-1))
+    c = geometry._convergent_stretch
     conv = (x[..., 0:1] * c
             + (cross2(u_int[..., None, :], d0) + cross2(v_int[..., None, :], e)) / c)
     return np.concatenate([_parallel(geometry, x), conv], axis=-1)
 
 
+def _convergent_coefficients(geometry, x):
+    """w(s) = w0 + w1 s + w2 s^2 of the three convergent racks, each of shape (..., 3)."""
+    d0 = geometry.convergent_offsets_at_guide(x[..., 0])
+    e = geometry.convergent_slopes
+    a = x[..., None, 1:3]
+    b = x[..., None, 3:5]
+    return 1.0 + cross2(a, d0), cross2(a, e) + cross2(b, d0), cross2(b, e)
+
+
 def _convergent_integrand(geometry, x, s_unit):
     """w(s) and sqrt(w^2 + |e|^2) of the convergent racks at s = L * s_unit, shape (..., 3, n)."""
-    w0, w1, w2 = (c[..., 3:, None] for c in fold_margin_coefficients(geometry, x))
+    w0, w1, w2 = (c[..., None] for c in _convergent_coefficients(geometry, x))
     s = x[..., 0, None, None] * s_unit
     w = w0 + s * (w1 + s * w2)
-    e2 = np.sum(geometry.convergent_slopes ** 2, axis=-1)[:, None]
+    e2 = (geometry._convergent_stretch ** 2 - 1)[:, None]
     return w, np.sqrt(w * w + e2), s
+
+
+@functools.lru_cache(maxsize=64)
+def _quadratic_basis(nodes):
+    t, _ = gauss_legendre(nodes)
+    basis = np.stack([np.ones_like(t), t, t * t])
+    basis.setflags(write=False)
+    return basis
 
 
 def _exact(geometry, x, nodes=DEFAULT_NODES):
     """Rack lengths by n-point Gauss-Legendre on the convergent racks, shape (..., 6)."""
     t, wts = gauss_legendre(nodes)
+    if x.ndim == 1:
+        length, u_int, _ = _integrals_single(x)
+        a, b = x[1:3], x[3:5]
+        perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
+        perp_e = geometry._perp_slope
+        coeffs = np.stack([1.0 + perp_d0 @ a, length * (perp_e @ a + perp_d0 @ b),
+                           (length * length) * (perp_e @ b)], axis=1)
+        w = coeffs @ _quadratic_basis(nodes)
+        e2 = (geometry._convergent_stretch ** 2 - 1)[:, None]
+        conv = length * (np.sqrt(w * w + e2) @ wts)
+        return np.concatenate([length + geometry._perp_parallel @ u_int, conv])
     _, f, _ = _convergent_integrand(geometry, x, t)
     conv = x[..., 0:1] * (f @ wts)
     return np.concatenate([_parallel(geometry, x), conv], axis=-1)
@@ -182,7 +230,7 @@ def _jacobian_exact(geometry, x, nodes=DEFAULT_NODES):
     w, f, s = _convergent_integrand(geometry, x, t)
     ratio = w / f                                          # (3, n)
     e = geometry.convergent_slopes                         # (3, 2)
-    d0 = geometry.rack_offsets_at_guide(length)[3:]
+    d0 = geometry.convergent_offsets_at_guide(length)
     d = d0[:, None, :] + e[:, None, :] * s[..., None]      # (3, n, 2)
     u = a + b * s[..., None]                               # (3, n, 2)
     dw_dl = -cross2(u, e[:, None, :])

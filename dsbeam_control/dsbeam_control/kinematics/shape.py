@@ -15,11 +15,14 @@ Tip Jacobians have shape (6, 5): rows are d(tip position) [m] and the spatial ro
 [rad], columns d/d[L, ax, ay, bx, by].
 """
 
+import functools
+import math
+
 import numpy as np
 from scipy import integrate
 
 from .racks import gauss_legendre
-from .so3 import exp_so3, hat, left_jacobian_so3, sinc, sinc_derivative_over_phi
+from .so3 import exp_so3, exp_so3_single, hat, left_jacobian_single, sinc, sinc_derivative_over_phi
 from .validation import KinematicsError
 
 DEFAULT_PLANAR_NODES = 24
@@ -30,7 +33,7 @@ _GAUSS3_T, _GAUSS3_W = gauss_legendre(3)
 
 # ------------------------------------------------------------------------------- planar tier
 def _tangent(theta):
-    """t = exp([theta]x) e_z for theta = (tx, ty, 0) given as (..., 2); shape (..., 3)."""
+    """Return t = exp([theta]x) e_z for theta = (tx, ty, 0) given as (..., 2); shape (..., 3)."""
     phi = np.hypot(theta[..., 0], theta[..., 1])
     sc = sinc(phi)
     return np.stack([sc * theta[..., 1], -sc * theta[..., 0], np.cos(phi)], axis=-1)
@@ -61,16 +64,53 @@ def tip_pose_planar(x, nodes=DEFAULT_PLANAR_NODES):
 
     Parameters
     ----------
-    x : ndarray, shape (..., 5)
+    x : ndarray, shape (5,) or (N, 5)
         Validated configuration(s).
     nodes : int
         Gauss-Legendre nodes along [0, L].
 
     Returns
     -------
-    position : ndarray, shape (..., 3) [m]
-    rotation : ndarray, shape (..., 3, 3)
+    position : ndarray, shape (3,) or (N, 3) [m]
+    rotation : ndarray, shape (3, 3) or (N, 3, 3)
     """
+    if x.ndim != 1:
+        return _tip_pose_planar_batch(x, nodes)
+    length, ax, ay, bx, by = x.tolist()
+    basis, wl = _planar_basis(nodes)
+    half_l2 = 0.5 * length * length
+    theta = np.array([[ax * length, bx * half_l2], [ay * length, by * half_l2]]) @ basis
+    phi = np.hypot(theta[0], theta[1])
+    lateral = (_sinc_fast(phi) * theta) @ wl
+    position = length * np.array([lateral[1], -lateral[0], np.cos(phi) @ wl])
+    return position, exp_so3_single(ax * length + bx * half_l2, ay * length + by * half_l2, 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def _planar_basis(nodes):
+    """Rows (t, t^2) of the unit-interval Gauss nodes, and the weights: theta = C @ basis."""
+    t, w = gauss_legendre(nodes)
+    basis = np.stack([t, t * t])
+    basis.setflags(write=False)
+    return basis, w
+
+
+@functools.lru_cache(maxsize=64)
+def _jacobian_weights(nodes):
+    """Columns (w t, w t^2 / 2) on the unit interval, shape (nodes, 2)."""
+    t, w = gauss_legendre(nodes)
+    out = np.stack([w * t, w * t * t], axis=1)
+    out.setflags(write=False)
+    return out
+
+
+def _sinc_fast(phi):
+    """sin(phi) / phi for phi >= 0; exact 1 below 1e-300, where sin(phi) == phi in doubles."""
+    safe = np.maximum(phi, 1e-300)
+    return np.sin(safe) / safe
+
+
+def _tip_pose_planar_batch(x, nodes):
     t, w = gauss_legendre(nodes)
     length = x[..., 0:1]
     s = length * t
@@ -92,21 +132,32 @@ def backbone_planar(x, s, nodes=DEFAULT_PLANAR_NODES):
 
 
 def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
-    """Analytic Jacobian (6, 5) of the planar tier's tip pose."""
-    t, w = gauss_legendre(nodes)
-    length = x[0]
-    s = length * t
-    dt = _tangent_derivative(_theta(x, s))                  # (n, 3, 2)
+    """Analytic Jacobian (6, 5) of the planar tier's tip pose, for one configuration (5,)."""
+    length, ax, ay, bx, by = x.tolist()
+    basis, w = _planar_basis(nodes)
+    half_l2 = 0.5 * length * length
+    tx, ty = np.array([[ax * length, bx * half_l2], [ay * length, by * half_l2]]) @ basis
+    phi = np.hypot(tx, ty)
+    sc = _sinc_fast(phi)
+    g = sinc_derivative_over_phi(phi)
+    gx = g * tx
+    # Entries of dt/dtheta (see _tangent_derivative) at every node, then both weightings at once:
+    # d/da weighs by s, d/db by s^2 / 2.
+    terms = np.stack([gx * ty, gx * tx + sc, g * ty * ty + sc, sc * tx, sc * ty])
+    (xy_a, xx_a, yy_a, tx_a, ty_a), (xy_b, xx_b, yy_b, tx_b, ty_b) = (
+        terms @ (_jacobian_weights(nodes) * [length * length, length * half_l2])).T
     jac = np.empty((6, 5))
-    u_tip = x[1:3] + x[3:5] * length
-    theta_tip = x[1:3] * length + x[3:5] * length ** 2 / 2
-    jac[:3, 0] = _tangent(theta_tip)
-    jac[:3, 1:3] = length * np.einsum('nij,n->ij', dt, w * s)
-    jac[:3, 3:5] = length * np.einsum('nij,n->ij', dt, w * s * s / 2)
-    jl = left_jacobian_so3(_with_z(theta_tip))[:, :2]      # spatial d(rot)/dU, (3, 2)
-    jac[3:, 0] = jl @ u_tip
+    utx, uty = ax + bx * length, ay + by * length
+    thx, thy = ax * length + bx * 0.5 * length ** 2, ay * length + by * 0.5 * length ** 2
+    phi_tip = math.hypot(thx, thy)
+    sc_tip = math.sin(phi_tip) / phi_tip if phi_tip > 1e-300 else 1.0
+    jac[:3, 0] = [sc_tip * thy, -sc_tip * thx, math.cos(phi_tip)]
+    jac[:3, 1:3] = [[xy_a, yy_a], [-xx_a, -xy_a], [-tx_a, -ty_a]]
+    jac[:3, 3:5] = [[xy_b, yy_b], [-xx_b, -xy_b], [-tx_b, -ty_b]]
+    jl = left_jacobian_single(thx, thy, 0.0)[:, :2]  # spatial d(rot)/dU, (3, 2)
+    jac[3:, 0] = jl @ np.array([utx, uty])
     jac[3:, 1:3] = jl * length
-    jac[3:, 3:5] = jl * length ** 2 / 2
+    jac[3:, 3:5] = jl * (0.5 * length * length)
     return jac
 
 
@@ -130,36 +181,41 @@ def _step_grid(length, s_points, steps):
     points = np.unique(np.concatenate([[0.0], np.asarray(s_points, dtype=float)]))
     grid = [0.0]
     max_step = length / steps
-    for lo, hi in zip(points[:-1], points[1:]):
+    for lo, hi in zip(points[:-1], points[1:], strict=True):
         n = max(1, int(np.ceil((hi - lo) / max_step - 1e-9)))
         grid.extend(np.linspace(lo, hi, n + 1)[1:])
     return np.array(grid), points
 
 
+def _prefix_products(mats):
+    """Inclusive prefix products M_0, M_0 M_1, ... of (S, 3, 3) matrices (Hillis-Steele scan)."""
+    out = mats.copy()
+    shift = 1
+    while shift < len(out):
+        out[shift:] = out[:-shift] @ out[shift:]
+        shift *= 2
+    return out
+
+
 def _integrate_magnus(x, grid):
     """Poses at every grid point: positions (G, 3), rotations (G, 3, 3), for one x (5,)."""
     s0, h = grid[:-1], np.diff(grid)
-    step_rot = exp_so3(_magnus(x, s0, h))                               # (S, 3, 3)
-    # Position increment of each step in the step's start frame: 3-point Gauss quadrature
-    # of E(sigma) e_z, with E(sigma) the Magnus increment from the step start to sigma.
-    sig = h[:, None] * _GAUSS3_T[None, :]                               # (S, 3)
-    partial = exp_so3(_magnus(x, np.broadcast_to(s0[:, None], sig.shape), sig))  # (S, 3, 3, 3)
-    local = np.einsum('sg,sgk->sk', _GAUSS3_W[None, :] * h[:, None], partial[..., :, 2])
-    positions = np.zeros((len(grid), 3))
+    # Each step's rotation and, by 3-point Gauss quadrature of E(sigma) e_z with E(sigma) the
+    # Magnus increment from the step start to sigma, its position increment in its own frame.
+    sig = np.concatenate([h[:, None] * _GAUSS3_T[None, :], h[:, None]], axis=1)   # (S, 4)
+    incr = exp_so3(_magnus(x, np.broadcast_to(s0[:, None], sig.shape), sig))     # (S, 4, 3, 3)
+    local = np.einsum('g,sgk->sk', _GAUSS3_W, incr[:, :3, :, 2]) * h[:, None]
     rotations = np.empty((len(grid), 3, 3))
     rotations[0] = np.eye(3)
-    rot = rotations[0]
-    pos = positions[0]
-    for k in range(len(h)):
-        pos = pos + rot @ local[k]
-        rot = rot @ step_rot[k]
-        positions[k + 1] = pos
-        rotations[k + 1] = rot
+    rotations[1:] = _prefix_products(incr[:, 3])
+    positions = np.zeros((len(grid), 3))
+    positions[1:] = np.cumsum(np.einsum('sij,sj->si', rotations[:-1], local), axis=0)
     return positions, rotations
 
 
 def _check_steps(steps):
-    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= 100000:
+    if (isinstance(steps, bool) or not isinstance(steps, (int, np.integer))
+            or not 1 <= steps <= 100000):
         raise KinematicsError('ODE step count must be an integer in [1, 100000], got %r' % (steps,))
 
 

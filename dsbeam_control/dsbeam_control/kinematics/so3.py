@@ -1,5 +1,7 @@
 """Rotations: skew matrices, a stable exponential map, quaternions. Vectorised over leading axes."""
 
+import math
+
 import numpy as np
 
 _SMALL = 2e-2  # below this angle [rad] the closed forms lose digits: use their Taylor series
@@ -8,21 +10,23 @@ _SMALL = 2e-2  # below this angle [rad] the closed forms lose digits: use their 
 def hat(v):
     """Skew matrix [v]x of vectors, shape (..., 3) -> (..., 3, 3)."""
     v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
-    return np.stack([
-        np.stack([z, -v[..., 2], v[..., 1]], axis=-1),
-        np.stack([v[..., 2], z, -v[..., 0]], axis=-1),
-        np.stack([-v[..., 1], v[..., 0], z], axis=-1)], axis=-2)
+    k = np.zeros(v.shape + (3,))
+    k[..., 0, 1], k[..., 0, 2] = -v[..., 2], v[..., 1]
+    k[..., 1, 0], k[..., 1, 2] = v[..., 2], -v[..., 0]
+    k[..., 2, 0], k[..., 2, 1] = -v[..., 1], v[..., 0]
+    return k
 
 
 def sinc(phi):
-    """sin(phi) / phi, 1 at 0."""
-    return np.sinc(phi / np.pi)
+    """sin(phi) / phi, 1 at 0 (no division by zero for any finite phi)."""
+    phi = np.asarray(phi, dtype=float)
+    return np.divide(np.sin(phi), phi, out=np.ones_like(phi), where=phi != 0)
 
 
 def one_minus_cos_over_sq(phi):
     """(1 - cos phi) / phi^2, stable at 0 (limit 1/2)."""
-    return 0.5 * np.sinc(phi / (2 * np.pi)) ** 2
+    half = sinc(np.asarray(phi, dtype=float) / 2)
+    return 0.5 * half * half
 
 
 def phi_minus_sin_over_cube(phi):
@@ -48,9 +52,26 @@ def sinc_derivative_over_phi(phi):
 def exp_so3(omega):
     """Rotation matrices exp([omega]x), shape (..., 3) -> (..., 3, 3); smooth through 0."""
     omega = np.asarray(omega, dtype=float)
-    phi = np.linalg.norm(omega, axis=-1)[..., None, None]
+    phi = np.sqrt(np.einsum('...i,...i->...', omega, omega))[..., None, None]
     k = hat(omega)
     return np.eye(3) + sinc(phi) * k + one_minus_cos_over_sq(phi) * (k @ k)
+
+
+def exp_so3_single(wx, wy, wz):
+    """exp([w]x) of one rotation vector given as three floats; a (3, 3) array (pure math)."""
+    phi = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if phi < 1e-4:
+        # Taylor series to the order that is exact in double precision below 1e-4 rad.
+        a, b = 1 - phi * phi / 6, 0.5 - phi * phi / 24
+    else:
+        half = math.sin(phi / 2) / (phi / 2)
+        a, b = math.sin(phi) / phi, 0.5 * half * half
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    return np.array([
+        [1 - b * (yy + zz), b * xy - a * wz, b * xz + a * wy],
+        [b * xy + a * wz, 1 - b * (xx + zz), b * yz - a * wx],
+        [b * xz - a * wy, b * yz + a * wx, 1 - b * (xx + yy)]])
 
 
 def left_jacobian_so3(omega):
@@ -59,6 +80,24 @@ def left_jacobian_so3(omega):
     phi = np.linalg.norm(omega, axis=-1)[..., None, None]
     k = hat(omega)
     return np.eye(3) + one_minus_cos_over_sq(phi) * k + phi_minus_sin_over_cube(phi) * (k @ k)
+
+
+def left_jacobian_single(wx, wy, wz):
+    """J_l of one rotation vector given as three floats; a (3, 3) array (pure math)."""
+    phi = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if phi < 2e-2:
+        p2 = phi * phi
+        b = 0.5 - p2 / 24 + p2 * p2 / 720 - p2 ** 3 / 40320
+        c = 1 / 6 - p2 / 120 + p2 * p2 / 5040 - p2 ** 3 / 362880
+    else:
+        half = math.sin(phi / 2) / (phi / 2)
+        b, c = 0.5 * half * half, (phi - math.sin(phi)) / phi ** 3
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    return np.array([
+        [1 - c * (yy + zz), c * xy - b * wz, c * xz + b * wy],
+        [c * xy + b * wz, 1 - c * (xx + zz), c * yz - b * wx],
+        [c * xz - b * wy, c * yz + b * wx, 1 - c * (xx + yy)]])
 
 
 def log_so3(rot):
@@ -84,7 +123,7 @@ def rotation_angle_between(rot_a, rot_b):
 
 
 def quaternion_from_matrix(rot):
-    """Unit quaternion (x, y, z, w) of a rotation matrix, w >= 0."""
+    """Return the unit quaternion (x, y, z, w), w >= 0, of a rotation matrix."""
     rot = np.asarray(rot, dtype=float)
     trace = np.trace(rot)
     if trace > 0:

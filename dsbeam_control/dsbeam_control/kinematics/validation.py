@@ -44,12 +44,14 @@ def finite_array(name, value, shape=None):
     except (TypeError, ValueError):
         raise KinematicsError('%s must be numeric, got %r' % (name, value)) from None
     if shape is not None:
-        ok = arr.ndim == len(shape) and all(s in (-1, n) for s, n in zip(shape, arr.shape))
+        ok = arr.ndim == len(shape) and all(
+            s in (-1, n) for s, n in zip(shape, arr.shape, strict=True))
         if not ok:
             want = '(' + ', '.join('N' if s == -1 else str(s) for s in shape) + ')'
             raise KinematicsError('%s must have shape %s, got shape %s' % (name, want, arr.shape))
     if not np.all(np.isfinite(arr)):
-        raise KinematicsError('%s must be finite, got %s' % (name, np.array2string(arr, threshold=12)))
+        shown = np.array2string(arr, threshold=12)
+        raise KinematicsError('%s must be finite, got %s' % (name, shown))
     return arr
 
 
