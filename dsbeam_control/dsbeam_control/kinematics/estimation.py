@@ -123,13 +123,25 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
         def jacobian(g, xx):
             return _jacobian_exact(g, xx, nodes)
         iterations = max_iterations
+    residual = q - forward(geometry, x)
     for it in range(iterations):
-        if x[0] <= 0 or min_fold_margin(geometry, x) <= 0:
-            break  # outside the rack formula's domain: stop iterating, report below
         jac = jacobian(geometry, x)
-        step = _solve_scaled(jac, q - forward(geometry, x))
-        x = x + step
-        if np.max(np.abs(jac @ step)) < tol:
+        step = _solve_scaled(jac, residual)
+        # Backtracking: near folding the first-order start is poor and a full step can leave
+        # the rack formula's domain (w <= 0) or overshoot; halve until the residual drops.
+        fraction = 1.0
+        while fraction > 1e-6:
+            x_new = x + fraction * step
+            if x_new[0] > 0 and min_fold_margin(geometry, x_new) > 0:
+                residual_new = q - forward(geometry, x_new)
+                if residual_new @ residual_new <= residual @ residual:
+                    break
+            fraction /= 2
+        else:
+            iterations = it
+            break  # no descent left: the least-squares minimum within the formula's domain
+        x, residual = x_new, residual_new
+        if np.max(np.abs(jac @ step)) * fraction < tol:
             iterations = it + 1
             break
     if validate:
@@ -137,10 +149,8 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
         if problem:
             raise ConfigurationError('rack set %s m is outside the arm: %s'
                                      % (np.array2string(q, precision=6), problem))
-    jac = jacobian(geometry, x)
-    residual_vector = q - forward(geometry, x)
-    n = consistency_direction(jac)
-    return RackEstimate(x, float(n @ residual_vector), residual_vector, n, iterations)
+    n = consistency_direction(jacobian(geometry, x))
+    return RackEstimate(x, float(n @ residual), residual, n, iterations)
 
 
 def encoder_sensitivity(geometry, x, tip_jacobian, nodes=DEFAULT_NODES):

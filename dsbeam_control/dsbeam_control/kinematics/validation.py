@@ -47,7 +47,7 @@ def finite_array(name, value, shape=None):
         ok = arr.ndim == len(shape) and all(
             s in (-1, n) for s, n in zip(shape, arr.shape, strict=True))
         if not ok:
-            want = '(' + ', '.join('N' if s == -1 else str(s) for s in shape) + ')'
+            want = str(tuple('N' if s == -1 else s for s in shape)).replace("'", '')
             raise KinematicsError('%s must have shape %s, got shape %s' % (name, want, arr.shape))
     if not np.all(np.isfinite(arr)):
         shown = np.array2string(arr, threshold=12)
