@@ -1,0 +1,90 @@
+"""``dsbeam kin``: the JSON-lines interface, through the installed console script."""
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from dsbeam_control.kinematics import make_tier
+
+DSBEAM = shutil.which('dsbeam')
+pytestmark = pytest.mark.skipif(DSBEAM is None, reason='run through ros2_ws/run test')
+
+
+def kin(operation, lines, *options):
+    proc = subprocess.run([DSBEAM, 'kin', operation, *options], input='\n'.join(lines) + '\n',
+                          capture_output=True, text=True, timeout=60, check=True)
+    return [json.loads(line) for line in proc.stdout.splitlines()]
+
+
+def test_racks_tip_config_ik_round_trip(geometry):
+    config = {'length': 0.3, 'a': [5.0, -3.0], 'b': [10.0, 20.0]}
+    (racks,) = kin('racks', [json.dumps(config)])
+    expected = make_tier('exact_3d').rack_lengths(geometry, [0.3, 5, -3, 10, 20])
+    np.testing.assert_allclose(racks['racks'], expected, atol=1e-15)
+    (back,) = kin('config', [json.dumps(racks)])
+    np.testing.assert_allclose([back['length'], *back['a'], *back['b']], [0.3, 5, -3, 10, 20],
+                               atol=1e-9)
+    assert abs(back['residual']) < 1e-12
+    (tip,) = kin('tip', [json.dumps(config)])
+    rotation = np.array(tip['rotation'])
+    assert rotation.shape == (3, 3)
+    (ik,) = kin('ik', [json.dumps({'position': tip['position'],
+                                   'direction': rotation[:, 2].tolist(), 'seed': config})])
+    assert ik['converged'] and ik['position_error'] < 1e-9 and ik['direction_error'] < 1e-9
+    np.testing.assert_allclose([ik['length'], *ik['a'], *ik['b']], [0.3, 5, -3, 10, 20],
+                               atol=1e-6)
+
+
+def test_bad_lines_get_specific_errors_and_order_is_kept():
+    good = json.dumps({'length': 0.2, 'a': [0, 0], 'b': [0, 0]})
+    lines = [good, '{"length": 0.2, "a": [0, 0]}', 'not json', '[1, 2]',
+             '{"length": 0.6, "a": [0, 0], "b": [0, 0]}',
+             '{"length": 0.2, "a": [0, 0, 1], "b": [0, 0]}',
+             '{"length": "0.2", "a": [0, 0], "b": [0, 0]}',
+             '{"length": 0.2, "a": [99, 0], "b": [0, 0]}',
+             good]
+    out = kin('racks', lines)
+    assert len(out) == len(lines)
+    assert 'racks' in out[0] and 'racks' in out[-1]
+    errors = [o['error'] for o in out[1:-1]]
+    assert 'missing field "b"' in errors[0]
+    assert 'not valid JSON' in errors[1]
+    assert 'JSON object' in errors[2]
+    assert 'outside [0.05, 0.35]' in errors[3]
+    assert 'list of 2 numbers' in errors[4]
+    assert '"length" must be a number' in errors[5]
+    assert 'bend too strong' in errors[6]
+
+
+def test_nan_and_unreachable_targets():
+    out = kin('ik', ['{"position": [0, 0, 0.5], "direction": [0, 0, 1]}',
+                     '{"position": [0, 0, NaN], "direction": [0, 0, 1]}',
+                     '{"position": [0, 0, 0.2], "direction": [0, 0, 0]}'])
+    assert out[0]['converged'] is False and out[0]['position_error'] > 0.1
+    assert 'finite' in out[1]['error']
+    assert 'non-zero' in out[2]['error']
+    out = kin('config', ['{"racks": [0.2, 0.2, 0.2]}', '{"racks": [1, 1, 1, 1, 1, 1]}'])
+    assert 'list of 6 numbers' in out[0]['error']
+    assert 'outside the arm' in out[1]['error']
+
+
+def test_tiers_and_geometry_options(tmp_path):
+    listing = subprocess.run([DSBEAM, 'kin', '--list-tiers'], capture_output=True, text=True,
+                             check=True, timeout=60).stdout
+    for name in ('first_order', 'planar', 'exact_3d', 'disk_chain', 'reference'):
+        assert name in listing
+    config = json.dumps({'length': 0.3, 'a': [10.0, 0], 'b': [0, 0]})
+    first = kin('racks', [config], '--tier', 'first_order')[0]['racks']
+    exact = kin('racks', [config], '--tier', 'planar')[0]['racks']
+    assert 0 < max(abs(f - e) for f, e in zip(first, exact, strict=True)) < 1e-4
+    arm = tmp_path / 'arm.yaml'
+    arm.write_text('length_max: 0.25\n')
+    out = kin('racks', [config], '--geometry', str(arm))
+    assert 'outside [0.05, 0.25]' in out[0]['error']
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('length_max: 9\n')
+    proc = subprocess.run([DSBEAM, 'kin', 'racks', '--geometry', str(bad)], input='',
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and 'length_max' in proc.stderr
