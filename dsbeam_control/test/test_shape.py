@@ -96,7 +96,7 @@ def test_analytic_tip_jacobians_match_finite_differences(geometry, rng, name):
         # Compare with differences of the same discretised model, at high resolution for 3D.
         if name == 'exact_3d':
             numeric = _fd_jacobian(lambda y: shape.tip_pose_3d(y, 400), x)
-            analytic = shape.tip_jacobian_3d(x, steps=400, nodes=40)
+            analytic = shape.tip_jacobian_3d(x, steps=400)
         else:
             numeric = _fd_jacobian(lambda y, t=tier: t._tip(geometry, y), x)
         np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-7)

@@ -8,10 +8,11 @@ A target the arm cannot reach ends with ``converged = False`` and the closest po
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
-from .configuration import as_config_vector, bend_ratio, configuration_problem
+from .configuration import as_config_vector, configuration_problem
 from .tiers import DEFAULT_TIER, make_tier
 from .validation import KinematicsError, finite_array
 
@@ -82,19 +83,30 @@ def fallback_starts(geometry, position):
 
 
 def _project(geometry, x):
-    x = x.copy()
-    x[0] = np.clip(x[0], geometry.length_min, geometry.length_max)
-    ratio = float(bend_ratio(geometry, x))
-    if ratio > geometry.bend_limit:
-        x[1:] *= geometry.bend_limit / ratio * (1 - 1e-9)
-    return x
+    """Clip L into its range and scale u back inside the bend limit (pure-Python arithmetic)."""
+    length, ax, ay, bx, by = x.tolist()
+    length = min(max(length, geometry.length_min), geometry.length_max)
+    ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
+                                             math.hypot(ax + bx * length, ay + by * length))
+    scale = geometry.bend_limit / ratio * (1 - 1e-9) if ratio > geometry.bend_limit else 1.0
+    return np.array([length, ax * scale, ay * scale, bx * scale, by * scale])
 
 
 def _errors(position, rotation, target_p, target_d):
-    pos_err = float(np.linalg.norm(position - target_p))
-    cos_angle = float(np.clip(rotation[:, 2] @ target_d, -1.0, 1.0))
-    sin_angle = float(np.linalg.norm(np.cross(rotation[:, 2], target_d)))
-    return pos_err, float(np.arctan2(sin_angle, cos_angle))
+    dx, dy, dz = (position - target_p).tolist()
+    tx, ty, tz = rotation[:, 2].tolist()
+    px, py, pz = target_d.tolist()
+    cos_angle = tx * px + ty * py + tz * pz
+    sin_angle = math.sqrt((ty * pz - tz * py) ** 2 + (tz * px - tx * pz) ** 2
+                          + (tx * py - ty * px) ** 2)
+    return math.sqrt(dx * dx + dy * dy + dz * dz), math.atan2(sin_angle, cos_angle)
+
+
+def _tangent_rows(rotation_rows, tangent):
+    """Rows of d(tangent)/dx from the spatial rotation rows: (d phi) x t, shape (3, 5)."""
+    wx, wy, wz = rotation_rows
+    tx, ty, tz = tangent.tolist()
+    return np.array([wy * tz - wz * ty, wz * tx - wx * tz, wx * ty - wy * tx])
 
 
 def validate_target(position, direction):
@@ -131,11 +143,16 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     """
     target_p, target_d = validate_target(position, direction)
     model = make_tier(tier) if isinstance(tier, str) else tier
-    first = [_project(geometry, as_config_vector(seed))] if seed is not None else []
-    starts = first + [arc_guess(geometry, target_p)] + fallback_starts(geometry, target_p)
+    def starts():
+        # Lazily: the fallback grid costs time only when the first starts fail.
+        if seed is not None:
+            yield _project(geometry, as_config_vector(seed))
+        yield arc_guess(geometry, target_p)
+        yield from fallback_starts(geometry, target_p)
+
     best = None
     total_iterations = 0
-    for start in starts:
+    for start in starts():
         result = _levenberg_marquardt(geometry, model, start, target_p, target_d, position_tol,
                                       direction_tol, max_iterations)
         total_iterations += result.iterations
@@ -167,7 +184,7 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
             iterations -= 1
             break
         jt = model._tip_jacobian(geometry, x)
-        jac = np.vstack([jt[:3], np.cross(jt[3:].T, rot[:, 2]).T * _DIRECTION_LENGTH])
+        jac = np.vstack([jt[:3], _tangent_rows(jt[3:], rot[:, 2]) * _DIRECTION_LENGTH])
         jtj = jac.T @ jac
         grad = jac.T @ res
         improved = False

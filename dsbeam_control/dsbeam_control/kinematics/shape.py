@@ -27,7 +27,6 @@ from .validation import KinematicsError
 
 DEFAULT_PLANAR_NODES = 24
 DEFAULT_STEPS = 48
-DEFAULT_JACOBIAN_NODES = 24
 _GAUSS3_T, _GAUSS3_W = gauss_legendre(3)
 
 
@@ -169,11 +168,14 @@ def _magnus(x, s0, h):
     h u(mid) - (h^3 / 12) b x u(mid); the cross term is the twist that non-parallel bending
     creates, which the planar tier leaves out.
     """
-    a = _with_z(x[..., 1:3])
-    b = _with_z(x[..., 3:5])
+    ax, ay, bx, by = x[..., 1], x[..., 2], x[..., 3], x[..., 4]
     mid = s0 + h / 2
-    u_mid = a + b * mid[..., None]
-    return h[..., None] * u_mid - (h ** 3 / 12)[..., None] * np.cross(b, u_mid)
+    ux, uy = ax + bx * mid, ay + by * mid
+    out = np.empty(np.shape(mid) + (3,))
+    out[..., 0] = h * ux
+    out[..., 1] = h * uy
+    out[..., 2] = -(h ** 3 / 12) * (bx * uy - by * ux)   # (b x u_mid) has only a z part
+    return out
 
 
 def _step_grid(length, s_points, steps):
@@ -259,27 +261,37 @@ def tip_pose_3d_adaptive(x, rtol=1e-12):
     return y[:3], y[3:].reshape(3, 3)
 
 
-def tip_jacobian_3d(x, steps=DEFAULT_STEPS, nodes=DEFAULT_JACOBIAN_NODES):
+def _simpson_weights(steps):
+    """Composite Simpson weights on steps + 1 equally spaced points of [0, 1] (steps even)."""
+    w = np.ones(steps + 1)
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    return w / (3 * steps)
+
+
+def tip_jacobian_3d(x, steps=DEFAULT_STEPS):
     """Analytic Jacobian (6, 5) of the true tip pose from the variational equations.
 
     A change du(s) rotates the tip (spatially) by int R(s) du ds and moves it by
-    int (R(s) du) x (r(L) - r(s)) ds; both integrals use Gauss-Legendre nodes on the
-    Magnus-integrated backbone.
+    int (R(s) du) x (r(L) - r(s)) ds. Both integrals use composite Simpson weights on the
+    Magnus grid (fourth order, like the integrator); ``steps`` is rounded up to even.
     """
-    t, w = gauss_legendre(nodes)
+    _check_steps(steps)
+    steps += steps % 2
     length = x[0]
-    s = length * t
-    positions, rotations = backbone_3d(x, np.concatenate([s, [length]]), steps)
+    s = np.linspace(0.0, length, steps + 1)
+    positions, rotations = _integrate_magnus(x, s)
+    w = _simpson_weights(steps) * length
     r_tip, rot_tip = positions[-1], rotations[-1]
-    cols = rotations[:-1, :, :2]                         # R(s) e_x, R(s) e_y: (n, 3, 2)
-    lever = r_tip - positions[:-1]                       # (n, 3)
-    dpos = np.cross(np.moveaxis(cols, -1, -2), lever[:, None, :])  # (n, 2, 3)
+    ex, ey = rotations[:, :, 0], rotations[:, :, 1]          # R(s) e_x, R(s) e_y: (G, 3)
+    lever = r_tip - positions
     jac = np.empty((6, 5))
     u_tip = _with_z(x[1:3] + x[3:5] * length)
     jac[:3, 0] = rot_tip[:, 2]
     jac[3:, 0] = rot_tip @ u_tip
-    jac[:3, 1:3] = length * np.einsum('nij,n->ji', dpos, w)
-    jac[:3, 3:5] = length * np.einsum('nij,n->ji', dpos, w * s)
-    jac[3:, 1:3] = length * np.einsum('nij,n->ij', cols, w)
-    jac[3:, 3:5] = length * np.einsum('nij,n->ij', cols, w * s)
+    dpos_x, dpos_y = np.cross(ex, lever), np.cross(ey, lever)
+    ws = w * s
+    jac[:3, 1], jac[:3, 2] = w @ dpos_x, w @ dpos_y
+    jac[:3, 3], jac[:3, 4] = ws @ dpos_x, ws @ dpos_y
+    jac[3:, 1], jac[3:, 2] = w @ ex, w @ ey
+    jac[3:, 3], jac[3:, 4] = ws @ ex, ws @ ey
     return jac

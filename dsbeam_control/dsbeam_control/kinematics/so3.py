@@ -50,11 +50,26 @@ def sinc_derivative_over_phi(phi):
 
 
 def exp_so3(omega):
-    """Rotation matrices exp([omega]x), shape (..., 3) -> (..., 3, 3); smooth through 0."""
+    """Rotation matrices exp([omega]x), shape (..., 3) -> (..., 3, 3); smooth through 0.
+
+    Rodrigues in the form cos(phi) I + sinc(phi) [w]x + (1 - cos phi) / phi^2 w w^T.
+    """
     omega = np.asarray(omega, dtype=float)
-    phi = np.sqrt(np.einsum('...i,...i->...', omega, omega))[..., None, None]
-    k = hat(omega)
-    return np.eye(3) + sinc(phi) * k + one_minus_cos_over_sq(phi) * (k @ k)
+    wx, wy, wz = omega[..., 0], omega[..., 1], omega[..., 2]
+    phi = np.sqrt(wx * wx + wy * wy + wz * wz)
+    safe = np.maximum(phi, 1e-300)
+    half = np.sin(safe / 2) / (safe / 2)
+    a = np.sin(safe) / safe
+    b = 0.5 * half * half
+    c = np.cos(phi)
+    bx, by = b * wx, b * wy
+    axx, ayy, azz = a * wx, a * wy, a * wz
+    bxy, bxz, byz = bx * wy, bx * wz, by * wz
+    rot = np.empty(omega.shape + (3,))
+    rot[..., 0, 0], rot[..., 0, 1], rot[..., 0, 2] = c + bx * wx, bxy - azz, bxz + ayy
+    rot[..., 1, 0], rot[..., 1, 1], rot[..., 1, 2] = bxy + azz, c + by * wy, byz - axx
+    rot[..., 2, 0], rot[..., 2, 1], rot[..., 2, 2] = bxz - ayy, byz + axx, c + b * wz * wz
+    return rot
 
 
 def exp_so3_single(wx, wy, wz):

@@ -171,7 +171,7 @@ def make_tier(name, nodes=None, steps=None, tol=None):
                     lambda g, x: racks.rack_lengths_adaptive(g, x, t),
                     lambda g, x: racks._jacobian_exact(g, x, 64),
                     lambda g, x: shape.tip_pose_3d_adaptive(x, 1e-12),
-                    lambda g, x: shape.tip_jacobian_3d(x, 400, 48),
+                    lambda g, x: shape.tip_jacobian_3d(x, 400),
                     lambda g, x, s: shape.backbone_3d(x, s, 2000))
     raise KinematicsError('unknown tier %r; the tiers are: %s' % (name, ', '.join(TIER_NAMES)))
 
