@@ -52,11 +52,13 @@ def configuration_set(geometry, count, seed=7):
 
 
 def is_planar(x):
+    """Whether a and b are parallel (planar bending, straight included)."""
     return abs(x[1] * x[4] - x[2] * x[3]) <= 1e-12 * (np.hypot(x[1], x[2]) * np.hypot(
         x[3], x[4]) + 1e-300)
 
 
 def median_call_time(fn, xs, repeats):
+    """Median over configurations of the time of one call [s]."""
     times = []
     for x in xs:
         start = time.perf_counter()
@@ -67,6 +69,7 @@ def median_call_time(fn, xs, repeats):
 
 
 def batch_item_time(fn, xs, repeats=3):
+    """Best-of-repeats time of one batched call, per configuration [s]."""
     best = np.inf
     for _ in range(repeats):
         start = time.perf_counter()
@@ -76,22 +79,24 @@ def batch_item_time(fn, xs, repeats=3):
 
 
 def reference_values(geometry, xs):
+    """Tight reference: adaptive rack quadrature (1e-14 m) and DOP853 tip (rtol 1e-13)."""
     ref_q = np.array([racks.rack_lengths_adaptive(geometry, x, tol=1e-14) for x in xs])
     ref_tip = [shape.tip_pose_3d_adaptive(x, rtol=1e-13) for x in xs]
     return ref_q, ref_tip
 
 
 def rack_rows(geometry, xs, ref_q, repeats, batch):
+    """Rows of rack-length errors and times for every rack tier and resolution."""
     rows = []
     typical = np.array([np.max(np.abs(x[1:3])) * geometry.rack_circumradius <= 0.5 * geometry.
                         bend_limit and np.max(np.abs(x[1:3] + x[3:5] * x[0])) *
                         geometry.rack_circumradius <= 0.5 * geometry.bend_limit for x in xs])
     variants = [('first_order', 'closed form', lambda x: racks._first_order(geometry, x),
-                 lambda X: racks._first_order(geometry, X))]
+                 lambda xb: racks._first_order(geometry, xb))]
     for n in (2, 4, 8, 16, 32):
         variants.append(('exact', '%d Gauss nodes' % n,
                          lambda x, n=n: racks._exact(geometry, x, n),
-                         lambda X, n=n: racks._exact(geometry, X, n)))
+                         lambda xb, n=n: racks._exact(geometry, xb, n)))
     for tol in (1e-9, 1e-12):
         variants.append(('exact', 'adaptive, tol %g m' % tol,
                          lambda x, t=tol: racks.rack_lengths_adaptive(geometry, x, t), None))
@@ -114,13 +119,14 @@ def rack_rows(geometry, xs, ref_q, repeats, batch):
 
 
 def tip_rows(geometry, xs, ref_tip, repeats, batch):
+    """Rows of tip-pose errors and times for every tip tier and resolution."""
     rows = []
     planar_mask = np.array([is_planar(x) for x in xs])
     variants = []
     for n in (6, 12, 24, 48):
         variants.append(('planar', '%d Gauss nodes' % n,
                          lambda x, n=n: shape.tip_pose_planar(x, n),
-                         lambda X, n=n: shape.tip_pose_planar(X, n)))
+                         lambda xb, n=n: shape.tip_pose_planar(xb, n)))
     for steps in (8, 16, 32, 48, 64, 128):
         variants.append(('exact_3d', '%d Magnus steps' % steps,
                          lambda x, k=steps: shape.tip_pose_3d(x, k), None))
@@ -150,6 +156,7 @@ def tip_rows(geometry, xs, ref_tip, repeats, batch):
 
 
 def ik_rows(geometry, xs, repeats):
+    """Warm-start inverse kinematics: convergence, errors and median time per tier."""
     rows = []
     rng = np.random.default_rng(11)
     for tier_name in ('planar', 'exact_3d'):
@@ -175,6 +182,7 @@ def ik_rows(geometry, xs, repeats):
 
 
 def fmt(value, unit=''):
+    """Format a table cell (blank when not applicable)."""
     if value == '' or value is None:
         return ''
     if unit == 'us':
@@ -183,6 +191,7 @@ def fmt(value, unit=''):
 
 
 def write_outputs(rows, ik, targets, header):
+    """Write the CSV and the Markdown table; return the Markdown text."""
     os.makedirs(RESULTS, exist_ok=True)
     fields = list(rows[0])
     with open(os.path.join(RESULTS, 'kinematics.csv'), 'w', newline='') as stream:
@@ -217,6 +226,7 @@ def write_outputs(rows, ik, targets, header):
 
 
 def plot(rows):
+    """Save the log-log Pareto plot (error against time per call)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt

@@ -170,11 +170,13 @@ def _cost(result):
 def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, direction_tol,
                          max_iterations):
     def evaluate(xx):
-        p, rot = model._tip(geometry, xx)
+        # Pose and Jacobian together: an accepted trial point needs its Jacobian next.
+        p, rot, jt = model._pose_and_jacobian(geometry, xx)
         res = np.concatenate([p - target_p, (rot[:, 2] - target_d) * _DIRECTION_LENGTH])
-        return p, rot, res
+        jac = np.vstack([jt[:3], _tangent_rows(jt[3:], rot[:, 2]) * _DIRECTION_LENGTH])
+        return p, rot, res, jac
 
-    p, rot, res = evaluate(x)
+    p, rot, res, jac = evaluate(x)
     cost = res @ res
     damping = 1e-6
     iterations = 0
@@ -183,8 +185,6 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
         if pos_err <= position_tol and dir_err <= direction_tol:
             iterations -= 1
             break
-        jt = model._tip_jacobian(geometry, x)
-        jac = np.vstack([jt[:3], _tangent_rows(jt[3:], rot[:, 2]) * _DIRECTION_LENGTH])
         jtj = jac.T @ jac
         grad = jac.T @ res
         improved = False
@@ -192,7 +192,7 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
             step = np.linalg.solve(jtj + damping * (np.diag(np.diag(jtj)) + 1e-12 * np.eye(5)),
                                    -grad)
             x_new = _project(geometry, x + step)
-            p_new, rot_new, res_new = evaluate(x_new)
+            p_new, rot_new, res_new, jac_new = evaluate(x_new)
             cost_new = res_new @ res_new
             if cost_new < cost:
                 damping = max(damping / 10, 1e-12)
@@ -202,7 +202,7 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
         if not improved:
             break  # no descent left: a local minimum of the (projected) problem
         moved = np.max(np.abs(x_new - x))
-        x, p, rot, res, cost = x_new, p_new, rot_new, res_new, cost_new
+        x, p, rot, res, jac, cost = x_new, p_new, rot_new, res_new, jac_new, cost_new
         if moved < 1e-15:
             break
     pos_err, dir_err = _errors(p, rot, target_p, target_d)

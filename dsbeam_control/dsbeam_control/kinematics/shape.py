@@ -269,7 +269,12 @@ def _simpson_weights(steps):
 
 
 def tip_jacobian_3d(x, steps=DEFAULT_STEPS):
-    """Analytic Jacobian (6, 5) of the true tip pose from the variational equations.
+    """Analytic Jacobian (6, 5) of the true tip pose (see :func:`tip_pose_and_jacobian_3d`)."""
+    return tip_pose_and_jacobian_3d(x, steps)[2]
+
+
+def tip_pose_and_jacobian_3d(x, steps=DEFAULT_STEPS):
+    """Tip pose and its analytic Jacobian (6, 5) from one integration: ((3,), (3, 3), (6, 5)).
 
     A change du(s) rotates the tip (spatially) by int R(s) du ds and moves it by
     int (R(s) du) x (r(L) - r(s)) ds. Both integrals use composite Simpson weights on the
@@ -294,4 +299,4 @@ def tip_jacobian_3d(x, steps=DEFAULT_STEPS):
     jac[:3, 3], jac[:3, 4] = ws @ dpos_x, ws @ dpos_y
     jac[3:, 1], jac[3:, 2] = w @ ex, w @ ey
     jac[3:, 3], jac[3:, 4] = ws @ ex, ws @ ey
-    return jac
+    return r_tip, rot_tip, jac

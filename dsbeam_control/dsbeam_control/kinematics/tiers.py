@@ -58,6 +58,7 @@ class Tier:
     _tip: object = dataclasses.field(repr=False)
     _tip_jacobian: object = dataclasses.field(repr=False)
     _backbone: object = dataclasses.field(repr=False)
+    _tip_and_jacobian: object = dataclasses.field(repr=False, default=None)
 
     def _checked(self, geometry, x):
         x = as_config_vector(x)
@@ -79,6 +80,15 @@ class Tier:
     def tip_jacobian(self, geometry, x):
         """d(tip position, spatial tip rotation)/dx, shape (6, 5)."""
         return self._tip_jacobian(geometry, self._checked(geometry, x))
+
+    def tip_pose_and_jacobian(self, geometry, x):
+        """Tip position (3,), rotation (3, 3) and Jacobian (6, 5), sharing work where it can."""
+        return self._pose_and_jacobian(geometry, self._checked(geometry, x))
+
+    def _pose_and_jacobian(self, geometry, x):
+        if self._tip_and_jacobian is not None:
+            return self._tip_and_jacobian(geometry, x)
+        return (*self._tip(geometry, x), self._tip_jacobian(geometry, x))
 
     def backbone(self, geometry, x, s):
         """Backbone positions (K, 3) and frames (K, 3, 3) at arc lengths s (K,) [m]."""
@@ -152,7 +162,8 @@ def make_tier(name, nodes=None, steps=None, tol=None):
                     lambda g, x: racks._jacobian_exact(g, x, n),
                     lambda g, x: shape.tip_pose_3d(x, k),
                     lambda g, x: shape.tip_jacobian_3d(x, k),
-                    lambda g, x, s: shape.backbone_3d(x, s, k))
+                    lambda g, x, s: shape.backbone_3d(x, s, k),
+                    lambda g, x: shape.tip_pose_and_jacobian_3d(x, k))
     if name == 'disk_chain':
         def pose(g):
             return lambda xx: disk_chain.tip_pose_disk_chain(g, xx)
