@@ -225,6 +225,20 @@ def write_outputs(rows, ik, targets, header):
     return text
 
 
+README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
+MARKERS = ('<!-- kinematics-benchmark:start -->', '<!-- kinematics-benchmark:end -->')
+
+
+def update_readme(text):
+    """Put the table between the README's benchmark markers, so README quotes this run."""
+    with open(README) as stream:
+        readme = stream.read()
+    start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
+    readme = readme[:start] + MARKERS[0] + '\n' + text + readme[end:]
+    with open(README, 'w') as stream:
+        stream.write(readme)
+
+
 def plot(rows):
     """Save the log-log Pareto plot (error against time per call)."""
     import matplotlib
@@ -295,8 +309,11 @@ def main(argv=None):
     header = ('Kinematics benchmark: %d configurations (seeded, plus extremes); %s, Python %s, '
               'numpy %s; %s' % (len(xs), platform.machine(), platform.python_version(),
                                 np.__version__, time.strftime('%Y-%m-%d')))
-    print(write_outputs(rows, ik, targets, header))
+    text = write_outputs(rows, ik, targets, header)
+    print(text)
     plot(rows)
+    if not args.quick:
+        update_readme(text)
     print('wrote %s/kinematics.{md,csv} and kinematics_pareto.png' % RESULTS, file=sys.stderr)
     return 0
 

@@ -27,7 +27,8 @@ from .validation import KinematicsError
 
 DEFAULT_PLANAR_NODES = 24
 DEFAULT_STEPS = 48
-_GAUSS3_T, _GAUSS3_W = gauss_legendre(3)
+_GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
+_STEP_POINTS = np.array([_GAUSS2_T[0], _GAUSS2_T[1], 1.0])  # two Gauss points, then the step end
 
 
 # ------------------------------------------------------------------------------- planar tier
@@ -202,17 +203,25 @@ def _prefix_products(mats):
 def _integrate_magnus(x, grid):
     """Poses at every grid point: positions (G, 3), rotations (G, 3, 3), for one x (5,)."""
     s0, h = grid[:-1], np.diff(grid)
-    # Each step's rotation and, by 3-point Gauss quadrature of E(sigma) e_z with E(sigma) the
-    # Magnus increment from the step start to sigma, its position increment in its own frame.
-    sig = np.concatenate([h[:, None] * _GAUSS3_T[None, :], h[:, None]], axis=1)   # (S, 4)
-    incr = exp_so3(_magnus(x, np.broadcast_to(s0[:, None], sig.shape), sig))     # (S, 4, 3, 3)
-    local = np.einsum('g,sgk->sk', _GAUSS3_W, incr[:, :3, :, 2]) * h[:, None]
+    # Each step's rotation and, by 2-point Gauss quadrature (fourth order, like the Magnus
+    # step) of E(sigma) e_z with E(sigma) the Magnus increment from the step start to sigma,
+    # its position increment in its own frame.
+    sig = h[:, None] * _STEP_POINTS                                               # (S, 3)
+    incr = exp_so3(_magnus(x, s0[:, None], sig))                                  # (S, 3, 3, 3)
+    local = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
     rotations = np.empty((len(grid), 3, 3))
     rotations[0] = np.eye(3)
-    rotations[1:] = _prefix_products(incr[:, 3])
+    rotations[1:] = _prefix_products(incr[:, 2])
     positions = np.zeros((len(grid), 3))
     positions[1:] = np.cumsum(np.einsum('sij,sj->si', rotations[:-1], local), axis=0)
     return positions, rotations
+
+
+@functools.lru_cache(maxsize=64)
+def _unit_grid(steps):
+    grid = np.linspace(0.0, 1.0, steps + 1)
+    grid.setflags(write=False)
+    return grid
 
 
 def _check_steps(steps):
@@ -238,8 +247,7 @@ def backbone_3d(x, s, steps=DEFAULT_STEPS):
 def tip_pose_3d(x, steps=DEFAULT_STEPS):
     """Tip pose by fourth-order Magnus integration with ``steps`` steps: ((3,), (3, 3))."""
     _check_steps(steps)
-    grid = np.linspace(0.0, x[0], steps + 1)
-    positions, rotations = _integrate_magnus(x, grid)
+    positions, rotations = _integrate_magnus(x, x[0] * _unit_grid(steps))
     return positions[-1], rotations[-1]
 
 
@@ -261,11 +269,25 @@ def tip_pose_3d_adaptive(x, rtol=1e-12):
     return y[:3], y[3:].reshape(3, 3)
 
 
-def _simpson_weights(steps):
-    """Composite Simpson weights on steps + 1 equally spaced points of [0, 1] (steps even)."""
+@functools.lru_cache(maxsize=64)
+def _simpson_grid(steps):
+    """Equally spaced points of [0, 1] and their composite Simpson weights (steps even)."""
     w = np.ones(steps + 1)
     w[1:-1:2], w[2:-1:2] = 4.0, 2.0
-    return w / (3 * steps)
+    w /= 3 * steps
+    t = np.linspace(0.0, 1.0, steps + 1)
+    for arr in (t, w):
+        arr.setflags(write=False)
+    return t, w
+
+
+def _cross(p, q):
+    """Row-wise cross product of (..., 3) arrays (np.cross costs more for small arrays)."""
+    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    out[..., 0] = p[..., 1] * q[..., 2] - p[..., 2] * q[..., 1]
+    out[..., 1] = p[..., 2] * q[..., 0] - p[..., 0] * q[..., 2]
+    out[..., 2] = p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
+    return out
 
 
 def tip_jacobian_3d(x, steps=DEFAULT_STEPS):
@@ -283,9 +305,10 @@ def tip_pose_and_jacobian_3d(x, steps=DEFAULT_STEPS):
     _check_steps(steps)
     steps += steps % 2
     length = x[0]
-    s = np.linspace(0.0, length, steps + 1)
+    t, w_unit = _simpson_grid(steps)
+    s = length * t
     positions, rotations = _integrate_magnus(x, s)
-    w = _simpson_weights(steps) * length
+    w = w_unit * length
     r_tip, rot_tip = positions[-1], rotations[-1]
     ex, ey = rotations[:, :, 0], rotations[:, :, 1]          # R(s) e_x, R(s) e_y: (G, 3)
     lever = r_tip - positions
@@ -293,7 +316,7 @@ def tip_pose_and_jacobian_3d(x, steps=DEFAULT_STEPS):
     u_tip = _with_z(x[1:3] + x[3:5] * length)
     jac[:3, 0] = rot_tip[:, 2]
     jac[3:, 0] = rot_tip @ u_tip
-    dpos_x, dpos_y = np.cross(ex, lever), np.cross(ey, lever)
+    dpos_x, dpos_y = _cross(ex, lever), _cross(ey, lever)
     ws = w * s
     jac[:3, 1], jac[:3, 2] = w @ dpos_x, w @ dpos_y
     jac[:3, 3], jac[:3, 4] = ws @ dpos_x, ws @ dpos_y
