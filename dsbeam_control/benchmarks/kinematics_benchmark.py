@@ -252,6 +252,8 @@ def plot(rows):
         for r in rows:
             if r['quantity'] == quantity:
                 groups.setdefault(r['tier'], []).append(r)
+            elif quantity.startswith('tip') and r['quantity'] == 'tip (planar configurations)':
+                groups.setdefault('planar, on planar shapes only', []).append(r)
         for tier, group in groups.items():
             t = [g['time_per_call_s'] * 1e6 for g in group]
             e = [max(g[key], 1e-17) for g in group]
