@@ -5,7 +5,7 @@ import re
 import sys
 
 import pytest
-from conftest import HERE, spin_until
+from ros_helpers import HERE, spin_until
 
 MSGS_DIR = os.path.join(os.path.dirname(HERE), 'dsbeam_msgs')
 RACK_NAMES = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']

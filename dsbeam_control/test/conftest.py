@@ -13,24 +13,3 @@ def geometry():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
-
-
-def random_configurations(geometry, rng, count, bend=1.0, planar=False):
-    """Valid configurations spread over the workspace; ``bend`` scales toward the bend limit."""
-    kmax = geometry.max_curvature * bend
-    length = rng.uniform(geometry.length_min, geometry.length_max, count)
-    a = rng.uniform(-1, 1, (count, 2)) * kmax / np.sqrt(2)
-    b = rng.uniform(-1, 1, (count, 2)) * kmax / np.sqrt(2) / length[:, None]
-    if planar:
-        direction = rng.normal(size=(count, 2))
-        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        a = direction * rng.uniform(-1, 1, (count, 1)) * kmax / 2
-        b = direction * rng.uniform(-1, 1, (count, 1)) * kmax / 2 / length[:, None]
-    xs = np.column_stack([length, a, b])
-    # Scale any that leave the bend limit back inside it.
-    tip = xs[:, 1:3] + xs[:, 3:5] * length[:, None]
-    peak = geometry.rack_circumradius * np.maximum(np.linalg.norm(xs[:, 1:3], axis=1),
-                                                   np.linalg.norm(tip, axis=1))
-    scale = np.minimum(1.0, geometry.bend_limit * bend / np.maximum(peak, 1e-300))
-    xs[:, 1:] *= scale[:, None]
-    return xs

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from conftest import random_configurations
 from dsbeam_control.kinematics import (
     ConfigurationError,
     KinematicsError,
@@ -14,6 +13,7 @@ from dsbeam_control.kinematics import (
 )
 from dsbeam_control.kinematics.estimation import consistency_direction
 from dsbeam_control.kinematics.racks import rack_jacobian
+from kin_helpers import random_configurations
 
 
 def test_round_trip_x_q_x_exact(geometry, rng):

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from conftest import random_configurations
 from dsbeam_control.kinematics import (
     ArmGeometry,
     configuration_from_racks,
@@ -13,6 +12,7 @@ from dsbeam_control.kinematics import (
     shape,
 )
 from dsbeam_control.kinematics.configuration import min_fold_margin, valid_mask
+from kin_helpers import random_configurations
 
 
 def extreme_configurations(geometry):

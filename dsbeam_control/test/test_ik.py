@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-from conftest import random_configurations
 from dsbeam_control.kinematics import KinematicsError, make_tier, solve_ik, solve_ik_planar
+from kin_helpers import random_configurations
 
 
 @pytest.mark.parametrize('name', ['planar', 'exact_3d', 'first_order'])

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from conftest import random_configurations
 from dsbeam_control.kinematics import (
     ConfigurationError,
     KinematicsError,
@@ -13,6 +12,7 @@ from dsbeam_control.kinematics import (
     rack_lengths_first_order,
 )
 from dsbeam_control.kinematics.configuration import bend_ratio, min_fold_margin
+from kin_helpers import random_configurations
 
 
 def test_mean_of_parallel_racks_is_length_exactly(geometry, rng):

@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-from conftest import random_configurations
 from dsbeam_control.kinematics import KinematicsError, make_tier, shape
 from dsbeam_control.kinematics.so3 import log_so3, rotation_angle_between
+from kin_helpers import random_configurations
 
 REFERENCE = make_tier('reference')
 

@@ -1,0 +1,470 @@
+"""Loaded statics of the arm (model.md section 8): point loads and gravity, three rack models.
+
+Equilibrium of the backbone (bending stiffness EI, straight when stress-free) at every s:
+
+    EI u(s) = -sum_j T_j D_j(s) + m_ext(s),   D_j(s) = (d_jy(s), -d_jx(s)),
+
+with T_j > 0 a rack tension (the sign follows from the rack length l_j, whose first-order
+derivative with respect to u(s) is D_j(s): a tensioned rack shortens) and m_ext(s) the body-frame
+moment about the section at s of every external force beyond s. The offsets d_j are linear in s,
+so the rack part is a linear curvature profile a + b s (model.md section 5) and
+
+    u(s) = a + b s + m_ext(s) / EI.
+
+Rack models:
+
+- ``rigid``: the racks keep their held lengths. (L, a, b) is the least-squares solution of the six
+  exact rack lengths, as in :func:`configuration_from_racks`; with zero load it *is* that
+  configuration. What no shape can meet is reported as rack strain. Tensions follow from (a, b)
+  as the minimum-norm set that also balances the axial load (the parallel-against-convergent
+  pretension is statically indeterminate here and set to zero).
+- ``elastic``: l_j(shape) = q_j (1 + T_j / (E_r A_r)); unknowns L, a, b and the two pretensions
+  (uniform parallel, uniform convergent: they bend nothing), closed by the six rack equations
+  and the axial balance sum_j T_j / c_j = F_z (the backbone slides freely in the guide).
+- ``free``: no rack force; a cantilever of the same EI clamped at the guide whose stress-free
+  shape is the given configuration: u(s) = u0(s) + m_ext(s) / EI.
+
+m_ext depends on the deformed shape (large deflections), so the solver alternates: integrate the
+shape, recompute m_ext, re-solve the rack conditions, with under-relaxation, until the tip moves
+less than ``tol``. A load too large to converge, or one that drives the shape past the bend or
+fold limits, is refused with :class:`StaticsError`; nothing returned is ever NaN.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from .configuration import as_config_vector, check_configuration, configuration_problem
+from .estimation import configuration_from_racks
+from .racks import gauss_legendre
+from .shape import _magnus
+from .so3 import exp_so3
+from .validation import KinematicsError, finite_array, finite_scalar
+
+RACKS_MODELS = ('rigid', 'elastic', 'free')
+_GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
+
+
+class StaticsError(KinematicsError):
+    """The statics problem has no (converged, valid) solution; the reason says why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PointLoad:
+    """A force [N] in dsbeam_base applied to the backbone at arc length s [m]."""
+
+    s: float
+    force: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticsResult:
+    """Solution of :func:`solve_statics`.
+
+    Attributes
+    ----------
+    s : ndarray, shape (G,)
+        Grid arc lengths [m] (load points included).
+    u : ndarray, shape (G, 2)
+        Curvature at the grid [1/m].
+    positions : ndarray, shape (G, 3); rotations : ndarray, shape (G, 3, 3)
+        Backbone poses at the grid, dsbeam_base.
+    linear_part : ndarray, shape (5,)
+        (L, a, b) of the rack-produced linear profile (the stress-free shape for ``free``).
+    tensions : ndarray, shape (6,)
+        Rack tensions [N] (zero for ``free``).
+    rack_lengths : ndarray, shape (6,)
+        Rack lengths of the solved shape [m].
+    rack_strain : ndarray, shape (6,)
+        (rack length - held length) / held length: elastic strain, or for ``rigid`` what no
+        shape can meet (the broken consistency condition) [1].
+    iterations : int
+    racks_model : str
+    """
+
+    s: np.ndarray
+    u: np.ndarray
+    positions: np.ndarray
+    rotations: np.ndarray
+    linear_part: np.ndarray
+    tensions: np.ndarray
+    rack_lengths: np.ndarray
+    rack_strain: np.ndarray
+    iterations: int
+    racks_model: str
+
+    @property
+    def tip_position(self):
+        """Tip position [m], shape (3,)."""
+        return self.positions[-1]
+
+    @property
+    def tip_rotation(self):
+        """Tip rotation, shape (3, 3)."""
+        return self.rotations[-1]
+
+    def sample(self, s):
+        """Backbone positions at arc lengths ``s`` (K,), by linear interpolation; (K, 3) [m]."""
+        s = np.asarray(s, dtype=float)
+        return np.stack([np.interp(s, self.s, self.positions[:, k]) for k in range(3)], axis=1)
+
+
+def parse_loads(loads, length=None):
+    """Validate loads given as PointLoad or {"s": s, "force": [fx, fy, fz]}; return PointLoads."""
+    out = []
+    for i, load in enumerate(loads):
+        if isinstance(load, PointLoad):
+            s, force = load.s, load.force
+        elif isinstance(load, dict):
+            if set(load) - {'s', 'force'} or not {'s', 'force'} <= set(load):
+                raise KinematicsError('load %d must have exactly the keys "s" and "force", got %s'
+                                      % (i, sorted(load)))
+            s, force = load['s'], load['force']
+        else:
+            raise KinematicsError('load %d must be {"s": s, "force": [fx, fy, fz]}, got %r'
+                                  % (i, load))
+        s = finite_scalar('load %d arc length s' % i, s)
+        force = finite_array('load %d force' % i, force, (3,))
+        if s < 0 or (length is not None and s > length * (1 + 1e-12)):
+            raise KinematicsError('load %d at s = %.6g m is outside the arm [0, L = %.6g] m'
+                                  % (i, s, length if length is not None else float('nan')))
+        out.append(PointLoad(min(s, length) if length is not None else s, force))
+    return out
+
+
+# ------------------------------------------------------------------------------ shape pieces
+def _grid(length, steps, loads):
+    base = np.linspace(0.0, length, steps + 1)
+    extra = [ld.s for ld in loads if 0.0 < ld.s < length]
+    return np.unique(np.concatenate([base, extra])) if extra else base
+
+
+def integrate_profile(s, u):
+    """Poses on a grid for a curvature profile linear between grid nodes.
+
+    Parameters
+    ----------
+    s : ndarray, shape (G,)
+        Increasing arc lengths from 0 [m].
+    u : ndarray, shape (G, 2)
+        Curvature at the nodes [1/m].
+
+    Returns
+    -------
+    positions : ndarray, shape (G, 3); rotations : ndarray, shape (G, 3, 3)
+    """
+    h = np.diff(s)
+    slope = np.diff(u, axis=0) / h[:, None]
+    # Per step the profile is a + b sigma on sigma in [0, h]: Magnus with local coordinates.
+    local = np.column_stack([h, u[:-1], slope])
+    sig = h[:, None] * np.array([_GAUSS2_T[0], _GAUSS2_T[1], 1.0])
+    incr = exp_so3(_magnus(local[:, None, :], np.zeros_like(sig), sig))          # (S, 3, 3, 3)
+    step_pos = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+    rotations = np.empty((len(s), 3, 3))
+    positions = np.zeros((len(s), 3))
+    rotations[0] = np.eye(3)
+    for k in range(len(h)):
+        positions[k + 1] = positions[k] + rotations[k] @ step_pos[k]
+        rotations[k + 1] = rotations[k] @ incr[k, 2]
+    return positions, rotations
+
+
+def external_moment(s, positions, rotations, loads, distributed=None):
+    """Body-frame bending moment m_ext at the grid nodes from point and distributed loads.
+
+    Parameters
+    ----------
+    loads : list of PointLoad
+    distributed : ndarray (3,) or None
+        A uniform force per unit length [N/m] in dsbeam_base (gravity times mass per length).
+
+    Returns
+    -------
+    ndarray, shape (G, 2) [N m]
+    """
+    moment = np.zeros((len(s), 3))
+    for load in loads:
+        r_load = np.array([np.interp(load.s, s, positions[:, k]) for k in range(3)])
+        beyond = s < load.s
+        moment[beyond] += np.cross(r_load - positions[beyond], load.force)
+    if distributed is not None and np.any(distributed):
+        # int_s^L (r(sigma) - r(s)) x w dsigma = (R1(s) - (L - s) r(s)) x w, R1 = int_s^L r.
+        seg = np.diff(s)[:, None] * (positions[1:] + positions[:-1]) / 2
+        tail = np.concatenate([np.cumsum(seg[::-1], axis=0)[::-1], np.zeros((1, 3))])
+        moment += np.cross(tail - (s[-1] - s)[:, None] * positions, distributed)
+    return np.einsum('gji,gj->gi', rotations, moment)[:, :2]
+
+
+def _rack_lengths(geometry, s, u, length):
+    """Exact rack lengths for a profile linear between grid nodes (2-point Gauss per step)."""
+    h = np.diff(s)
+    sg = s[:-1, None] + h[:, None] * _GAUSS2_T                      # (S, 2)
+    ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
+    d = (geometry.rack_offsets_at_guide(length)[None, None]
+         + geometry.rack_slopes()[None, None] * sg[..., None, None])   # (S, 2, 6, 2)
+    w = 1 + ug[..., None, 0] * d[..., 1] - ug[..., None, 1] * d[..., 0]
+    if np.any(w <= 0):
+        raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
+                           % w.min())
+    e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
+    f = np.sqrt(w * w + e2)
+    return np.einsum('sgj,g,s->j', f, _GAUSS2_W, h)
+
+
+# ------------------------------------------------------------------------------- the solver
+def _tensions_from_linear(geometry, x, axial_load):
+    """Return minimum-norm rack tensions (6,) [N] for the linear profile (a, b) of x.
+
+    They also balance the axial load.
+    """
+    d0 = geometry.rack_offsets_at_guide(x[0])
+    e = geometry.rack_slopes()
+    # a = -(1/EI) sum T_j perp(d_j(0)), b = -(1/EI) sum T_j perp(e_j), perp(d) = (dy, -dx).
+    rows = np.vstack([np.stack([d0[:, 1], -d0[:, 0]]), np.stack([e[:, 1], -e[:, 0]])])  # (4, 6)
+    stretch = np.concatenate([np.ones(3), geometry._convergent_stretch])
+    system = np.vstack([rows, 1 / stretch])
+    rhs = np.concatenate([-geometry.ei * x[1:5], [axial_load]])
+    return np.linalg.lstsq(system, rhs, rcond=None)[0]
+
+
+def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
+                  distributed=None, steps=64, tol=1e-10, max_iterations=200, relaxation=0.7):
+    """Solve the loaded shape of the arm with held racks (or without racks).
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    racks : array_like (6,), optional
+        Held rack lengths [m]; give these or ``configuration``.
+    configuration : Configuration or array_like (5,), optional
+        The unloaded configuration whose rack lengths are held (``rigid``/``elastic``) or the
+        stress-free shape (``free``).
+    loads : sequence of PointLoad or {"s": s, "force": [fx, fy, fz]}
+        Point loads in dsbeam_base [N] at arc lengths s in [0, L] [m].
+    racks_model : {'rigid', 'elastic', 'free'}
+    distributed : array_like (3,), optional
+        Uniform load per length [N/m] in dsbeam_base (e.g. gravity times mass per length).
+    steps : int
+        Grid steps along the arm (load points are added as nodes).
+    tol : float
+        Convergence on the tip position between iterations [m].
+
+    Returns
+    -------
+    StaticsResult
+
+    Raises
+    ------
+    KinematicsError
+        For bad input; :class:`StaticsError` when there is no converged valid solution.
+    """
+    if racks_model not in RACKS_MODELS:
+        raise KinematicsError('racks_model must be one of %s, got %r'
+                              % (', '.join(RACKS_MODELS), racks_model))
+    if (racks is None) == (configuration is None):
+        raise KinematicsError('give exactly one of racks (6 lengths) or configuration (L, a, b)')
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 4 <= steps <= 4096:
+        raise KinematicsError('steps must be an integer in [4, 4096], got %r' % (steps,))
+    if configuration is not None:
+        x0 = as_config_vector(configuration)
+        check_configuration(geometry, x0)
+        from .racks import _exact
+        q = _exact(geometry, x0, 16)
+    else:
+        q = finite_array('racks', racks, (6,))
+        x0 = configuration_from_racks(geometry, q, nodes=16).x
+    distributed = (np.zeros(3) if distributed is None
+                   else finite_array('distributed load', distributed, (3,)))
+    loads = parse_loads(loads, x0[0])
+    axial_load = sum(ld.force[2] for ld in loads) + distributed[2] * x0[0]
+    model = {'rigid': _RigidRacks, 'elastic': _ElasticRacks, 'free': _FreeCantilever}[racks_model]
+    return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
+        tol, max_iterations, relaxation)
+
+
+class _Problem:
+    """Shared alternation: shape -> external moment -> rack conditions -> shape."""
+
+    name = ''
+
+    def __init__(self, geometry, q, x0, loads, distributed, steps, axial_load):
+        self.geometry, self.q, self.x0 = geometry, q, x0
+        self.loads, self.distributed, self.steps = loads, distributed, steps
+        self.axial_load = axial_load
+        self.ei = geometry.ei
+
+    def profile(self, p, s, mu):
+        """Curvature at the grid for unknowns p and the external-moment curvature mu."""
+        x = self.linear_part(p)
+        return x[1:3] + np.outer(s, x[3:5]) + mu
+
+    def solve(self, tol, max_iterations, relaxation):
+        p = self.initial()
+        length = self.linear_part(p)[0]
+        s = _grid(length, self.steps, self.loads)
+        mu = np.zeros((len(s), 2))
+        tip = None
+        for iteration in range(1, max_iterations + 1):  # noqa: B007 - reported below
+            p = self.solve_racks(p, s, mu)
+            length = self.linear_part(p)[0]
+            s_new = _grid(length, self.steps, self.loads)
+            mu = np.stack([np.interp(s_new, s, mu[:, k]) for k in range(2)], axis=1)
+            s = s_new
+            u = self.profile(p, s, mu)
+            self.check_bend(u)
+            positions, rotations = integrate_profile(s, u)
+            target = external_moment(s, positions, rotations, self.loads,
+                                     self.distributed) / self.ei
+            moved = np.inf if tip is None else np.linalg.norm(positions[-1] - tip)
+            tip = positions[-1]
+            if moved < tol and np.max(np.abs(target - mu)) * length ** 2 < 1e3 * tol:
+                break
+            if not np.all(np.isfinite(target)) or np.max(np.abs(target)) > 1e3 / (
+                    self.geometry.rack_circumradius):
+                raise StaticsError('the statics diverge: the load bends the arm far past its '
+                                   'limits; reduce the load')
+            mu = mu + relaxation * (target - mu)
+        else:
+            raise StaticsError('the statics did not converge in %d iterations (tip still moving '
+                               'by %.3g m): the load is too large for this solver'
+                               % (max_iterations, moved))
+        lengths = _rack_lengths(self.geometry, s, u, length)
+        x = self.linear_part(p)
+        return StaticsResult(s, u, positions, rotations, x, self.tensions(p),
+                             lengths, (lengths - self.q) / self.q, iteration, self.name)
+
+    def check_bend(self, u):
+        ratio = self.geometry.rack_circumradius * np.max(np.hypot(u[:, 0], u[:, 1]))
+        if self.name == 'free':
+            return  # a plain cantilever has no racks to fold or limit it
+        if ratio > self.geometry.bend_limit * (1 + 1e-9):
+            raise StaticsError('the load bends the arm past its limit: rho |u| reaches %.4g '
+                               '(limit %g); reduce the load' % (ratio, self.geometry.bend_limit))
+        if ratio >= 1.0:
+            raise StaticsError('the load folds the arm (rho |u| = %.4g >= 1); reduce the load'
+                               % ratio)
+
+
+class _RigidRacks(_Problem):
+    name = 'rigid'
+
+    def initial(self):
+        return self.x0.copy()
+
+    def linear_part(self, p):
+        return p
+
+    def solve_racks(self, p, s_prev, mu_prev, iterations=30):
+        # Least squares of the six held lengths over (L, a, b), mu held on its arc lengths.
+        def residual(pp):
+            s = _grid(pp[0], self.steps, self.loads)
+            mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
+            return self.q - _rack_lengths(self.geometry, s, self.profile(pp, s, mu), pp[0])
+        scale = np.array([1.0, 10, 10, 100, 100])
+        r = residual(p)
+        for _ in range(iterations):
+            jac = _fd_jacobian(residual, p, scale)
+            step = np.linalg.lstsq(-jac * (1 / scale), r, rcond=None)[0] / scale
+            fraction = 1.0
+            while fraction > 1e-4:
+                trial = p + fraction * step
+                try:
+                    r_trial = residual(trial)
+                except StaticsError:
+                    r_trial = None
+                if r_trial is not None and r_trial @ r_trial <= r @ r:
+                    break
+                fraction /= 2
+            else:
+                break
+            p, r = trial, r_trial
+            if np.max(np.abs(jac @ (step * fraction))) < 1e-14:
+                break
+        return p
+
+    def tensions(self, p):
+        return _tensions_from_linear(self.geometry, p, self.axial_load)
+
+
+class _ElasticRacks(_RigidRacks):
+    name = 'elastic'
+
+    def initial(self):
+        return np.concatenate([self.x0, [0.0, 0.0]])
+
+    def linear_part(self, p):
+        return p[:5]
+
+    def tensions(self, p):
+        base = _tensions_from_linear(self.geometry, p[:5], self.axial_load)
+        return base + p[5] * np.array([1, 1, 1, 0, 0, 0]) + p[6] * np.array([0, 0, 0, 1, 1, 1])
+
+    def solve_racks(self, p, s_prev, mu_prev, iterations=30):
+        ea = self.geometry.rack_youngs_modulus * self.geometry.rack_area
+        stretch = np.concatenate([np.ones(3), self.geometry._convergent_stretch])
+
+        def residual(pp):
+            s = _grid(pp[0], self.steps, self.loads)
+            mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
+            lengths = _rack_lengths(self.geometry, s, self.profile(pp, s, mu), pp[0])
+            t = self.tensions(pp)
+            # Held lengths stretch with tension; the pretensions must keep the axial balance.
+            return np.concatenate([self.q * (1 + t / ea) - lengths,
+                                   [(np.sum(t / stretch) - self.axial_load) / ea]])
+        scale = np.array([1.0, 10, 10, 100, 100, 1e-3, 1e-3])
+        r = residual(p)
+        for _ in range(iterations):
+            jac = _fd_jacobian(residual, p, scale)
+            step = np.linalg.lstsq(-jac * (1 / scale), r, rcond=None)[0] / scale
+            p = p + step
+            r = residual(p)
+            if np.max(np.abs(r)) < 1e-15:
+                break
+        return p
+
+
+class _FreeCantilever(_Problem):
+    name = 'free'
+
+    def initial(self):
+        return self.x0.copy()
+
+    def linear_part(self, p):
+        return p
+
+    def solve_racks(self, p, s_prev, mu_prev):
+        return p
+
+    def tensions(self, p):
+        return np.zeros(6)
+
+
+def _fd_jacobian(fn, p, scale, rel=1e-7):
+    base = fn(p)
+    cols = []
+    for i in range(len(p)):
+        h = rel / scale[i]
+        e = np.zeros(len(p))
+        e[i] = h
+        cols.append((fn(p + e) - base) / h)
+    return np.array(cols).T
+
+
+def stiffness(geometry, configuration, s_load, direction, racks_model, force=1e-3):
+    """Linear stiffness [N/m] at arc length ``s_load`` along ``direction`` (dsbeam_base).
+
+    A small force along the direction; the displacement of the loaded point along it.
+    """
+    direction = np.asarray(direction, dtype=float)
+    direction = direction / np.linalg.norm(direction)
+    unloaded = solve_statics(geometry, configuration=configuration, racks_model=racks_model)
+    loaded = solve_statics(geometry, configuration=configuration, racks_model=racks_model,
+                           loads=[PointLoad(s_load, force * direction)])
+    moved = (loaded.sample([s_load])[0] - unloaded.sample([s_load])[0]) @ direction
+    if moved <= 0:
+        return np.inf
+    return force / moved
+
+
+__all__ = ['PointLoad', 'RACKS_MODELS', 'StaticsError', 'StaticsResult', 'configuration_problem',
+           'external_moment', 'integrate_profile', 'parse_loads', 'solve_statics', 'stiffness']
