@@ -195,8 +195,11 @@ def external_moment(s, positions, rotations, loads, distributed=None):
     return np.einsum('gji,gj->gi', rotations, moment)[:, :2]
 
 
-def _rack_lengths(geometry, s, u, length):
-    """Exact rack lengths for a profile linear between grid nodes (2-point Gauss per step)."""
+def _rack_lengths(geometry, s, u, length, jacobian=False):
+    """Exact rack lengths for a profile linear between grid nodes (2-point Gauss per step).
+
+    With ``jacobian``, also d(lengths)/d(a, b) for u = a + b s + (anything fixed), (6, 4).
+    """
     h = np.diff(s)
     sg = s[:-1, None] + h[:, None] * _GAUSS2_T                      # (S, 2)
     ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
@@ -208,7 +211,16 @@ def _rack_lengths(geometry, s, u, length):
                            % w.min())
     e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
     f = np.sqrt(w * w + e2)
-    return np.einsum('sgj,g,s->j', f, _GAUSS2_W, h)
+    weights = h[:, None] * _GAUSS2_W[None, :]                         # (S, 2)
+    lengths = np.einsum('sgj,sg->j', f, weights)
+    if not jacobian:
+        return lengths
+    ratio = w / f * weights[..., None]                                # (S, 2, 6)
+    dx, dy = d[..., 0], d[..., 1]
+    jac = np.stack([np.einsum('sgj,sgj->j', ratio, dy), -np.einsum('sgj,sgj->j', ratio, dx),
+                    np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
+                    -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
+    return lengths, jac
 
 
 # ------------------------------------------------------------------------------- the solver
@@ -228,7 +240,7 @@ def _tensions_from_linear(geometry, x, axial_load):
 
 
 def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
-                  distributed=None, steps=64, tol=1e-10, max_iterations=200, relaxation=0.7):
+                  distributed=None, steps=64, tol=1e-10, max_iterations=200, relaxation=1.0):
     """Solve the loaded shape of the arm with held racks (or without racks).
 
     Parameters
@@ -304,26 +316,41 @@ class _Problem:
         s = _grid(length, self.steps, self.loads)
         mu = np.zeros((len(s), 2))
         tip = None
+        previous_gap = np.inf
+        moved = np.inf
+        mu_prev = step = None
         for iteration in range(1, max_iterations + 1):  # noqa: B007 - reported below
-            p = self.solve_racks(p, s, mu)
+            try:
+                p_new = self.solve_racks(p, s, mu)
+                self.check_bend(self.profile(p_new, s, mu))
+            except StaticsError:
+                if mu_prev is None or relaxation <= 0.05:
+                    raise
+                # The last update overshot into an invalid shape: retry it at half the step.
+                relaxation = max(relaxation / 2, 0.05)
+                mu = mu_prev + relaxation * step
+                continue
+            p = p_new
             length = self.linear_part(p)[0]
-            s_new = _grid(length, self.steps, self.loads)
-            mu = np.stack([np.interp(s_new, s, mu[:, k]) for k in range(2)], axis=1)
-            s = s_new
+            if length != s[-1]:
+                s_new = _grid(length, self.steps, self.loads)
+                mu = np.stack([np.interp(s_new, s, mu[:, k]) for k in range(2)], axis=1)
+                s = s_new
             u = self.profile(p, s, mu)
-            self.check_bend(u)
             positions, rotations = integrate_profile(s, u)
             target = external_moment(s, positions, rotations, self.loads,
                                      self.distributed) / self.ei
             moved = np.inf if tip is None else np.linalg.norm(positions[-1] - tip)
             tip = positions[-1]
-            if moved < tol and np.max(np.abs(target - mu)) * length ** 2 < 1e3 * tol:
+            gap = np.max(np.abs(target - mu))
+            if moved < tol and gap * length ** 2 < 1e3 * tol:
                 break
-            if not np.all(np.isfinite(target)) or np.max(np.abs(target)) > 1e3 / (
-                    self.geometry.rack_circumradius):
-                raise StaticsError('the statics diverge: the load bends the arm far past its '
-                                   'limits; reduce the load')
-            mu = mu + relaxation * (target - mu)
+            # Fixed point on the external moment, damped whenever it stops contracting.
+            if gap > previous_gap:
+                relaxation = max(relaxation / 2, 0.05)
+            previous_gap = gap
+            mu_prev, step = mu, target - mu
+            mu = mu + relaxation * step
         else:
             raise StaticsError('the statics did not converge in %d iterations (tip still moving '
                                'by %.3g m): the load is too large for this solver'
@@ -346,6 +373,8 @@ class _Problem:
 
 
 class _RigidRacks(_Problem):
+    """Held rack lengths. L = mean of the parallel racks, exact for any shape (model.md 4)."""
+
     name = 'rigid'
 
     def initial(self):
@@ -354,31 +383,17 @@ class _RigidRacks(_Problem):
     def linear_part(self, p):
         return p
 
-    def solve_racks(self, p, s_prev, mu_prev, iterations=30):
-        # Least squares of the six held lengths over (L, a, b), mu held on its arc lengths.
-        def residual(pp):
-            s = _grid(pp[0], self.steps, self.loads)
-            mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
-            return self.q - _rack_lengths(self.geometry, s, self.profile(pp, s, mu), pp[0])
-        scale = np.array([1.0, 10, 10, 100, 100])
-        r = residual(p)
+    def solve_racks(self, p, s, mu, iterations=20):
+        # Gauss-Newton on (a, b) for equal-weight least squares of the six held lengths, with
+        # mu held; the analytic Jacobian comes with the lengths.
+        p = p.copy()
+        p[0] = self.q[:3].mean()
+        scale = np.array([10.0, 10.0, 100.0, 100.0])
         for _ in range(iterations):
-            jac = _fd_jacobian(residual, p, scale)
-            step = np.linalg.lstsq(-jac * (1 / scale), r, rcond=None)[0] / scale
-            fraction = 1.0
-            while fraction > 1e-4:
-                trial = p + fraction * step
-                try:
-                    r_trial = residual(trial)
-                except StaticsError:
-                    r_trial = None
-                if r_trial is not None and r_trial @ r_trial <= r @ r:
-                    break
-                fraction /= 2
-            else:
-                break
-            p, r = trial, r_trial
-            if np.max(np.abs(jac @ (step * fraction))) < 1e-14:
+            lengths, jac = _rack_lengths(self.geometry, s, self.profile(p, s, mu), p[0], True)
+            step = np.linalg.lstsq(jac / scale, self.q - lengths, rcond=None)[0] / scale
+            p[1:] += step
+            if np.max(np.abs(jac @ step)) < 1e-15:
                 break
         return p
 
@@ -387,7 +402,18 @@ class _RigidRacks(_Problem):
 
 
 class _ElasticRacks(_RigidRacks):
+    """Elastic racks. The held lengths are those of the unloaded state: the racks' unstretched
+    lengths are q / (1 + T0 / EA) with T0 the unloaded tensions, so zero load gives back the
+    unloaded configuration and strain is measured from there.
+    """
+
     name = 'elastic'
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        ea = self.geometry.rack_youngs_modulus * self.geometry.rack_area
+        unloaded = _tensions_from_linear(self.geometry, self.x0, 0.0)
+        self.q = self.q / (1 + unloaded / ea)
 
     def initial(self):
         return np.concatenate([self.x0, [0.0, 0.0]])
