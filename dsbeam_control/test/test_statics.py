@@ -1,6 +1,4 @@
-"""Loaded statics: zero load, the free cantilever's textbook stiffness, distal stability with
-held racks, elastic stiffness, extremes and refusals.
-"""
+"""Loaded statics: zero load, cantilever stiffness, distal stability, extremes, refusals."""
 
 import numpy as np
 import pytest

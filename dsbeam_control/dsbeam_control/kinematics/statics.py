@@ -402,9 +402,10 @@ class _RigidRacks(_Problem):
 
 
 class _ElasticRacks(_RigidRacks):
-    """Elastic racks. The held lengths are those of the unloaded state: the racks' unstretched
-    lengths are q / (1 + T0 / EA) with T0 the unloaded tensions, so zero load gives back the
-    unloaded configuration and strain is measured from there.
+    """Elastic racks, held at the lengths of the unloaded state.
+
+    The racks' unstretched lengths are q / (1 + T0 / EA) with T0 the unloaded tensions, so zero
+    load gives back the unloaded configuration.
     """
 
     name = 'elastic'
