@@ -7,6 +7,10 @@ Operations (SI units, frame dsbeam_base, rack order p0, p1, p2, c0, c1, c2):
 - ``tip``:    {"length": L, "a": [..], "b": [..]} -> {"position": [3], "rotation": [[3x3]]}
 - ``ik``:     {"position": [3], "direction": [3], "seed": {config}?} ->
               {"length", "a", "b", "converged", "position_error", "direction_error"}
+- ``statics``: {config} or {"racks": [6]}, "loads": [{"s": s, "force": [3]}],
+              "racks_model": "rigid" | "elastic" | "free", "sample_s": [..]? ->
+              {"tip": {"position", "rotation"}, "samples": [[x, y, z], ..], "tensions": [6],
+               "tier": "statics_<racks_model>"}
 
 A bad line gets {"error": "<reason>"} and processing goes on with the next line.
 """
@@ -17,8 +21,9 @@ import math
 import numpy as np
 
 from ..kinematics import Configuration, KinematicsError, configuration_from_racks, solve_ik
+from ..kinematics.statics import RACKS_MODELS, solve_statics
 
-OPERATIONS = ('racks', 'config', 'tip', 'ik')
+OPERATIONS = ('racks', 'config', 'tip', 'ik', 'statics')
 
 
 class RequestError(ValueError):
@@ -85,8 +90,40 @@ def handle(operation, obj, geometry, tier):
         return {**_config_dict(result.x), 'converged': bool(result.converged),
                 'position_error': result.position_error,
                 'direction_error': result.direction_error}
+    if operation == 'statics':
+        return _statics(obj, geometry)
     raise RequestError('unknown operation %r; choose one of %s' % (operation,
                                                                    ', '.join(OPERATIONS)))
+
+
+def _statics(obj, geometry):
+    model = obj.get('racks_model', 'rigid')
+    if model not in RACKS_MODELS:
+        raise RequestError('"racks_model" must be one of %s, got %s'
+                           % (', '.join(RACKS_MODELS), json.dumps(model)))
+    loads = obj.get('loads', [])
+    if not isinstance(loads, list):
+        raise RequestError('"loads" must be a list of {"s": s, "force": [fx, fy, fz]}')
+    if 'racks' in obj:
+        source = {'racks': _numbers('racks', obj['racks'], 6)}
+    else:
+        source = {'configuration': _configuration(obj)}
+    result = solve_statics(geometry, loads=loads, racks_model=model, **source)
+    out = {'tip': {'position': result.tip_position.tolist(),
+                   'rotation': result.tip_rotation.tolist()},
+           'tensions': result.tensions.tolist(), 'tier': 'statics_' + model}
+    sample_s = obj.get('sample_s')
+    if sample_s is not None:
+        if not isinstance(sample_s, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in sample_s):
+            raise RequestError('"sample_s" must be a list of arc lengths in m')
+        length = result.s[-1]
+        if any(not 0 <= v <= length for v in sample_s):
+            raise RequestError('"sample_s" values must lie in [0, L = %.6g] m' % length)
+        out['samples'] = result.sample(sample_s).tolist()
+    else:
+        out['samples'] = result.positions.tolist()
+    return out
 
 
 def _finite_json(value):

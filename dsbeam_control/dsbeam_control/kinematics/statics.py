@@ -108,6 +108,11 @@ class StaticsResult:
         s = np.asarray(s, dtype=float)
         return np.stack([np.interp(s, self.s, self.positions[:, k]) for k in range(3)], axis=1)
 
+    def sample_frames(self, s):
+        """Backbone frames at arc lengths ``s`` (K,): those of the nearest grid node (K, 3, 3)."""
+        index = np.clip(np.searchsorted(self.s, np.asarray(s, dtype=float)), 0, len(self.s) - 1)
+        return self.rotations[index]
+
 
 def parse_loads(loads, length=None):
     """Validate loads given as PointLoad or {"s": s, "force": [fx, fy, fz]}; return PointLoads."""
@@ -240,7 +245,8 @@ def _tensions_from_linear(geometry, x, axial_load):
 
 
 def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
-                  distributed=None, steps=64, tol=1e-10, max_iterations=200, relaxation=1.0):
+                  distributed=None, contact=None, steps=64, tol=1e-9, max_iterations=300,
+                  relaxation=1.0):
     """Solve the loaded shape of the arm with held racks (or without racks).
 
     Parameters
@@ -256,6 +262,8 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     racks_model : {'rigid', 'elastic', 'free'}
     distributed : array_like (3,), optional
         Uniform load per length [N/m] in dsbeam_base (e.g. gravity times mass per length).
+    contact : PointContact, optional
+        Obstacles in contact (see :mod:`.contact`): their reaction forces are solved for.
     steps : int
         Grid steps along the arm (load points are added as nodes).
     tol : float
@@ -290,6 +298,14 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     loads = parse_loads(loads, x0[0])
     axial_load = sum(ld.force[2] for ld in loads) + distributed[2] * x0[0]
     model = {'rigid': _RigidRacks, 'elastic': _ElasticRacks, 'free': _FreeCantilever}[racks_model]
+    if contact is not None:
+        from .contact import solve_with_contact
+
+        def solve(extra):
+            extra_axial = sum(ld.force[2] for ld in extra)
+            return model(geometry, q, x0, loads + extra, distributed, steps,
+                         axial_load + extra_axial).solve(tol, max_iterations, relaxation)
+        return solve_with_contact(solve, contact)[0]
     return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
         tol, max_iterations, relaxation)
 

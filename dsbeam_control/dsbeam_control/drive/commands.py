@@ -1,0 +1,62 @@
+"""Validation of rack commands at the drive: the last line of defence before a servo moves.
+
+Limits are enforced in three places (architecture.md): the controller, and here in the driver
+and the simulator, on every command. A refused command changes nothing: the caller keeps its
+last good command and state.
+"""
+
+import numpy as np
+
+from ..kinematics import RACK_NAMES, KinematicsError, configuration_from_racks
+
+_VELOCITY_SLACK = 1.05  # commands may exceed the velocity limit by rounding, not more
+
+
+class CommandError(ValueError):
+    """A rack command that must not be applied; the message says what and what is allowed."""
+
+
+def validate_rack_command(geometry, names, position, velocity=(), acceleration=()):
+    """Check a rack command and return (positions (6,), velocities (6,)) in rack order.
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    names : sequence of str
+        Rack names, any order; exactly the six of :data:`RACK_NAMES`.
+    position, velocity, acceleration : sequences of float
+        One entry per name (velocity and acceleration may be empty: zero).
+
+    Raises
+    ------
+    CommandError
+        For unknown or missing names, mismatched lengths, non-finite values, a velocity above
+        the rack limit, or rack positions outside the arm (L range, bend limit).
+    """
+    names = list(names)
+    if sorted(names) != sorted(RACK_NAMES) or len(names) != 6:
+        raise CommandError('rack command names must be exactly %s (any order), got %s'
+                           % (', '.join(RACK_NAMES), names))
+    order = [names.index(n) for n in RACK_NAMES]
+    arrays = {}
+    for label, values, optional in (('position', position, False), ('velocity', velocity, True),
+                                    ('acceleration', acceleration, True)):
+        values = np.asarray(values, dtype=float)
+        if optional and values.size == 0:
+            arrays[label] = np.zeros(6)
+            continue
+        if values.shape != (6,):
+            raise CommandError('rack command %s needs 6 entries (one per name), got %d'
+                               % (label, values.size))
+        if not np.all(np.isfinite(values)):
+            raise CommandError('rack command %s must be finite, got %s' % (label, values))
+        arrays[label] = values[order]
+    vmax = geometry.rack_max_velocity
+    if np.max(np.abs(arrays['velocity'])) > vmax * _VELOCITY_SLACK:
+        raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s'
+                           % (np.max(np.abs(arrays['velocity'])), vmax))
+    try:
+        configuration_from_racks(geometry, arrays['position'], nodes=8)
+    except KinematicsError as exc:
+        raise CommandError('rack positions refused: %s' % exc) from None
+    return arrays['position'], arrays['velocity']

@@ -1,0 +1,100 @@
+"""The drive state machine shared by the CAN driver and the simulator.
+
+DISABLED --enable--> HOLDING --command--> ENABLED --stop / watchdog--> HOLDING
+any --fault--> FAULT --recover--> DISABLED; disable from any state but FAULT -> DISABLED.
+Each transition returns (success, error_code, message) for the service response.
+"""
+
+import enum
+
+# Values of dsbeam_msgs/ErrorCode and DriveStatus, kept here so this module needs no ROS.
+SUCCESS, NOT_ENABLED, FAULT_CODE, TIMEOUT = 0, -4, -5, -6
+
+
+class DriveState(enum.IntEnum):
+    """Values match dsbeam_msgs/DriveStatus STATE_*."""
+
+    DISABLED = 0
+    ENABLED = 1
+    HOLDING = 2
+    FAULT = 3
+
+
+class DriveStateMachine:
+    """Enable, disable, stop, recover, faults and the command watchdog."""
+
+    def __init__(self, watchdog_timeout):
+        self.state = DriveState.DISABLED
+        self.message = 'disabled: call enable'
+        self.watchdog_timeout = watchdog_timeout
+        self.watchdog_tripped = False
+        self.last_command_time = None
+
+    def enable(self):
+        """Power the drives; they hold position until the first command."""
+        if self.state == DriveState.FAULT:
+            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+        if self.state in (DriveState.ENABLED, DriveState.HOLDING):
+            return True, SUCCESS, 'already enabled'
+        self._set(DriveState.HOLDING, 'enabled: holding until a command arrives')
+        self.last_command_time = None
+        return True, SUCCESS, 'enabled'
+
+    def disable(self):
+        """Remove power (the racks hold mechanically)."""
+        if self.state == DriveState.FAULT:
+            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+        self._set(DriveState.DISABLED, 'disabled: call enable')
+        return True, SUCCESS, 'disabled'
+
+    def stop(self):
+        """Hold position; a new command resumes motion."""
+        if self.state == DriveState.DISABLED:
+            return False, NOT_ENABLED, 'disabled: nothing to stop'
+        if self.state == DriveState.FAULT:
+            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+        self._set(DriveState.HOLDING, 'stopped: holding position')
+        return True, SUCCESS, 'stopped: holding position'
+
+    def recover(self):
+        """Clear a fault (fault reset); the drives come back disabled."""
+        if self.state != DriveState.FAULT:
+            return True, SUCCESS, 'no fault to clear'
+        self.watchdog_tripped = False
+        self._set(DriveState.DISABLED, 'fault cleared: call enable')
+        return True, SUCCESS, 'fault cleared; drives disabled: call enable'
+
+    def fault(self, reason):
+        """Enter FAULT: the caller holds every rack."""
+        self._set(DriveState.FAULT, reason)
+
+    def accept_command(self, now):
+        """Whether a valid command may move the racks now; (ok, error_code, reason)."""
+        if self.state == DriveState.FAULT:
+            return False, FAULT_CODE, 'in fault: command ignored'
+        if self.state == DriveState.DISABLED:
+            return False, NOT_ENABLED, 'disabled: command ignored'
+        self.last_command_time = now
+        if self.state == DriveState.HOLDING:
+            self.watchdog_tripped = False
+            self._set(DriveState.ENABLED, 'following the rack command stream')
+        return True, SUCCESS, ''
+
+    def check_watchdog(self, now):
+        """Trip to HOLDING when commands stop for longer than the timeout; True when it trips."""
+        if (self.state == DriveState.ENABLED and self.last_command_time is not None
+                and now - self.last_command_time > self.watchdog_timeout):
+            self.watchdog_tripped = True
+            self._set(DriveState.HOLDING, 'watchdog: no rack command for %.3g s, holding'
+                      % (now - self.last_command_time))
+            return True
+        return False
+
+    @property
+    def moving(self):
+        """Whether the servos follow commands (otherwise they hold)."""
+        return self.state == DriveState.ENABLED
+
+    def _set(self, state, message):
+        self.state = state
+        self.message = message

@@ -1,0 +1,45 @@
+"""A snapshot of the arm's state: what the nodes publish as dsbeam_msgs/ArmState."""
+
+import dataclasses
+
+import numpy as np
+
+from .configuration import curvature_integrals
+from .so3 import exp_so3
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmSnapshot:
+    """One evaluation of the simulated arm (SI units, dsbeam_base)."""
+
+    racks: np.ndarray              # (6,) rack positions used [m]
+    x: np.ndarray                  # (5,) configuration (the linear part under load)
+    tip_position: np.ndarray       # (3,)
+    tip_rotation: np.ndarray       # (3, 3)
+    backbone: np.ndarray           # (K, 3) sampled backbone positions
+    frames: np.ndarray             # (K, 3, 3) sampled backbone frames
+    residual: float                # consistency residual [m]
+    rack_strain: np.ndarray        # (6,)
+    tensions: np.ndarray           # (6,) or (0,) [N]
+    tier: str
+    tier_reason: str
+    ignored: tuple
+    valid: bool
+    message: str
+    penetration: float = 0.0       # deepest contact penetration [m]
+
+    def tip_angle(self):
+        """U = int u ds, body (x, y) [rad] (of the linear part under load)."""
+        return curvature_integrals(self.x)[0]
+
+    def mean_angle(self):
+        """U - V / L [rad]."""
+        u_int, v_int = curvature_integrals(self.x)
+        return u_int - v_int / self.x[0]
+
+    def mean_angle_line(self):
+        """Return the unit direction of the tip's line through the base, and the tip's offset."""
+        m = self.mean_angle()
+        direction = exp_so3(np.array([m[0], m[1], 0.0]))[:, 2]
+        tip = self.tip_position
+        return direction, float(np.linalg.norm(tip - (tip @ direction) * direction))

@@ -1,0 +1,72 @@
+"""Conversions between library values and ROS messages (imports ROS; used by the nodes)."""
+
+import numpy as np
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
+from nav_msgs.msg import Path
+
+from dsbeam_msgs.msg import ArmConfiguration, ArmState
+
+from .kinematics import RACK_NAMES
+from .kinematics.so3 import quaternion_from_matrix
+
+FRAME = 'dsbeam_base'
+
+
+def configuration_msg(x):
+    """ArmConfiguration from [L, ax, ay, bx, by]."""
+    return ArmConfiguration(length=float(x[0]), a=[float(x[1]), float(x[2])],
+                            b=[float(x[3]), float(x[4])])
+
+
+def configuration_vector(msg):
+    """[L, ax, ay, bx, by] from an ArmConfiguration."""
+    return np.array([msg.length, msg.a[0], msg.a[1], msg.b[0], msg.b[1]], dtype=float)
+
+
+def pose_msg(position, rotation):
+    """geometry_msgs/Pose from a position (3,) and a rotation matrix (3, 3)."""
+    q = quaternion_from_matrix(rotation)
+    return Pose(position=Point(x=float(position[0]), y=float(position[1]),
+                               z=float(position[2])),
+                orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]),
+                                       w=float(q[3])))
+
+
+def arm_state_msg(snapshot, stamp):
+    """ArmState from an arm snapshot (see dsbeam_sim_node.arm_model.ArmSnapshot)."""
+    direction, offset = snapshot.mean_angle_line()
+    msg = ArmState()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME
+    msg.configuration = configuration_msg(snapshot.x)
+    msg.tip_angle = [float(v) for v in snapshot.tip_angle()]
+    msg.mean_angle = [float(v) for v in snapshot.mean_angle()]
+    msg.tip_pose = pose_msg(snapshot.tip_position, snapshot.tip_rotation)
+    msg.mean_angle_line = Vector3(x=float(direction[0]), y=float(direction[1]),
+                                  z=float(direction[2]))
+    msg.tip_line_offset = offset
+    msg.rack_name = list(RACK_NAMES)
+    msg.rack_position = [float(v) for v in snapshot.racks]
+    msg.rack_strain = [float(v) for v in snapshot.rack_strain]
+    msg.rack_tension = [float(v) for v in snapshot.tensions]
+    msg.consistency_residual = float(snapshot.residual)
+    msg.valid = bool(snapshot.valid)
+    msg.validity_message = '' if snapshot.valid else snapshot.message
+    msg.tier = snapshot.tier
+    msg.tier_reason = snapshot.tier_reason
+    msg.ignored = list(snapshot.ignored)
+    return msg
+
+
+def path_msg(points, stamp):
+    """nav_msgs/Path through backbone points (K, 3)."""
+    path = Path()
+    path.header.stamp = stamp
+    path.header.frame_id = FRAME
+    for p in points:
+        pose = PoseStamped()
+        pose.header = path.header
+        pose.pose.position = Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        pose.pose.orientation.w = 1.0
+        path.poses.append(pose)
+    return path

@@ -1,0 +1,85 @@
+"""Servo model of the six rack drives: what the simulator's racks do with a command.
+
+Per rack, each step of ``dt``: the set-point (command position plus velocity feed-forward times
+the lag) is tracked by a first-order lag of time constant ``lag`` [s], limited to the rack
+velocity and acceleration limits; an optional backlash dead band sits between motor and rack;
+the reported position is quantised to the encoder step and may carry seeded Gaussian noise.
+All arrays are preallocated: ``step`` allocates nothing per call beyond numpy temporaries.
+"""
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class ServoParameters:
+    """Parameters of the servo model (SI units)."""
+
+    max_velocity: float            # [m/s]
+    max_acceleration: float        # [m/s^2]
+    lag: float = 0.01              # first-order time constant [s]; 0 = ideal tracking
+    encoder_step: float = 0.0      # quantisation of the reported position [m]; 0 = none
+    backlash: float = 0.0          # total dead band between motor and rack [m]
+    noise: float = 0.0             # standard deviation of the reported position [m]
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ('max_velocity', 'max_acceleration'):
+            if not getattr(self, name) > 0:
+                raise ValueError('servo %s must be > 0, got %r' % (name, getattr(self, name)))
+        for name in ('lag', 'encoder_step', 'backlash', 'noise'):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError('servo %s must be >= 0, got %r' % (name, value))
+
+
+class ServoBank:
+    """Six rack servos stepped together."""
+
+    def __init__(self, params, initial_positions):
+        self.params = params
+        self.motor = np.array(initial_positions, dtype=float)   # motor-side position [m]
+        self.rack = self.motor.copy()                            # rack-side position [m]
+        self.velocity = np.zeros_like(self.motor)
+        self.target = self.motor.copy()
+        self.feed_forward = np.zeros_like(self.motor)
+        self._rng = np.random.default_rng(params.seed)
+
+    def command(self, positions, velocities=None):
+        """Set new targets (validated by the caller)."""
+        self.target[:] = positions
+        self.feed_forward[:] = 0.0 if velocities is None else velocities
+
+    def hold(self):
+        """Hold the current rack positions (stop, watchdog, disable)."""
+        self.target[:] = self.motor
+        self.feed_forward[:] = 0.0
+
+    def step(self, dt):
+        """Advance the model by ``dt`` seconds."""
+        p = self.params
+        setpoint = self.target + self.feed_forward * p.lag
+        if p.lag > 0:
+            wanted = (setpoint - self.motor) / p.lag
+        else:
+            wanted = (setpoint - self.motor) / dt
+        wanted = np.clip(wanted, -p.max_velocity, p.max_velocity)
+        dv = np.clip(wanted - self.velocity, -p.max_acceleration * dt, p.max_acceleration * dt)
+        self.velocity += dv
+        self.motor += self.velocity * dt
+        if p.backlash > 0:
+            half = p.backlash / 2
+            self.rack = np.clip(self.rack, self.motor - half, self.motor + half)
+        else:
+            self.rack[:] = self.motor
+
+    def measured(self):
+        """Return the reported rack positions (6,) [m]: noise, then encoder quantisation."""
+        p = self.params
+        out = self.rack.copy()
+        if p.noise > 0:
+            out += self._rng.normal(0.0, p.noise, out.shape)
+        if p.encoder_step > 0:
+            out = np.round(out / p.encoder_step) * p.encoder_step
+        return out

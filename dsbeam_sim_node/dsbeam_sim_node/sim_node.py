@@ -1,0 +1,238 @@
+"""sim_node: the kinematic simulator behind the hardware driver's interfaces.
+
+Same interfaces as the CAN driver, so the controller cannot tell them apart:
+
+- subscribes ``/dsbeam/rack_command`` (dsbeam_msgs/RackCommand);
+- publishes ``/joint_states`` (sensor_msgs/JointState, six racks) at ``rate`` and
+  ``/dsbeam/drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz);
+- serves ``/dsbeam/drive/{enable,disable,stop,recover}`` (dsbeam_msgs/Command).
+
+The simulator adds its ground truth: ``~/arm_state`` (dsbeam_msgs/ArmState, loads included),
+``~/backbone`` (nav_msgs/Path), ``~/markers`` (visualization_msgs/MarkerArray) in dsbeam_base,
+and ``~/load_scene`` (dsbeam_msgs/LoadScene).
+"""
+
+import time
+
+import rclpy
+from dsbeam_control.drive.commands import CommandError, validate_rack_command
+from dsbeam_control.drive.state import DriveStateMachine
+from dsbeam_control.kinematics import (
+    RACK_NAMES,
+    ArmGeometry,
+    GeometryError,
+    KinematicsError,
+    rack_lengths_exact,
+)
+from dsbeam_control.ros_msgs import arm_state_msg, path_msg
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from visualization_msgs.msg import MarkerArray
+
+from dsbeam_msgs.msg import ArmState, DriveStatus, ErrorCode, RackCommand
+from dsbeam_msgs.srv import Command, LoadScene
+
+from .arm_model import ArmModel
+from .markers import arm_markers
+from .scene import Scene, SceneError, load_scene_file, parse_scene
+from .servo import ServoBank, ServoParameters
+
+
+def _range(low, high, description, read_only=True):
+    return ParameterDescriptor(description=description, read_only=read_only,
+                               floating_point_range=[FloatingPointRange(from_value=low,
+                                                                        to_value=high)])
+
+
+class SimNode(Node):
+    """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
+
+    def __init__(self):
+        super().__init__('sim_node')
+        self.declare_parameter('geometry_file', '', ParameterDescriptor(
+            description='arm geometry YAML; empty: the embedded default arm', read_only=True))
+        self.declare_parameter('rate', 250.0, _range(10.0, 2000.0, 'servo step and '
+                                                     '/joint_states rate [Hz]'))
+        self.declare_parameter('state_rate', 50.0, _range(1.0, 500.0, 'arm state rate [Hz]'))
+        self.declare_parameter('visual_rate', 10.0, _range(0.1, 60.0, 'path/markers rate [Hz]'))
+        self.declare_parameter('watchdog_timeout', 0.2, _range(0.01, 10.0, 'command timeout [s]',
+                                                               read_only=False))
+        self.declare_parameter('initial_length', 0.2, _range(0.0, 10.0, 'starting L, straight [m]'))
+        self.declare_parameter('servo_lag', 0.01, _range(0.0, 1.0, 'servo time constant [s]'))
+        self.declare_parameter('servo_backlash', 0.0, _range(0.0, 1e-3, 'rack backlash [m]'))
+        self.declare_parameter('servo_noise', 0.0, _range(0.0, 1e-3, 'encoder noise std [m]'))
+        self.declare_parameter('servo_quantise', True, ParameterDescriptor(
+            description='quantise reported positions to the encoder step', read_only=True))
+        self.declare_parameter('servo_seed', 0, ParameterDescriptor(description='noise seed',
+                                                                    read_only=True))
+        self.declare_parameter('scene_file', '', ParameterDescriptor(
+            description='scene YAML at start-up; empty: free space (later: ~/load_scene)',
+            read_only=True))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        try:
+            path = self.get_parameter('geometry_file').value
+            self.geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
+        except GeometryError as exc:
+            raise SystemExit('sim_node: %s' % exc) from None
+        scene = Scene()
+        scene_file = self.get_parameter('scene_file').value
+        if scene_file:
+            try:
+                scene = load_scene_file(scene_file)
+            except SceneError as exc:
+                raise SystemExit('sim_node: %s' % exc) from None
+        self.model = ArmModel(self.geometry, scene)
+        length = self.get_parameter('initial_length').value
+        start = rack_lengths_exact(self.geometry, [length, 0, 0, 0, 0])
+        g = self.geometry
+        self.servos = ServoBank(ServoParameters(
+            max_velocity=g.rack_max_velocity, max_acceleration=g.rack_max_acceleration,
+            lag=self.get_parameter('servo_lag').value,
+            encoder_step=g.encoder_step if self.get_parameter('servo_quantise').value else 0.0,
+            backlash=self.get_parameter('servo_backlash').value,
+            noise=self.get_parameter('servo_noise').value,
+            seed=self.get_parameter('servo_seed').value), start)
+        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value)
+        self.refused_commands = 0
+        self.snapshot = self.model.evaluate(start)
+        self._last_status = None
+
+        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.status_pub = self.create_publisher(DriveStatus, '/dsbeam/drive_status', 10)
+        self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
+        self.path_pub = self.create_publisher(Path, '~/backbone', 10)
+        self.marker_pub = self.create_publisher(MarkerArray, '~/markers', 10)
+        self.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 10)
+        for name in ('enable', 'disable', 'stop', 'recover'):
+            self.create_service(Command, '/dsbeam/drive/' + name, self._drive_service(name))
+        self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
+
+        self.dt = 1.0 / self.get_parameter('rate').value
+        self.create_timer(self.dt, self._step)
+        self.create_timer(1.0 / self.get_parameter('state_rate').value, self._publish_state)
+        self.create_timer(1.0 / self.get_parameter('visual_rate').value, self._publish_visuals)
+        self.create_timer(0.1, self._publish_status)
+        self._joint_msg = JointState(name=list(RACK_NAMES))
+        self.get_logger().info('sim_node ready: scene "%s", tier %s (%s)'
+                               % (scene.name, self.model.tier, self.model.tier_reason))
+
+    # ------------------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, params):
+        # Only watchdog_timeout may change at run time (the others are read-only); ranges are
+        # checked by the descriptors before this runs.
+        for p in params:
+            if p.name == 'watchdog_timeout' and hasattr(self, 'drive'):
+                self.drive.watchdog_timeout = p.value
+        return SetParametersResult(successful=True)
+
+    # -------------------------------------------------------------------------------- callbacks
+    def _now(self):
+        return time.monotonic()
+
+    def _on_command(self, msg):
+        try:
+            positions, velocities = validate_rack_command(
+                self.geometry, msg.name, msg.position, msg.velocity, msg.acceleration)
+        except CommandError as exc:
+            self.refused_commands += 1
+            self.get_logger().warning('rack command refused (%d so far): %s'
+                                      % (self.refused_commands, exc),
+                                      throttle_duration_sec=1.0)
+            return
+        ok, _, _ = self.drive.accept_command(self._now())
+        if ok:
+            self.servos.command(positions, velocities)
+
+    def _step(self):
+        if self.drive.check_watchdog(self._now()) or not self.drive.moving:
+            self.servos.hold()
+        self.servos.step(self.dt)
+        msg = self._joint_msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position = self.servos.measured().tolist()
+        msg.velocity = self.servos.velocity.tolist()
+        msg.effort = (self.snapshot.tensions.tolist() if len(self.snapshot.tensions) == 6
+                      else [0.0] * 6)
+        self.joint_pub.publish(msg)
+        if (self.drive.state, self.drive.watchdog_tripped) != self._last_status:
+            self._publish_status()
+
+    def _publish_state(self):
+        self.snapshot = self.model.evaluate(self.servos.rack)
+        self.state_pub.publish(arm_state_msg(self.snapshot, self.get_clock().now().to_msg()))
+
+    def _publish_visuals(self):
+        stamp = self.get_clock().now().to_msg()
+        self.path_pub.publish(path_msg(self.snapshot.backbone, stamp))
+        self.marker_pub.publish(arm_markers(self.geometry, self.snapshot, self.model.scene,
+                                            stamp))
+
+    def _publish_status(self):
+        msg = DriveStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = 'dsbeam_base'
+        msg.state = int(self.drive.state)
+        msg.name = list(RACK_NAMES)
+        msg.rack_state = [int(self.drive.state)] * 6
+        msg.rack_error_code = [0] * 6
+        msg.watchdog_tripped = self.drive.watchdog_tripped
+        msg.bus_load = 0.0
+        msg.message = self.drive.message
+        self.status_pub.publish(msg)
+        self._last_status = (self.drive.state, self.drive.watchdog_tripped)
+
+    def _drive_service(self, name):
+        def handle(request, response):
+            response.success, response.error_code, response.message = getattr(self.drive, name)()
+            self.servos.hold()  # every transition starts from holding the current position
+            self._publish_status()
+            return response
+        return handle
+
+    def _on_load_scene(self, request, response):
+        try:
+            if bool(request.scene_yaml) == bool(request.scene_file):
+                raise SceneError('give exactly one of scene_yaml and scene_file')
+            scene = (parse_scene(request.scene_yaml) if request.scene_yaml
+                     else load_scene_file(request.scene_file))
+            previous = self.model.scene
+            self.model.set_scene(scene)
+            try:
+                self.snapshot = self.model.evaluate(self.servos.rack)
+            except KinematicsError as exc:
+                self.model.set_scene(previous)
+                raise SceneError('scene cannot be simulated here: %s' % exc) from None
+        except SceneError as exc:
+            response.success, response.error_code = False, ErrorCode.INVALID_SCENE
+            response.message = '%s; the running scene "%s" stays' % (exc, self.model.scene.name)
+            response.tier, response.tier_reason = self.model.tier, self.model.tier_reason
+            response.ignored = list(self.model.ignored)
+            return response
+        response.success, response.error_code = True, ErrorCode.SUCCESS
+        response.message = 'scene "%s" loaded' % scene.name
+        response.tier, response.tier_reason = self.model.tier, self.model.tier_reason
+        response.ignored = list(self.model.ignored)
+        return response
+
+
+def main(args=None):
+    """Run the simulator node (``ros2 run dsbeam_sim_node sim_node``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

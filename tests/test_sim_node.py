@@ -1,0 +1,169 @@
+"""sim_node over real DDS, in its own process: the driver interface, watchdog, refusals, scenes."""
+
+import os
+import sys
+import time
+
+import numpy as np
+import pytest
+from ros_helpers import HERE, spin_until
+
+REPO = os.path.dirname(HERE)
+SIM = os.path.join(REPO, 'ros2_ws', 'install', 'dsbeam_sim_node', 'lib', 'dsbeam_sim_node',
+                   'sim_node')
+SCENES = os.path.join(REPO, 'dsbeam_sim_node', 'scenes')
+RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
+
+
+class SimClient:
+    """The test's side of the driver interface, spun by one executor."""
+
+    def __init__(self, context):
+        import rclpy
+        from dsbeam_msgs.msg import ArmState, DriveStatus, RackCommand
+        from dsbeam_msgs.srv import Command, LoadScene
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+        self.node = rclpy.create_node('sim_tester', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.joints, self.status, self.state = [], [], []
+        self.node.create_subscription(JointState, '/joint_states', self.joints.append, 50)
+        self.node.create_subscription(DriveStatus, '/dsbeam/drive_status', self.status.append, 50)
+        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.state.append, 50)
+        self.command_pub = self.node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        self.clients = {name: self.node.create_client(Command, '/dsbeam/drive/' + name)
+                        for name in ('enable', 'disable', 'stop', 'recover')}
+        self.load_scene = self.node.create_client(LoadScene, '/sim_node/load_scene')
+        self.RackCommand, self.LoadScene = RackCommand, LoadScene
+
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client, request, timeout=10.0):
+        assert spin_until(self.executor, client.service_is_ready, timeout), 'service missing'
+        future = client.call_async(request)
+        assert spin_until(self.executor, future.done, timeout), 'no response'
+        return future.result()
+
+    def command(self, name):
+        from dsbeam_msgs.srv import Command
+        return self.call(self.clients[name], Command.Request())
+
+    def send(self, positions, names=RACKS, velocity=()):
+        msg = self.RackCommand(name=list(names), position=[float(v) for v in positions],
+                               velocity=[float(v) for v in velocity])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.command_pub.publish(msg)
+
+    def racks(self):
+        return np.array(self.joints[-1].position)
+
+
+@pytest.fixture
+def sim(ros_context, child_process):
+    proc = child_process([SIM, '--ros-args', '-p', 'watchdog_timeout:=0.3'])
+    client = SimClient(ros_context)
+    assert spin_until(client.executor, lambda: client.joints and client.status, 20.0), \
+        'sim_node did not come up: ' + proc.stop()
+    yield client, proc
+    assert proc.proc.poll() is None, 'sim_node died: ' + proc.stop()
+    client.executor.shutdown()
+    client.node.destroy_node()
+
+
+def _stream(client, target, seconds, rate=100.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        client.send(target)
+        client.spin_for(1.0 / rate)
+
+
+@pytest.mark.ros
+def test_driver_interface_enable_move_stop_watchdog(sim):
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    client, _ = sim
+    g = ArmGeometry.default()
+    assert client.joints[-1].name == RACKS
+    assert client.status[-1].state == 0                       # DISABLED at start
+    start = client.racks()
+    np.testing.assert_allclose(start, rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),
+                               atol=g.encoder_step)
+    target = rack_lengths_exact(g, [0.205, 0.0, 2.0, 0.0, 0.0])
+    _stream(client, target, 0.3)                               # disabled: ignored
+    np.testing.assert_allclose(client.racks(), start, atol=1e-12)
+    assert client.command('enable').success
+    _stream(client, target, 1.5)
+    np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
+    assert client.status[-1].state == 1                       # ENABLED while streaming
+    # Watchdog: the stream stops; the drives hold and say so.
+    client.spin_for(0.8)
+    assert client.status[-1].state == 2 and client.status[-1].watchdog_tripped
+    assert 'watchdog' in client.status[-1].message
+    held = client.racks()
+    client.spin_for(0.3)
+    np.testing.assert_allclose(client.racks(), held, atol=1e-12)
+    # Stop while streaming: hold, and a new command resumes.
+    _stream(client, rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.3)
+    response = client.command('stop')
+    assert response.success and response.error_code == 0
+    client.spin_for(0.1)
+    assert client.status[-1].state == 2
+    assert client.command('recover').success                  # no fault: nothing to clear
+    assert client.command('disable').success
+    client.spin_for(0.2)
+    assert client.status[-1].state == 0
+
+
+@pytest.mark.ros
+def test_bad_commands_are_refused_and_the_state_is_kept(sim):
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    client, proc = sim
+    g = ArmGeometry.default()
+    assert client.command('enable').success
+    good = rack_lengths_exact(g, [0.21, 0, 0, 0, 0])
+    _stream(client, good, 1.0)
+    before = client.racks()
+    bad = [
+        (np.full(6, 0.6), RACKS),                                  # beyond the longest L
+        (rack_lengths_exact(g, [0.2, 0, 0, 0, 0])[:5], RACKS[:5]),  # five racks
+        (np.array([np.nan] * 6), RACKS),                           # NaN
+        (good, ['rack_a'] + RACKS[1:]),                            # unknown name
+        (np.array([0.2, 0.3, 0.1, 0.2, 0.2, 0.2]), RACKS),         # past the bend limit
+    ]
+    for positions, names in bad:
+        for _ in range(20):
+            client.send(positions, names=names)
+            client.spin_for(0.01)
+    np.testing.assert_allclose(client.racks(), before, atol=2 * g.encoder_step)
+    assert proc.proc.poll() is None
+    # Velocity beyond the limit.
+    client.send(good, velocity=[1.0] * 6)
+    client.spin_for(0.2)
+    np.testing.assert_allclose(client.racks(), before, atol=2 * g.encoder_step)
+
+
+@pytest.mark.ros
+def test_scenes_load_and_a_malformed_one_is_refused(sim):
+    client, _ = sim
+    assert spin_until(client.executor, lambda: client.state, 10.0)
+    assert client.state[-1].tier == 'kinematic'
+    request = client.LoadScene.Request(scene_file=os.path.join(SCENES, 'mid_span_push.yaml'))
+    response = client.call(client.load_scene, request)
+    assert response.success and response.tier == 'statics_rigid', response.message
+    client.state.clear()
+    assert spin_until(client.executor, lambda: client.state, 10.0)
+    assert client.state[-1].tier == 'statics_rigid' and client.state[-1].valid
+    bad = client.LoadScene.Request(scene_yaml='name: broken\nloads:\n  - {s: 0.1, force: [1]}\n')
+    response = client.call(client.load_scene, bad)
+    assert not response.success and response.error_code == -11
+    assert 'line 3' in response.message and 'stays' in response.message
+    assert response.tier == 'statics_rigid'                      # the running scene stays
+    both = client.LoadScene.Request(scene_yaml='name: a', scene_file='b.yaml')
+    assert not client.call(client.load_scene, both).success
+
+
+if __name__ == '__main__':
+    sys.exit(pytest.main([__file__]))
