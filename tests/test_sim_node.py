@@ -20,10 +20,11 @@ class SimClient:
 
     def __init__(self, context):
         import rclpy
-        from dsbeam_msgs.msg import ArmState, DriveStatus, RackCommand
-        from dsbeam_msgs.srv import Command, LoadScene
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
+
+        from dsbeam_msgs.msg import ArmState, DriveStatus, RackCommand
+        from dsbeam_msgs.srv import Command, LoadScene
         self.node = rclpy.create_node('sim_tester', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
