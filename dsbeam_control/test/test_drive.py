@@ -1,0 +1,54 @@
+"""Drive-side logic: rack command validation and the state machine with its watchdog."""
+
+import numpy as np
+import pytest
+from dsbeam_control.drive.commands import CommandError, validate_rack_command
+from dsbeam_control.drive.state import DriveState, DriveStateMachine
+from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
+
+
+def test_valid_command_is_reordered_by_name(geometry):
+    q = rack_lengths_exact(geometry, [0.2, 1.0, 2.0, 0, 0])
+    names = list(reversed(RACK_NAMES))
+    positions, velocities = validate_rack_command(geometry, names, q[::-1], [0.01] * 6)
+    np.testing.assert_allclose(positions, q)
+    np.testing.assert_allclose(velocities, 0.01)
+
+
+@pytest.mark.parametrize('names,position,velocity,match', [
+    (RACK_NAMES[:5], [0.2] * 5, [], 'names must be exactly'),
+    (list(RACK_NAMES[:5]) + ['rack_x'], [0.2] * 6, [], 'names must be exactly'),
+    (RACK_NAMES, [0.2] * 5, [], 'position needs 6 entries'),
+    (RACK_NAMES, [0.2] * 5 + [float('nan')], [], 'finite'),
+    (RACK_NAMES, [0.2] * 6, [0.0] * 5, 'velocity needs 6'),
+    (RACK_NAMES, [0.6] * 6, [], 'outside'),
+    (RACK_NAMES, [0.2, 0.3, 0.1, 0.2, 0.2, 0.2], [], 'bend too strong'),
+])
+def test_bad_commands(geometry, names, position, velocity, match):
+    with pytest.raises(CommandError, match=match):
+        validate_rack_command(geometry, names, position, velocity)
+
+
+def test_velocity_limit(geometry):
+    q = rack_lengths_exact(geometry, [0.2, 0, 0, 0, 0])
+    with pytest.raises(CommandError, match='exceeds the limit'):
+        validate_rack_command(geometry, RACK_NAMES, q, [0.2] * 6)
+
+
+def test_state_machine_and_watchdog():
+    sm = DriveStateMachine(watchdog_timeout=0.1)
+    assert sm.state == DriveState.DISABLED
+    assert sm.accept_command(0.0)[0] is False
+    assert sm.stop()[0] is False
+    assert sm.enable()[0] and sm.state == DriveState.HOLDING
+    assert sm.accept_command(1.0)[0] and sm.state == DriveState.ENABLED and sm.moving
+    assert not sm.check_watchdog(1.05)
+    assert sm.check_watchdog(1.2) and sm.state == DriveState.HOLDING and sm.watchdog_tripped
+    assert sm.accept_command(1.3)[0] and sm.state == DriveState.ENABLED
+    assert not sm.watchdog_tripped
+    sm.fault('drive 3 overcurrent')
+    assert sm.state == DriveState.FAULT and not sm.moving
+    assert sm.enable()[0] is False and 'recover' in sm.enable()[2]
+    assert sm.accept_command(2.0)[0] is False
+    assert sm.recover()[0] and sm.state == DriveState.DISABLED
+    assert sm.enable()[0] and sm.disable()[0] and sm.state == DriveState.DISABLED

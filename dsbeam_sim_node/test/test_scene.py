@@ -1,0 +1,87 @@
+"""Scenes: the shipped examples, the auto tier choice, overrides, malformed scenes by line."""
+
+import os
+
+import numpy as np
+import pytest
+from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+from dsbeam_sim_node.arm_model import ArmModel
+from dsbeam_sim_node.scene import SceneError, load_scene_file, parse_scene
+
+SCENES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'scenes')
+GEOMETRY = ArmGeometry.default()
+
+
+@pytest.mark.parametrize('name,tier', [('free_space', 'kinematic'),
+                                       ('mid_span_push', 'statics_rigid'),
+                                       ('wrap_obstacle', 'statics_rigid')])
+def test_every_example_scene_runs_with_the_documented_tier(name, tier):
+    scene = load_scene_file(os.path.join(SCENES, name + '.yaml'))
+    assert scene.choose_tier()[0] == tier
+    model = ArmModel(GEOMETRY, scene)
+    for x in ([0.2, 0, 0, 0, 0], [0.25, 0, 3.0, 0, 0], [GEOMETRY.length_max, 0, 0, 0, 0]):
+        snap = model.evaluate(rack_lengths_exact(GEOMETRY, x))
+        assert snap.valid and snap.tier == tier and np.all(np.isfinite(snap.backbone))
+
+
+def test_mid_span_push_yields_in_the_middle_and_holds_the_tip():
+    racks = rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0])
+    free = ArmModel(GEOMETRY, parse_scene('')).evaluate(racks)
+    push = ArmModel(GEOMETRY, load_scene_file(os.path.join(SCENES, 'mid_span_push.yaml')))
+    snap = push.evaluate(racks)
+    middle = np.linalg.norm(snap.backbone[10] - free.backbone[10])
+    tip = np.linalg.norm(snap.tip_position - free.tip_position)
+    assert middle > 1e-3 and tip < 0.05 * middle
+    assert abs(snap.tip_rotation[:, 2] @ free.tip_rotation[:, 2] - 1) < 1e-9
+
+
+def test_wrap_obstacle_pushes_the_middle_out_of_the_post():
+    racks = rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0])
+    snap = ArmModel(GEOMETRY, load_scene_file(os.path.join(SCENES, 'wrap_obstacle.yaml'))
+                    ).evaluate(racks)
+    # The straight arm would overlap the post by 4 mm; in contact its surface just touches.
+    assert snap.penetration < 1e-6
+    assert snap.backbone[10, 0] < -3e-3
+    assert np.linalg.norm(snap.tip_position - [0, 0, 0.2]) < 1e-3
+
+
+def test_auto_tier_and_explicit_overrides():
+    assert parse_scene('gravity: {enabled: true}').choose_tier()[0] == 'statics_rigid'
+    assert parse_scene('racks: elastic').choose_tier()[0] == 'statics_elastic'
+    tier, reason, ignored = parse_scene(
+        'loads: [{s: 0.1, force: [1, 0, 0]}]\ntier: kinematic').choose_tier()
+    assert tier == 'kinematic' and reason == 'requested by the scene' and ignored == ['loads']
+    tier, _, ignored = parse_scene('racks: elastic\ntier: statics_rigid').choose_tier()
+    assert ignored == ['elastic racks']
+    scene = parse_scene('loads: [{s: 0.1, force: [1, 0, 0]}]\ntier: kinematic')
+    snap = ArmModel(GEOMETRY, scene).evaluate(rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0]))
+    assert snap.ignored == ('loads',)
+
+
+def test_load_beyond_the_exposed_length_is_reported_not_dropped():
+    scene = parse_scene('loads: [{s: 0.3, force: [1, 0, 0]}]')
+    snap = ArmModel(GEOMETRY, scene).evaluate(rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0]))
+    assert any('beyond L' in item for item in snap.ignored)
+
+
+@pytest.mark.parametrize('text,line,reason', [
+    ('name: x\nfoo: 1\n', 2, 'unknown key'),
+    ('loads:\n  - {s: 0.1, force: [1, 0]}\n', 2, 'list of 3 finite numbers'),
+    ('loads:\n  - {s: -1, force: [1, 0, 0]}\n', 2, 'outside'),
+    ('obstacles:\n  - {type: sphere, center: [0, 0, 0]}\n', 2, 'exactly the keys'),
+    ('obstacles:\n  - {type: plane, point: [0, 0, 0], normal: [0, 0, 0]}\n', 2, 'non-zero'),
+    ('racks: rubber\n', 1, 'rigid or elastic'),
+    ('tier: fastest\n', 1, 'tier must be'),
+    ('planar: maybe\n', 1, 'true or false'),
+    ('loads: [\n', 2, 'not valid YAML'),
+    ('- 1\n- 2\n', 1, 'mapping'),
+])
+def test_malformed_scenes_name_the_line_and_reason(text, line, reason):
+    with pytest.raises(SceneError) as err:
+        parse_scene(text)
+    assert 'line %d' % line in str(err.value) and reason in str(err.value)
+
+
+def test_unreadable_scene_file(tmp_path):
+    with pytest.raises(SceneError, match='cannot read scene file'):
+        load_scene_file(str(tmp_path / 'missing.yaml'))
