@@ -2,8 +2,9 @@
 
 Per rack, each step of ``dt``: the set-point (command position plus velocity feed-forward times
 the lag) is tracked by a first-order lag of time constant ``lag`` [s], limited to the rack
-velocity and acceleration limits and to the speed that can still brake to the set-point; an optional backlash dead band sits between motor and rack;
-the reported position is quantised to the encoder step and may carry seeded Gaussian noise.
+velocity and acceleration limits and to the speed that can still brake to the set-point; an
+optional backlash dead band sits between motor and rack; the reported position is quantised to
+the encoder step and may carry seeded Gaussian noise.
 All arrays are preallocated: ``step`` allocates nothing per call beyond numpy temporaries.
 """
 
@@ -63,7 +64,7 @@ class ServoBank:
         error = setpoint - self.motor
         wanted = error / max(p.lag, dt)
         # Never faster than what can still brake to the set-point: no overshoot.
-        # (The discrete form: decelerating by a dt per step from v covers v dt + (v - a dt) dt..)
+        # Discrete form: braking by a dt per step from v covers v dt + (v - a dt) dt + ...
         step_dv = p.max_acceleration * dt
         brake = np.sqrt(2 * p.max_acceleration * np.abs(error) + step_dv ** 2 / 4) - step_dv / 2
         wanted = np.clip(wanted, -np.minimum(brake, p.max_velocity),
