@@ -28,7 +28,11 @@ class SimClient:
         self.node = rclpy.create_node('sim_tester', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.joints, self.status, self.state = [], [], []
+        from nav_msgs.msg import Path
+        from visualization_msgs.msg import MarkerArray
+        self.joints, self.status, self.state, self.paths, self.markers = [], [], [], [], []
+        self.node.create_subscription(Path, '/sim_node/backbone', self.paths.append, 10)
+        self.node.create_subscription(MarkerArray, '/sim_node/markers', self.markers.append, 10)
         self.node.create_subscription(JointState, '/joint_states', self.joints.append, 50)
         self.node.create_subscription(DriveStatus, '/dsbeam/drive_status', self.status.append, 50)
         self.node.create_subscription(ArmState, '/sim_node/arm_state', self.state.append, 50)
@@ -144,6 +148,34 @@ def test_bad_commands_are_refused_and_the_state_is_kept(sim):
     client.send(good, velocity=[1.0] * 6)
     client.spin_for(0.2)
     np.testing.assert_allclose(client.racks(), before, atol=2 * g.encoder_step)
+
+
+@pytest.mark.ros
+def test_ground_truth_visuals_and_inconsistent_racks(sim):
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    client, proc = sim
+    g = ArmGeometry.default()
+    assert spin_until(client.executor, lambda: client.paths and client.markers, 10.0)
+    assert client.paths[-1].header.frame_id == 'dsbeam_base' and len(client.paths[-1].poses) > 10
+    namespaces = {m.ns for m in client.markers[-1].markers}
+    assert {'backbone', 'disks', 'racks'} <= namespaces
+    assert client.command('enable').success
+    # Extremes accepted: fully extended straight, then strongest bend at mid length.
+    for x in ([g.length_max, 0, 0, 0, 0], [0.2, 0, 0.99 * g.max_curvature, 0, 0]):
+        target = rack_lengths_exact(g, x)
+        _stream(client, target, 4.0 if x[0] == g.length_max else 6.0)
+        np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
+    # An inconsistent rack set (the sixth condition broken by 50 um) is applied by least
+    # squares and reported as strain, never a crash.
+    target = rack_lengths_exact(g, [0.2, 0, 5.0, 0, 0]) + np.array([0, 0, 0, 5e-5, 5e-5, 5e-5])
+    _stream(client, target, 6.0)
+    client.state.clear()
+    assert spin_until(client.executor, lambda: client.state, 5.0)
+    state = client.state[-1]
+    assert state.valid and abs(state.consistency_residual) > 2e-5
+    assert max(abs(v) for v in state.rack_strain) > 1e-5
+    assert state.tier == 'kinematic' and 'free space' in state.tier_reason
+    assert proc.proc.poll() is None
 
 
 @pytest.mark.ros

@@ -88,3 +88,24 @@ def test_tiers_and_geometry_options(tmp_path):
     proc = subprocess.run([DSBEAM, 'kin', 'racks', '--geometry', str(bad)], input='',
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and 'length_max' in proc.stderr
+
+
+def test_statics_operation():
+    line = {'length': 0.3, 'a': [0, 0], 'b': [0, 0], 'racks_model': 'free',
+            'loads': [{'s': 0.3, 'force': [1e-3, 0, 0]}], 'sample_s': [0.0, 0.15, 0.3]}
+    out = kin('statics', [json.dumps(line),
+                          json.dumps({**line, 'racks_model': 'rigid'}),
+                          json.dumps({**line, 'racks_model': 'soft'}),
+                          json.dumps({**line, 'loads': [{'s': 0.5, 'force': [1, 0, 0]}]}),
+                          json.dumps({'racks': [0.3] * 3, 'loads': []})])
+    free, rigid = out[0], out[1]
+    assert free['tier'] == 'statics_free' and rigid['tier'] == 'statics_rigid'
+    assert len(free['samples']) == 3 and free['tensions'] == [0.0] * 6
+    # Plain cantilever: tip deflection F L^3 / (3 EI) under a tip load.
+    from dsbeam_control.kinematics import ArmGeometry
+    expected = 1e-3 * 0.3 ** 3 / (3 * ArmGeometry.default().ei)
+    assert free['tip']['position'][0] == pytest.approx(expected, rel=0.01)
+    assert rigid['tip']['position'][0] < 0.01 * expected  # held racks lock the tip
+    assert 'racks_model' in out[2]['error']
+    assert 'outside the arm' in out[3]['error']
+    assert 'list of 6 numbers' in out[4]['error']

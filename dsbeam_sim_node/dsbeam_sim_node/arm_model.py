@@ -24,13 +24,21 @@ class ArmModel:
     def __init__(self, geometry, scene):
         self.geometry = geometry
         self.set_scene(scene)
-        self.last_good = None
 
     def set_scene(self, scene):
         """Switch to ``scene`` (already validated)."""
         self.scene = scene
         self.tier, self.tier_reason, self.ignored = scene.choose_tier()
+        self.last_good = None
+        self._statics = None   # last statics solution: the warm start of the next
         self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d')
+
+    def backbone(self, snapshot):
+        """Backbone samples (K, 3) and frames (K, 3, 3) of a snapshot (computed on demand)."""
+        if snapshot.backbone is not None:
+            return snapshot.backbone, snapshot.frames
+        s = np.linspace(0.0, snapshot.x[0], BACKBONE_SAMPLES)
+        return self._shape_tier.backbone(self.geometry, snapshot.x, s)
 
     def evaluate(self, racks):
         """Return the snapshot for rack positions ``racks`` (6,).
@@ -47,12 +55,15 @@ class ArmModel:
         return snapshot
 
     def _evaluate(self, racks):
-        est = configuration_from_racks(self.geometry, racks, nodes=8)
+        # Warm start from the last estimate: the racks move little between evaluations.
+        initial = self.last_good.x if self.last_good is not None else None
+        # tol 1e-8 m: about a thousandth of an encoder count.
+        est = configuration_from_racks(self.geometry, racks, nodes=8, initial=initial, tol=1e-8)
         s = np.linspace(0.0, est.x[0], BACKBONE_SAMPLES)
         if self.tier == 'kinematic':
             tip_p, tip_r = self._shape_tier.tip_pose(self.geometry, est.x)
-            backbone, frames = self._shape_tier.backbone(self.geometry, est.x, s)
-            return ArmSnapshot(racks, est.x, tip_p, tip_r, backbone, frames, est.residual,
+            # The backbone is sampled on demand (visual rate), see backbone().
+            return ArmSnapshot(racks, est.x, tip_p, tip_r, None, None, est.residual,
                                est.residual_vector / racks, np.zeros(0), self.tier,
                                self.tier_reason, tuple(self.ignored), True, 'ok')
         scene = self.scene
@@ -65,7 +76,8 @@ class ArmModel:
                        for ld in scene.loads if ld['s'] > est.x[0] and 'loads' not in self.ignored)
         distributed = None if 'gravity' in self.ignored else scene.distributed_load()
         result = solve_statics(self.geometry, racks=racks, loads=loads, racks_model=model,
-                               distributed=distributed, contact=contact)
+                               distributed=distributed, contact=contact, initial=self._statics)
+        self._statics = result
         penetration = contact.max_penetration(result.positions) if contact else 0.0
         return ArmSnapshot(racks, result.linear_part, result.tip_position, result.tip_rotation,
                            result.sample(s), result.sample_frames(s), est.residual,

@@ -22,26 +22,26 @@ def _marker(ns, ident, kind, stamp, rgba, scale):
     return m
 
 
-def arm_markers(geometry, snapshot, scene, stamp):
-    """MarkerArray for one snapshot of the arm in ``scene``."""
+def arm_markers(geometry, x, backbone_points, frames, scene, stamp):
+    """MarkerArray of the arm (configuration x, sampled backbone and frames) in ``scene``."""
     out = MarkerArray()
     backbone = _marker('backbone', 0, Marker.LINE_STRIP, stamp, (0.9, 0.9, 0.9, 1.0),
                        (0.004, 0.0, 0.0))
-    backbone.points = [_point(p) for p in snapshot.backbone]
+    backbone.points = [_point(p) for p in backbone_points]
     out.markers.append(backbone)
     disks = _marker('disks', 0, Marker.SPHERE_LIST, stamp, (0.3, 0.5, 0.9, 0.8),
                     (2 * geometry.rack_circumradius,) * 3)
-    disks.points = [_point(p) for p in snapshot.backbone[::2]]
+    disks.points = [_point(p) for p in backbone_points[::2]]
     out.markers.append(disks)
-    length = snapshot.x[0]
-    s = np.linspace(0.0, length, len(snapshot.backbone))
+    length = x[0]
+    s = np.linspace(0.0, length, len(backbone_points))
     d0 = geometry.rack_offsets_at_guide(length)
     slopes = geometry.rack_slopes()
     for j in range(6):
         rack = _marker('racks', j, Marker.LINE_STRIP, stamp,
                        (0.9, 0.6, 0.1, 1.0) if j < 3 else (0.2, 0.8, 0.3, 1.0), (0.0015, 0, 0))
         offsets = d0[j][None, :] + slopes[j][None, :] * s[:, None]
-        pts = snapshot.backbone + np.einsum('kij,kj->ki', snapshot.frames[:, :, :2], offsets)
+        pts = backbone_points + np.einsum('kij,kj->ki', frames[:, :, :2], offsets)
         rack.points = [_point(p) for p in pts]
         out.markers.append(rack)
     for i, ob in enumerate(scene.obstacles):
@@ -69,7 +69,7 @@ def arm_markers(geometry, snapshot, scene, stamp):
         k = int(np.argmin(np.abs(s - load['s'])))
         arrow = _marker('loads', i, Marker.ARROW, stamp, (1.0, 1.0, 0.0, 1.0), (0.002, 0.004, 0))
         force = np.asarray(load['force'])
-        tail = snapshot.backbone[k] - 0.02 * force / max(np.linalg.norm(force), 1e-12)
-        arrow.points = [_point(tail), _point(snapshot.backbone[k])]
+        tail = backbone_points[k] - 0.02 * force / max(np.linalg.norm(force), 1e-12)
+        arrow.points = [_point(tail), _point(backbone_points[k])]
         out.markers.append(arrow)
     return out

@@ -167,9 +167,10 @@ class SimNode(Node):
 
     def _publish_visuals(self):
         stamp = self.get_clock().now().to_msg()
-        self.path_pub.publish(path_msg(self.snapshot.backbone, stamp))
-        self.marker_pub.publish(arm_markers(self.geometry, self.snapshot, self.model.scene,
-                                            stamp))
+        backbone, frames = self.model.backbone(self.snapshot)
+        self.path_pub.publish(path_msg(backbone, stamp))
+        self.marker_pub.publish(arm_markers(self.geometry, self.snapshot.x, backbone, frames,
+                                            self.model.scene, stamp))
 
     def _publish_status(self):
         msg = DriveStatus()

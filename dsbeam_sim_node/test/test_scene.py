@@ -21,15 +21,17 @@ def test_every_example_scene_runs_with_the_documented_tier(name, tier):
     model = ArmModel(GEOMETRY, scene)
     for x in ([0.2, 0, 0, 0, 0], [0.25, 0, 3.0, 0, 0], [GEOMETRY.length_max, 0, 0, 0, 0]):
         snap = model.evaluate(rack_lengths_exact(GEOMETRY, x))
-        assert snap.valid and snap.tier == tier and np.all(np.isfinite(snap.backbone))
+        backbone, frames = model.backbone(snap)
+        assert snap.valid and snap.tier == tier and np.all(np.isfinite(backbone))
 
 
 def test_mid_span_push_yields_in_the_middle_and_holds_the_tip():
     racks = rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0])
-    free = ArmModel(GEOMETRY, parse_scene('')).evaluate(racks)
+    free_model = ArmModel(GEOMETRY, parse_scene(''))
+    free = free_model.evaluate(racks)
     push = ArmModel(GEOMETRY, load_scene_file(os.path.join(SCENES, 'mid_span_push.yaml')))
     snap = push.evaluate(racks)
-    middle = np.linalg.norm(snap.backbone[10] - free.backbone[10])
+    middle = np.linalg.norm(snap.backbone[10] - free_model.backbone(free)[0][10])
     tip = np.linalg.norm(snap.tip_position - free.tip_position)
     assert middle > 1e-3 and tip < 0.05 * middle
     assert abs(snap.tip_rotation[:, 2] @ free.tip_rotation[:, 2] - 1) < 1e-9

@@ -16,6 +16,7 @@ Six racks carry five kinematic degrees of freedom (L, U, V) plus one consistency
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -72,6 +73,17 @@ def first_order_inverse(geometry, racks):
     return configuration_from_integrals(length, u_int, v_int)
 
 
+def _inside_formula_domain(geometry, x):
+    """Whether the rack formula applies (L > 0, no rack folds); cheap sufficient test first."""
+    length, ax, ay, bx, by = x.tolist()
+    if length <= 0:
+        return False
+    peak = max(math.hypot(ax, ay), math.hypot(ax + bx * length, ay + by * length))
+    if geometry.rack_circumradius * peak < 1.0:
+        return True  # w >= 1 - rho |u| > 0 on every rack
+    return bool(min_fold_margin(geometry, x) > 0)
+
+
 def _solve_scaled(jac, rhs):
     scale = np.array([1.0, 1 / _COLUMN_SCALE_LENGTH, 1 / _COLUMN_SCALE_LENGTH,
                       1 / _COLUMN_SCALE_LENGTH ** 2, 1 / _COLUMN_SCALE_LENGTH ** 2])
@@ -87,7 +99,7 @@ def consistency_direction(jac):
 
 
 def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODES,
-                             tol=1e-13, max_iterations=20, validate=True):
+                             tol=1e-13, max_iterations=20, validate=True, initial=None):
     """Estimate the configuration from six rack positions (least squares in rack space).
 
     Parameters
@@ -101,6 +113,9 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
         Stop when the Gauss-Newton step changes no rack length by more than ``tol`` [m].
     validate : bool
         Refuse (ConfigurationError) an estimate outside the arm's limits.
+    initial : array_like (5,), optional
+        Warm start (e.g. the previous estimate of a stream); default: the closed first-order
+        inverse.
 
     Returns
     -------
@@ -112,7 +127,8 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     if q[:3].mean() <= 0:
         raise ConfigurationError('racks give an exposed length L = mean(parallel racks) = %.6g m;'
                                  ' it must be positive' % q[:3].mean())
-    x = first_order_inverse(geometry, q)
+    x = first_order_inverse(geometry, q) if initial is None else finite_array(
+        'initial configuration', initial, (5,)).copy()
     if method == 'first_order':
         forward, jacobian = _first_order, _jacobian_first_order
         iterations = 0
@@ -127,12 +143,18 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     for it in range(iterations):
         jac = jacobian(geometry, x)
         step = _solve_scaled(jac, residual)
+        if np.max(np.abs(jac @ step)) < tol:
+            # Converged: this last step moves no rack by more than tol; take it and stop.
+            x = x + step
+            residual = q - forward(geometry, x)
+            iterations = it + 1
+            break
         # Backtracking: near folding the first-order start is poor and a full step can leave
         # the rack formula's domain (w <= 0) or overshoot; halve until the residual drops.
         fraction = 1.0
         while fraction > 1e-6:
             x_new = x + fraction * step
-            if x_new[0] > 0 and min_fold_margin(geometry, x_new) > 0:
+            if _inside_formula_domain(geometry, x_new):
                 residual_new = q - forward(geometry, x_new)
                 if residual_new @ residual_new <= residual @ residual:
                     break
@@ -141,15 +163,13 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
             iterations = it
             break  # no descent left: the least-squares minimum within the formula's domain
         x, residual = x_new, residual_new
-        if np.max(np.abs(jac @ step)) * fraction < tol:
-            iterations = it + 1
-            break
     if validate:
         problem = configuration_problem(geometry, x)
         if problem:
             raise ConfigurationError('rack set %s m is outside the arm: %s'
                                      % (np.array2string(q, precision=6), problem))
-    n = consistency_direction(jacobian(geometry, x))
+    # The last Jacobian was taken one (converged, negligible) step before x.
+    n = consistency_direction(jac if iterations else jacobian(geometry, x))
     return RackEstimate(x, float(n @ residual), residual, n, iterations)
 
 

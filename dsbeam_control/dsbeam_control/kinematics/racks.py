@@ -216,7 +216,18 @@ def _jacobian_first_order(geometry, x):
     return jac
 
 
+@functools.lru_cache(maxsize=64)
+def _weighted_basis(nodes):
+    """(w t^0, w t^1, w t^2) on the unit interval as rows, transposed: shape (nodes, 3)."""
+    t, w = gauss_legendre(nodes)
+    out = (_quadratic_basis(nodes) * w).T.copy()
+    out.setflags(write=False)
+    return out
+
+
 def _jacobian_exact(geometry, x, nodes=DEFAULT_NODES):
+    if x.ndim == 1:
+        return _jacobian_exact_single(geometry, x, nodes)
     length = x[0]
     a, b = x[1:3], x[3:5]
     jac = np.empty((6, 5))
@@ -240,6 +251,37 @@ def _jacobian_exact(geometry, x, nodes=DEFAULT_NODES):
     jac[3:, 2] = length * ((ratio * -d[..., 0]) @ wts)
     jac[3:, 3] = length * ((ratio * s * d[..., 1]) @ wts)
     jac[3:, 4] = length * ((ratio * s * -d[..., 0]) @ wts)
+    return jac
+
+
+def _jacobian_exact_single(geometry, x, nodes):
+    """Lean form of :func:`_jacobian_exact` for one configuration (the hot path)."""
+    length, ax, ay, bx, by = x.tolist()
+    a, b = x[1:3], x[3:5]
+    jac = np.empty((6, 5))
+    perp_p = geometry._perp_parallel
+    jac[:3, 0] = 1 + perp_p @ (a + b * length)
+    jac[:3, 1:3] = length * perp_p
+    jac[:3, 3:5] = (0.5 * length * length) * perp_p
+    perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
+    perp_e = geometry._perp_slope          # rows (e_y, -e_x)
+    coeffs = np.stack([1.0 + perp_d0 @ a, length * (perp_e @ a + perp_d0 @ b),
+                       (length * length) * (perp_e @ b)], axis=1)
+    w = coeffs @ _quadratic_basis(nodes)
+    e2 = (geometry._convergent_stretch ** 2 - 1)
+    f = np.sqrt(w * w + e2[:, None])
+    # Moments of w/f against t^0, t^1, t^2 with the Gauss weights; s = L t.
+    r0, r1, r2 = ((w / f) @ _weighted_basis(nodes)).T
+    r1, r2 = r1 * length, r2 * length * length
+    d0y, d0x = perp_d0[:, 0], -perp_d0[:, 1]
+    ey, ex = perp_e[:, 0], -perp_e[:, 1]
+    w_end = coeffs.sum(axis=1)
+    jac[3:, 0] = np.sqrt(w_end * w_end + e2) - length * ((ey * ax - ex * ay) * r0
+                                                         + (ey * bx - ex * by) * r1)
+    jac[3:, 1] = length * (r0 * d0y + r1 * ey)
+    jac[3:, 2] = -length * (r0 * d0x + r1 * ex)
+    jac[3:, 3] = length * (r1 * d0y + r2 * ey)
+    jac[3:, 4] = -length * (r1 * d0x + r2 * ex)
     return jac
 
 

@@ -16,8 +16,8 @@ class ArmSnapshot:
     x: np.ndarray                  # (5,) configuration (the linear part under load)
     tip_position: np.ndarray       # (3,)
     tip_rotation: np.ndarray       # (3, 3)
-    backbone: np.ndarray           # (K, 3) sampled backbone positions
-    frames: np.ndarray             # (K, 3, 3) sampled backbone frames
+    backbone: np.ndarray | None    # (K, 3) sampled backbone positions (None: on demand)
+    frames: np.ndarray | None      # (K, 3, 3) sampled backbone frames
     residual: float                # consistency residual [m]
     rack_strain: np.ndarray        # (6,)
     tensions: np.ndarray           # (6,) or (0,) [N]

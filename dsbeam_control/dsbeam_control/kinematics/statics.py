@@ -92,6 +92,8 @@ class StaticsResult:
     rack_strain: np.ndarray
     iterations: int
     racks_model: str
+    external_curvature: np.ndarray = None   # m_ext / EI at the grid (G, 2): a warm start
+    unknowns: np.ndarray = None             # the solver's unknowns: a warm start
 
     @property
     def tip_position(self):
@@ -246,7 +248,7 @@ def _tensions_from_linear(geometry, x, axial_load):
 
 def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
                   distributed=None, contact=None, steps=64, tol=1e-9, max_iterations=300,
-                  relaxation=1.0):
+                  relaxation=1.0, initial=None):
     """Solve the loaded shape of the arm with held racks (or without racks).
 
     Parameters
@@ -264,6 +266,8 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
         Uniform load per length [N/m] in dsbeam_base (e.g. gravity times mass per length).
     contact : PointContact, optional
         Obstacles in contact (see :mod:`.contact`): their reaction forces are solved for.
+    initial : StaticsResult, optional
+        A previous solution of the same rack model to start from (a stream of solves).
     steps : int
         Grid steps along the arm (load points are added as nodes).
     tol : float
@@ -304,10 +308,11 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
         def solve(extra):
             extra_axial = sum(ld.force[2] for ld in extra)
             return model(geometry, q, x0, loads + extra, distributed, steps,
-                         axial_load + extra_axial).solve(tol, max_iterations, relaxation)
+                         axial_load + extra_axial).solve(tol, max_iterations, relaxation,
+                                                         initial)
         return solve_with_contact(solve, contact)[0]
     return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
-        tol, max_iterations, relaxation)
+        tol, max_iterations, relaxation, initial)
 
 
 class _Problem:
@@ -326,11 +331,14 @@ class _Problem:
         x = self.linear_part(p)
         return x[1:3] + np.outer(s, x[3:5]) + mu
 
-    def solve(self, tol, max_iterations, relaxation):
-        p = self.initial()
+    def solve(self, tol, max_iterations, relaxation, initial=None):
+        warm = initial is not None and initial.racks_model == self.name and (
+            initial.unknowns is not None)
+        p = initial.unknowns.copy() if warm else self.initial()
         length = self.linear_part(p)[0]
         s = _grid(length, self.steps, self.loads)
-        mu = np.zeros((len(s), 2))
+        mu = (np.stack([np.interp(s, initial.s, initial.external_curvature[:, k])
+                        for k in range(2)], axis=1) if warm else np.zeros((len(s), 2)))
         tip = None
         previous_gap = np.inf
         moved = np.inf
@@ -374,7 +382,8 @@ class _Problem:
         lengths = _rack_lengths(self.geometry, s, u, length)
         x = self.linear_part(p)
         return StaticsResult(s, u, positions, rotations, x, self.tensions(p),
-                             lengths, (lengths - self.q) / self.q, iteration, self.name)
+                             lengths, (lengths - self.q) / self.q, iteration, self.name,
+                             mu, p.copy())
 
     def check_bend(self, u):
         ratio = self.geometry.rack_circumradius * np.max(np.hypot(u[:, 0], u[:, 1]))

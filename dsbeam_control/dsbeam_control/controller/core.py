@@ -1,0 +1,285 @@
+"""Controller core: task-space goals to a smooth, consistent rack command stream (no ROS).
+
+Each control cycle Ruckig (online, six rack DoF, phase-synchronised, the rack limits scaled by
+the goal's speed) advances the rack set-point from the last commanded state, so a new goal
+preempts and blends with position, velocity and acceleration continuous, and stop brakes to
+rest within the jerk limit (Ruckig's velocity interface, target velocity zero).
+
+Interpolation strategies:
+
+- ``task`` (default): every cycle the Ruckig rack set-point is mapped to the configuration by
+  rack-space least squares and back through the exact rack map, so the command is always a
+  consistent rack set (the sixth condition holds); velocity and acceleration are projected off
+  the consistency direction.
+- ``rack``: the straight-line Ruckig rack path as it is. It breaks the sixth condition at
+  second order in the move; the benchmark measures by how much.
+
+Ruckig Community enforces no position limits, so every goal's whole path is checked against the
+arm's limits (configurations sampled along the planned trajectory) before any motion.
+"""
+
+import dataclasses
+import enum
+
+import numpy as np
+import ruckig
+
+from ..kinematics import (
+    ConfigurationError,
+    KinematicsError,
+    configuration_from_racks,
+    rack_lengths_exact,
+    solve_ik,
+)
+from ..kinematics.configuration import as_config_vector, check_configuration
+
+# dsbeam_msgs/ErrorCode values (this module imports no ROS).
+SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE = 0, -1, -2, -3
+TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
+STRATEGIES = ('task', 'rack')
+_PATH_SAMPLES = 24
+
+
+class Mode(enum.Enum):
+    """What the controller is doing."""
+
+    WAITING = 'waiting for /joint_states'
+    HOLDING = 'holding'
+    MOVING = 'moving'
+    STOPPING = 'stopping'
+    FEEDBACK_LOST = 'feedback lost: holding'
+
+
+@dataclasses.dataclass(frozen=True)
+class Limits:
+    """Rack limits [m/s, m/s^2, m/s^3]."""
+
+    velocity: float
+    acceleration: float
+    jerk: float
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcome:
+    """The answer to a goal or command: success, error code, message and what was planned."""
+
+    success: bool
+    error_code: int
+    message: str
+    target: np.ndarray = None          # configuration (5,)
+    rack_target: np.ndarray = None     # (6,)
+    duration: float = 0.0              # planned motion time [s]
+
+
+class ControllerCore:
+    """Goals in, one rack command per ``step``; see the module docstring."""
+
+    def __init__(self, geometry, rate, limits, strategy='task', ik_tier='exact_3d',
+                 tracking_tolerance=2e-3, feedback_timeout=0.1):
+        if strategy not in STRATEGIES:
+            raise ValueError('interpolation must be one of %s, got %r' % (STRATEGIES, strategy))
+        self.geometry = geometry
+        self.dt = 1.0 / rate
+        self.limits = limits
+        self.strategy = strategy
+        self.ik_tier = ik_tier
+        self.tracking_tolerance = tracking_tolerance
+        self.feedback_timeout = feedback_timeout
+        self.mode = Mode.WAITING
+        self.message = Mode.WAITING.value
+        self._otg = ruckig.Ruckig(6, self.dt)
+        self._inp = ruckig.InputParameter(6)
+        self._out = ruckig.OutputParameter(6)
+        self._inp.synchronization = ruckig.Synchronization.Phase
+        self.command_position = None
+        self.command_velocity = np.zeros(6)
+        self.command_acceleration = np.zeros(6)
+        self.config = None
+        self.goal = None
+        self.abort_reason = ''
+        self._measured_time = None
+
+    # --------------------------------------------------------------------------------- feedback
+    def on_feedback(self, racks, now):
+        """Take a /joint_states measurement (six rack positions [m]) at time ``now`` [s]."""
+        self.measured = np.asarray(racks, dtype=float)
+        self._measured_time = now
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+            # Start (or resume) from the measurement, at rest.
+            self._set_state(self.measured, np.zeros(6), np.zeros(6))
+            self.mode, self.message = Mode.HOLDING, 'holding at the measured racks'
+
+    def _set_state(self, q, v, a):
+        self.command_position = np.array(q, dtype=float)
+        self.command_velocity = np.array(v, dtype=float)
+        self.command_acceleration = np.array(a, dtype=float)
+        self._inp.current_position = self.command_position.tolist()
+        self._inp.current_velocity = self.command_velocity.tolist()
+        self._inp.current_acceleration = self.command_acceleration.tolist()
+        try:
+            self.config = configuration_from_racks(self.geometry, self.command_position,
+                                                   validate=False).x
+        except KinematicsError:
+            self.config = None
+
+    # ------------------------------------------------------------------------------------ goals
+    def move_to_configuration(self, x, speed_scaling=1.0, duration=0.0):
+        """Plan a move to configuration ``x``; nothing moves unless the whole path is valid."""
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+            return Outcome(False, FEEDBACK_LOST, 'no rack feedback (%s): not moving'
+                           % self.message)
+        try:
+            x = as_config_vector(x)
+            check_configuration(self.geometry, x)
+        except ConfigurationError as exc:
+            return Outcome(False, OUT_OF_LIMITS, 'goal refused: %s' % exc)
+        except KinematicsError as exc:
+            return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
+        scaling = _check_scaling(speed_scaling)
+        if isinstance(scaling, Outcome):
+            return scaling
+        if not (np.isfinite(duration) and duration >= 0):
+            return Outcome(False, INVALID_INPUT, 'duration must be >= 0 s, got %r' % duration)
+        target = rack_lengths_exact(self.geometry, x)
+        return self._plan(x, target, scaling, duration)
+
+    def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0):
+        """Inverse kinematics (warm start from the current configuration), then plan."""
+        try:
+            result = solve_ik(self.geometry, position, direction, tier=self.ik_tier,
+                              seed=self.config, position_tol=1e-7, direction_tol=1e-7)
+        except KinematicsError as exc:
+            return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
+        if not result.converged:
+            return Outcome(False, UNREACHABLE, 'tip target unreachable: %s' % result.message,
+                           target=result.x)
+        return self.move_to_configuration(result.x, speed_scaling, duration)
+
+    def _plan(self, x, target, scaling, duration):
+        inp = self._inp
+        inp.control_interface = ruckig.ControlInterface.Position
+        inp.target_position = target.tolist()
+        inp.target_velocity = [0.0] * 6
+        inp.target_acceleration = [0.0] * 6
+        lim = self.limits
+        inp.max_velocity = [lim.velocity * scaling] * 6
+        inp.max_acceleration = [lim.acceleration * scaling] * 6
+        inp.max_jerk = [lim.jerk * scaling] * 6
+        inp.minimum_duration = duration if duration > 0 else None
+        trajectory = ruckig.Trajectory(6)
+        result = self._otg.calculate(inp, trajectory)
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            return Outcome(False, INVALID_INPUT, 'no trajectory to the goal (Ruckig %s)'
+                           % result.name)
+        if duration > 0 and trajectory.duration > duration * (1 + 1e-6):
+            return Outcome(False, OUT_OF_LIMITS, 'duration %.3g s is shorter than the rack '
+                           'limits allow (%.3g s at speed scaling %g)'
+                           % (duration, trajectory.duration, scaling))
+        problem = self._path_problem(trajectory)
+        if problem:
+            return Outcome(False, OUT_OF_LIMITS, 'goal refused: the path %s' % problem)
+        self._otg.reset()
+        self.goal = (x, target, trajectory.duration)
+        self.abort_reason = ''
+        self.mode, self.message = Mode.MOVING, 'moving to the goal'
+        return Outcome(True, SUCCESS, 'moving: %.3g s planned' % trajectory.duration, x, target,
+                       trajectory.duration)
+
+    def _path_problem(self, trajectory):
+        """Why the planned rack path leaves the arm's limits, or ''."""
+        guess = self.config
+        for t in np.linspace(0.0, trajectory.duration, _PATH_SAMPLES):
+            q = np.array(trajectory.at_time(t)[0])
+            try:
+                guess = configuration_from_racks(self.geometry, q, initial=guess, tol=1e-9).x
+            except ConfigurationError as exc:
+                return 'leaves the arm at t = %.3g s: %s' % (t, exc)
+        return ''
+
+    def stop(self):
+        """Brake to rest within the jerk limit, then hold."""
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+            return Outcome(False, FEEDBACK_LOST, 'no rack feedback: already holding')
+        if self.mode == Mode.HOLDING:
+            return Outcome(True, SUCCESS, 'already holding')
+        self._brake('stopped by request')
+        return Outcome(True, SUCCESS, 'stopping: braking to rest within the jerk limit')
+
+    def _brake(self, reason):
+        inp = self._inp
+        inp.control_interface = ruckig.ControlInterface.Velocity
+        inp.target_velocity = [0.0] * 6
+        inp.target_acceleration = [0.0] * 6
+        inp.max_acceleration = [self.limits.acceleration] * 6
+        inp.max_jerk = [self.limits.jerk] * 6
+        inp.minimum_duration = None
+        self._otg.reset()
+        self.mode, self.message = Mode.STOPPING, reason
+        self.goal = None
+
+    # ------------------------------------------------------------------------------------ cycle
+    def step(self, now):
+        """One control cycle: the rack command (q, v, a) to send, or None when waiting."""
+        if self.mode == Mode.WAITING:
+            return None
+        if self.mode != Mode.FEEDBACK_LOST and (
+                self._measured_time is None or now - self._measured_time > self.feedback_timeout):
+            self.mode, self.message = Mode.FEEDBACK_LOST, (
+                'no /joint_states for %.3g s: holding the last command' % (
+                    now - (self._measured_time or now)))
+            self.goal = None
+            self.command_velocity[:] = 0.0
+            self.command_acceleration[:] = 0.0
+        if self.mode in (Mode.HOLDING, Mode.FEEDBACK_LOST):
+            return self.command_position, self.command_velocity, self.command_acceleration
+        error = np.max(np.abs(self.measured - self.command_position))
+        if error > self.tracking_tolerance and self.mode == Mode.MOVING:
+            self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m: aborted'
+                                 % (error, self.tracking_tolerance))
+            self._brake(self.abort_reason)
+        result = self._otg.update(self._inp, self._out)
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            self._brake('Ruckig failed during the motion (%s): braking' % result.name)
+            return self.command_position, self.command_velocity, self.command_acceleration
+        q = np.array(self._out.new_position)
+        v = np.array(self._out.new_velocity)
+        a = np.array(self._out.new_acceleration)
+        self._out.pass_to_input(self._inp)
+        if self.strategy == 'task':
+            q, v, a = self._consistent(q, v, a)
+        self.command_position, self.command_velocity, self.command_acceleration = q, v, a
+        if result == ruckig.Result.Finished:
+            if self.mode == Mode.MOVING:
+                self.message = 'goal reached (command), holding'
+            self.mode = Mode.HOLDING
+            self.goal = None
+            self.command_velocity = np.zeros(6)
+            self.command_acceleration = np.zeros(6)
+        return self.command_position, self.command_velocity, self.command_acceleration
+
+    def _consistent(self, q, v, a):
+        """Map a rack set-point onto the consistent rack sets through the exact rack map."""
+        try:
+            est = configuration_from_racks(self.geometry, q, initial=self.config, tol=1e-10,
+                                           validate=False)
+        except KinematicsError:
+            return q, v, a
+        self.config = est.x
+        n = est.consistency_direction
+        return q - est.residual_vector, v - n * (n @ v), a - n * (n @ a)
+
+    @property
+    def consistency_residual(self):
+        """Consistency residual of the current command [m] (zero for ``task``)."""
+        if self.command_position is None:
+            return 0.0
+        return configuration_from_racks(self.geometry, self.command_position, initial=self.config,
+                                         validate=False).residual
+
+
+def _check_scaling(speed_scaling):
+    scaling = 1.0 if speed_scaling == 0 else float(speed_scaling)
+    if not (np.isfinite(scaling) and 0 < scaling <= 1):
+        return Outcome(False, INVALID_INPUT, 'speed scaling must be in (0, 1] (0 means 1), '
+                       'got %r' % speed_scaling)
+    return scaling

@@ -1,0 +1,176 @@
+#!/usr/bin/env python3
+"""Simulator benchmark: real-time factor of each tier at its rate, and accuracy per scene.
+
+Run: ``ros2_ws/run python dsbeam_sim_node/benchmarks/sim_benchmark.py [--quick]``. Writes
+``results/sim.md``, ``results/sim.csv`` and ``results/sim_rtf.png`` beside this script and the
+table into README.md between the sim-benchmark markers.
+
+Real-time factor: simulated seconds per wall-clock second of the simulator's compute loop (six
+servo steps and one arm evaluation per period, as sim_node does when ``state_rate`` equals
+``rate``), with the racks following a slow seeded motion. Accuracy: tip and midpoint error of
+each tier against the highest (elastic statics on a 256-step grid) on the example scenes.
+"""
+
+import argparse
+import csv
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+from dsbeam_sim_node.arm_model import ArmModel
+from dsbeam_sim_node.scene import parse_scene
+from dsbeam_sim_node.servo import ServoBank, ServoParameters
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, 'results')
+SCENES = os.path.join(os.path.dirname(HERE), 'scenes')
+README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
+MARKERS = ('<!-- sim-benchmark:start -->', '<!-- sim-benchmark:end -->')
+
+
+def motion(geometry, t):
+    """Return a slow configuration path (5-vector): L and a bend change over seconds."""
+    return np.array([0.22 + 0.03 * np.sin(0.5 * t), 2.0 * np.sin(0.7 * t), 3.0 + np.cos(0.3 * t),
+                     0.0, 0.0])
+
+
+def real_time_factor(geometry, scene, rate, seconds, state_rate=None):
+    """Return simulated seconds per wall second, and the wall time per servo step.
+
+    Servos at ``rate`` Hz, the arm evaluated at ``state_rate`` Hz (default: every step).
+    """
+    model = ArmModel(geometry, scene)
+    servos = ServoBank(ServoParameters(geometry.rack_max_velocity,
+                                       geometry.rack_max_acceleration, 0.01,
+                                       geometry.encoder_step), rack_lengths_exact(
+                                           geometry, motion(geometry, 0.0)))
+    dt = 1.0 / rate
+    steps = int(seconds * rate)
+    targets = [rack_lengths_exact(geometry, motion(geometry, k * dt)) for k in range(steps)]
+    every = 1 if state_rate is None else max(1, int(round(rate / state_rate)))
+    start = time.perf_counter()
+    for k in range(steps):
+        servos.command(targets[k])
+        servos.step(dt)
+        if k % every == 0:
+            model.evaluate(servos.rack)
+    wall = time.perf_counter() - start
+    return steps * dt / wall, wall / steps
+
+
+def accuracy(geometry, scene_text, tiers, samples):
+    """Max tip and midpoint error of each tier against the reference tier, over samples."""
+    base = parse_scene(scene_text)
+    reference = ArmModel(geometry, parse_scene(scene_text + '\ntier: statics_elastic\n'))
+    out = {}
+    for tier in tiers:
+        model = ArmModel(geometry, parse_scene(scene_text + '\ntier: %s\n' % tier))
+        tip_err, mid_err = 0.0, 0.0
+        for x in samples:
+            q = rack_lengths_exact(geometry, x)
+            a, r = model.evaluate(q), reference.evaluate(q)
+            tip_err = max(tip_err, float(np.linalg.norm(a.tip_position - r.tip_position)))
+            ab, rb = model.backbone(a)[0], reference.backbone(r)[0]
+            mid = len(ab) // 2
+            mid_err = max(mid_err, float(np.linalg.norm(ab[mid] - rb[mid])))
+        out[tier] = (tip_err, mid_err)
+    del base
+    return out
+
+
+def main(argv=None):
+    """Run the benchmark, print and save the table."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    g = ArmGeometry.default()
+    seconds = 0.2 if args.quick else 1.0
+    scenes = {name: open(os.path.join(SCENES, name + '.yaml')).read()
+              for name in ('free_space', 'mid_span_push', 'wrap_obstacle')}
+    planar_free = scenes['free_space'].replace('planar: false', 'planar: true')
+    elastic_push = scenes['mid_span_push'].replace('tier: auto', 'tier: statics_elastic')
+    cases = [('free_space', 'auto (kinematic, 3D)', scenes['free_space'], 500, None, 10.0),
+             ('free_space, planar', 'auto (kinematic, planar)', planar_free, 500, None, 10.0),
+             ('mid_span_push', 'auto (statics_rigid)', scenes['mid_span_push'], 100, None, 1.0),
+             ('mid_span_push', 'statics_elastic', elastic_push, 100, None, 1.0),
+             ('wrap_obstacle', 'auto (statics_rigid, contact)', scenes['wrap_obstacle'], 100,
+              None, 1.0),
+             ('free_space', 'auto (kinematic, 3D), arm state at 50 Hz', scenes['free_space'],
+              500, 50, 10.0),
+             ('mid_span_push', 'auto (statics_rigid), arm state at 50 Hz',
+              scenes['mid_span_push'], 100, 50, 1.0),
+             ('wrap_obstacle', 'auto (statics_rigid, contact), arm state at 10 Hz',
+              scenes['wrap_obstacle'], 100, 10, 1.0)]
+    rows = []
+    for scene_name, tier, text, rate, state_rate, target in cases:
+        scene = parse_scene(text)
+        rtf, per_step = real_time_factor(g, scene, rate, seconds, state_rate)
+        rows.append({'scene': scene_name, 'tier': tier, 'rate_hz': rate,
+                     'real_time_factor': rtf, 'target': target,
+                     'time_per_step_ms': per_step * 1e3, 'met': rtf >= target})
+        print('%-22s %-32s %4d Hz  RTF %.3g (target %g)' % (scene_name, tier, rate, rtf, target),
+              file=sys.stderr)
+    count = 3 if args.quick else 6
+    # The wrap scene's post overlaps the straight arm; bent towards it, the backbone would start
+    # inside the post and either side is a solution, so its samples are straight arms.
+    samples = {'mid_span_push': [motion(g, t) for t in np.linspace(0, 8, count)],
+               'wrap_obstacle': [np.array([length, 0, 0, 0, 0])
+                                 for length in np.linspace(0.18, 0.25, count)]}
+    acc_rows = []
+    for name in ('mid_span_push', 'wrap_obstacle'):
+        text = scenes[name].replace('tier: auto\n', '')
+        for tier, (tip, mid) in accuracy(g, text, ('kinematic', 'statics_rigid'),
+                                         samples[name]).items():
+            acc_rows.append({'scene': name, 'tier': tier, 'tip_error_m': tip,
+                             'midpoint_error_m': mid})
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, 'sim.csv'), 'w', newline='') as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    lines = ['Simulator benchmark (%s, Python %s, %s): compute loop of sim_node, %g s simulated '
+             'per case' % (platform.machine(), platform.python_version(),
+                           time.strftime('%Y-%m-%d'), seconds), '',
+             '| scene | tier | rate [Hz] | real-time factor | target | time per step [ms] | met |',
+             '|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append('| %s | %s | %d | %.3g | %g | %.3g | %s |' % (
+            r['scene'], r['tier'], r['rate_hz'], r['real_time_factor'], r['target'],
+            r['time_per_step_ms'], 'yes' if r['met'] else 'NO'))
+    lines += ['', 'Accuracy against elastic-rack statics (the highest tier), %d rack sets per '
+              'scene:' % count, '',
+              '| scene | tier | max tip error [m] | max midpoint error [m] |', '|---|---|---|---|']
+    for r in acc_rows:
+        lines.append('| %s | %s | %.2e | %.2e |' % (r['scene'], r['tier'], r['tip_error_m'],
+                                                   r['midpoint_error_m']))
+    text = '\n'.join(lines) + '\n'
+    with open(os.path.join(RESULTS, 'sim.md'), 'w') as stream:
+        stream.write(text)
+    print(text)
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 4))
+    labels = ['%s\n%s\n%d Hz' % (r['scene'], r['tier'], r['rate_hz']) for r in rows]
+    ax.bar(range(len(rows)), [r['real_time_factor'] for r in rows], color='tab:blue')
+    ax.scatter(range(len(rows)), [r['target'] for r in rows], color='tab:red', zorder=3,
+               label='target')
+    ax.set_yscale('log')
+    ax.set_xticks(range(len(rows)), labels, fontsize=6)
+    ax.set_ylabel('real-time factor')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(RESULTS, 'sim_rtf.png'), dpi=110)
+    if not args.quick:
+        readme = open(README).read()
+        start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
+        with open(README, 'w') as stream:
+            stream.write(readme[:start] + MARKERS[0] + '\n' + text + readme[end:])
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
