@@ -19,7 +19,9 @@ def test_every_example_scene_runs_with_the_documented_tier(name, tier):
     scene = load_scene_file(os.path.join(SCENES, name + '.yaml'))
     assert scene.choose_tier()[0] == tier
     model = ArmModel(GEOMETRY, scene)
-    for x in ([0.2, 0, 0, 0, 0], [0.25, 0, 3.0, 0, 0], [GEOMETRY.length_max, 0, 0, 0, 0]):
+    # Bends away from the wrap scene's post (at +x): a backbone that starts deep inside an
+    # obstacle has no single contact solution.
+    for x in ([0.2, 0, 0, 0, 0], [0.25, 0, -3.0, 0, 0], [GEOMETRY.length_max, 0, 0, 0, 0]):
         snap = model.evaluate(rack_lengths_exact(GEOMETRY, x))
         backbone, frames = model.backbone(snap)
         assert snap.valid and snap.tier == tier and np.all(np.isfinite(backbone))

@@ -53,7 +53,20 @@ class PointContact:
         for obstacle in self.obstacles:
             depth, normal = obstacle.penetration(positions, self.arm_radius)
             k = int(np.argmax(depth))
-            out.append((float(depth[k]), float(s[k]), np.array(normal[k])))
+            if 0 < k < len(s) - 1:
+                # Refine between the nodes (parabola through three depths) so that the contact
+                # point moves continuously with the shape instead of jumping node to node.
+                d0, d1, d2 = depth[k - 1], depth[k], depth[k + 1]
+                curvature = d0 - 2 * d1 + d2
+                offset = 0.5 * (d0 - d2) / curvature if curvature < 0 else 0.0
+                offset = float(np.clip(offset, -1.0, 1.0))
+                j = k + 1 if offset > 0 else k - 1
+                s_star = s[k] + abs(offset) * (s[j] - s[k])
+                point = positions[k] + abs(offset) * (positions[j] - positions[k])
+                d_star, n_star = obstacle.penetration(point[None, :], self.arm_radius)
+                out.append((float(d_star[0]), float(s_star), np.array(n_star[0])))
+            else:
+                out.append((float(depth[k]), float(s[k]), np.array(normal[k])))
         return out
 
     def max_penetration(self, positions):
@@ -62,8 +75,8 @@ class PointContact:
         return max(0.0, *depth) if depth else 0.0
 
 
-def solve_with_contact(solve, contact, tol=1e-7, max_solves=40):
-    """Solve statics with point contacts: a secant root find on each contact force.
+def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
+    """Solve statics with point contacts.
 
     Parameters
     ----------
@@ -71,37 +84,76 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=40):
         The statics without contact, given extra point loads.
     contact : PointContact
     tol : float
-        Allowed penetration at convergence [m].
+        Allowed penetration (and gap while pressing) at convergence [m].
 
     Returns
     -------
     result : StaticsResult
     forces : list of float
         Contact force magnitude per obstacle [N].
+
+    Rounds: with each contact's point (arc length) and normal held, every force magnitude f is
+    the root of depth(f) = 0 (or f = 0 when the arm is clear), found by a secant kept inside a
+    bracket [depth > 0, depth < 0] with bisection as the fallback; then the contact points and
+    normals are taken again from the solved shape, until they stop moving.
     """
     from .statics import StaticsError
     count = len(contact.obstacles)
     forces = np.zeros(count)
-    history = [[] for _ in range(count)]   # (force, depth) pairs per obstacle
     result = solve([])
-    for _ in range(max_solves):
-        deepest = contact.deepest(result.s, result.positions)
-        done = all((d <= tol and f == 0.0) or abs(d) <= tol
-                   for (d, _, _), f in zip(deepest, forces, strict=True))
-        if done:
+    solves = 1
+    for _ in range(max_rounds):
+        frozen = contact.deepest(result.s, result.positions)
+        if all(d <= tol for d, _, _ in frozen) and not np.any(forces):
             return result, forces.tolist()
-        loads = []
-        for i, (depth, s_contact, normal) in enumerate(deepest):
-            history[i].append((forces[i], depth))
-            if len(history[i]) >= 2 and history[i][-1][0] != history[i][-2][0]:
-                (f0, d0), (f1, d1) = history[i][-2], history[i][-1]
-                slope = (d1 - d0) / (f1 - f0)
-                new = f1 - d1 / slope if slope < 0 else f1 + contact.gain * d1
-            else:
-                new = forces[i] + contact.gain * depth
-            forces[i] = max(0.0, new)
-            if forces[i] > 0:
-                loads.append(PointLoad(s_contact, forces[i] * normal))
-        result = solve(loads)
+        low = np.zeros(count)
+        high = np.full(count, np.inf)
+        previous = [None] * count
+        while solves < max_solves:
+            depths = _depths_at(contact, result, frozen)
+            if all(abs(d) <= tol or (f == 0.0 and d <= 0)
+                   for d, f in zip(depths, forces, strict=True)):
+                break
+            for i, depth in enumerate(depths):
+                f = forces[i]
+                if depth > 0:
+                    low[i] = max(low[i], f)
+                else:
+                    high[i] = min(high[i], f)
+                new = f + contact.gain * depth
+                if previous[i] is not None and previous[i][0] != f:
+                    slope = (depth - previous[i][1]) / (f - previous[i][0])
+                    if slope < 0:
+                        new = f - depth / slope
+                if not low[i] <= new <= high[i]:
+                    new = ((low[i] + high[i]) / 2 if np.isfinite(high[i])
+                           else 2 * max(low[i], 1e-3))
+                previous[i] = (f, depth)
+                forces[i] = max(0.0, new)
+            result = solve([PointLoad(s_c, f * n) for (_, s_c, n), f
+                            in zip(frozen, forces, strict=True) if f > 0])
+            solves += 1
+        moved = contact.deepest(result.s, result.positions)
+        # Settled: the contact point moved by less than a millimetre of arc, its normal by
+        # less than 10 mrad, since it was frozen.
+        settled = all(abs(a[1] - b[1]) < 1e-3 and np.linalg.norm(a[2] - b[2]) < 1e-2
+                      for a, b in zip(moved, frozen, strict=True))
+        if settled and all(d <= tol for d, _, _ in moved):
+            return result, forces.tolist()
     raise StaticsError('contact did not settle in %d statics solves (penetration %.3g m)'
-                       % (max_solves, contact.max_penetration(result.positions)))
+                       % (solves, contact.max_penetration(result.positions)))
+
+
+def _depths_at(contact, result, frozen):
+    """Signed depth of each frozen contact point (arc length, normal) in the current shape."""
+    out = []
+    for obstacle, (_, s_c, normal) in zip(contact.obstacles, frozen, strict=True):
+        point = result.sample([s_c])[0]
+        depth = contact.arm_radius - (point - obstacle.point) @ normal
+        if obstacle.kind != 'plane':
+            rel = point - obstacle.point
+            if obstacle.kind == 'cylinder':
+                rel = rel - (rel @ obstacle.vector) * obstacle.vector
+            depth = obstacle.radius + contact.arm_radius - rel @ normal
+        out.append(float(depth))
+    return out
