@@ -109,6 +109,12 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
         low = np.zeros(count)
         high = np.full(count, np.inf)
         previous = [None] * count
+        if np.any(forces):
+            # Re-apply the forces at the new points first, so that every depth of this round
+            # belongs to this round's points and the bracket stays consistent.
+            result = solve([PointLoad(s_c, f * n) for (_, s_c, n), f
+                            in zip(frozen, forces, strict=True) if f > 0])
+            solves += 1
         while solves < max_solves:
             depths = _depths_at(contact, result, frozen)
             if all(abs(d) <= tol or (f == 0.0 and d <= 0)
