@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'dsbeam = dsbeam_control.cli.main:main',
+            'controller = dsbeam_control.controller.node:main',
         ],
     },
 )

@@ -60,15 +60,17 @@ class ServoBank:
     def step(self, dt):
         """Advance the model by ``dt`` seconds."""
         p = self.params
+        # Track the moving set-point: its velocity (feed-forward) plus a correction of the error
+        # over the lag; the correction never asks for more than can still brake to the set-point
+        # (no overshoot).
         setpoint = self.target + self.feed_forward * p.lag
         error = setpoint - self.motor
-        wanted = error / max(p.lag, dt)
-        # Never faster than what can still brake to the set-point: no overshoot.
+        correction = error / max(p.lag, dt)
         # Discrete form: braking by a dt per step from v covers v dt + (v - a dt) dt + ...
         step_dv = p.max_acceleration * dt
         brake = np.sqrt(2 * p.max_acceleration * np.abs(error) + step_dv ** 2 / 4) - step_dv / 2
-        wanted = np.clip(wanted, -np.minimum(brake, p.max_velocity),
-                         np.minimum(brake, p.max_velocity))
+        wanted = self.feed_forward + np.clip(correction, -brake, brake)
+        wanted = np.clip(wanted, -p.max_velocity, p.max_velocity)
         dv = np.clip(wanted - self.velocity, -p.max_acceleration * dt, p.max_acceleration * dt)
         self.velocity += dv
         self.motor += self.velocity * dt

@@ -18,17 +18,53 @@ def _parser():
                    help='model tier (default %(default)s)')
     k.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     k.add_argument('--list-tiers', action='store_true', help='list the tiers and exit')
+    _ros_parsers(sub)
     r = sub.add_parser('report', help='kinematics report of the arm (text)')
     r.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     r.add_argument('--tier', default=DEFAULT_TIER, choices=TIER_NAMES)
     return parser
 
 
+def _ros_parsers(sub):
+    def add(name, help_text):
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument('--timeout', type=float, default=10.0, help='seconds (default 10)')
+        return p
+    m = add('move', 'move to a configuration or tip target and wait (JSON result)')
+    m.add_argument('--length', type=float, metavar='L')
+    m.add_argument('--a', type=float, nargs=2, metavar=('AX', 'AY'))
+    m.add_argument('--b', type=float, nargs=2, metavar=('BX', 'BY'))
+    m.add_argument('--tip', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
+    m.add_argument('--direction', type=float, nargs=3, metavar=('DX', 'DY', 'DZ'))
+    m.add_argument('--speed', type=float, default=1.0, help='speed scaling in (0, 1]')
+    m.add_argument('--tolerance', type=float, default=1e-4, help='tip tolerance [m]')
+    f = add('follow', 'follow a task-space trajectory from a YAML file')
+    f.add_argument('file')
+    for name in ('stop', 'home', 'state', 'enable', 'disable', 'recover'):
+        add(name, '%s (JSON result)' % name)
+    s = add('scene', 'simulator scenes')
+    s.add_argument('action', choices=['load'])
+    s.add_argument('file')
+    b = sub.add_parser('bringup', help='start the nodes as child processes (Ctrl-C stops)')
+    b.add_argument('--sim', action='store_true', help='with the simulator')
+    b.add_argument('--scene', help='scene YAML for the simulator')
+
+
+def _ros_command(args):
+    from . import ros_commands as rc
+    commands = {'move': rc.move, 'follow': rc.follow, 'state': rc.state,
+                'scene': rc.scene_load}
+    for name in ('stop', 'home', 'enable', 'disable', 'recover'):
+        commands[name] = rc.simple(name)
+    return rc.run(commands[args.command], args)
+
+
 def main(argv=None):
     """Entry point of the ``dsbeam`` console script."""
     args = _parser().parse_args(argv)
     try:
-        geometry = ArmGeometry.load(args.geometry) if args.geometry else ArmGeometry.default()
+        path = getattr(args, 'geometry', None)
+        geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
     except KinematicsError as exc:
         print('dsbeam: %s' % exc, file=sys.stderr)
         return 2
@@ -43,6 +79,12 @@ def main(argv=None):
             return 2
         kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier))
         return 0
+    if args.command == 'bringup':
+        from ..bringup import main as bringup
+        return bringup(args)
+    if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
+                        'recover', 'scene'):
+        return _ros_command(args)
     if args.command == 'report':
         from ..report import kinematics_report
         print(kinematics_report(geometry, make_tier(args.tier)))

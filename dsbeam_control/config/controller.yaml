@@ -1,0 +1,14 @@
+# Parameters of the controller (ros2 run dsbeam_control controller --ros-args --params-file ...).
+controller:
+  ros__parameters:
+    geometry_file: ''          # empty: the embedded default arm
+    rate: 250.0                # control rate [Hz] (50 .. 1000)
+    max_velocity: 0.05         # rack limits [m/s, m/s^2, m/s^3]
+    max_acceleration: 0.5
+    max_jerk: 10.0
+    tracking_tolerance: 0.002  # abort beyond this rack lag [m]
+    feedback_timeout: 0.1      # hold when /joint_states is older [s]
+    target_timeout: 0.5        # streamed targets expire [s]
+    home_length: 0.2           # home: straight at this length [m]
+    ik_tier: exact_3d
+    interpolation: task        # task | rack

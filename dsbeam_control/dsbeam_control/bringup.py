@@ -1,0 +1,92 @@
+"""``dsbeam bringup --sim``: start the stack's nodes as child processes (no ros2 launch here).
+
+The children run with the caller's environment (loopback discovery, ROS_DOMAIN_ID), get the
+shared parameter files, and are stopped by their own process ids: SIGINT first, then SIGKILL
+after a grace period. SIGINT and SIGTERM to bringup are forwarded to them.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+
+def executable(package, name):
+    """Path of an installed node executable (where ``ros2 run`` looks)."""
+    try:
+        prefix = get_package_prefix(package)
+    except PackageNotFoundError:
+        raise SystemExit('bringup: package %s is not installed (ros2_ws/run setup)' % package
+                         ) from None
+    path = os.path.join(prefix, 'lib', package, name)
+    if not os.access(path, os.X_OK):
+        raise SystemExit('bringup: no executable %s in %s' % (name, package))
+    return path
+
+
+def share(package, *parts):
+    """A file under the package's share directory."""
+    return os.path.join(get_package_prefix(package), 'share', package, *parts)
+
+
+class Stack:
+    """The child processes of one bringup."""
+
+    def __init__(self, sim=True, scene=None, params=(), quiet=False):
+        self.children = []
+        out = subprocess.DEVNULL if quiet else None
+        if sim:
+            argv = [executable('dsbeam_sim_node', 'sim_node'), '--ros-args', '--params-file',
+                    share('dsbeam_sim_node', 'config', 'sim_node.yaml')]
+            if scene:
+                argv += ['-p', 'scene_file:=%s' % os.path.abspath(scene)]
+            self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
+                                                  start_new_session=True))
+        argv = [executable('dsbeam_control', 'controller'), '--ros-args', '--params-file',
+                share('dsbeam_control', 'config', 'controller.yaml')]
+        for p in params:
+            argv += ['-p', p]
+        self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
+                                              start_new_session=True))
+
+    def alive(self):
+        """Whether every child still runs."""
+        return all(c.poll() is None for c in self.children)
+
+    def stop(self, grace=5.0):
+        """Stop every child by its id: SIGINT, then SIGKILL after ``grace`` seconds."""
+        for child in self.children:
+            if child.poll() is None:
+                os.killpg(child.pid, signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for child in self.children:
+            try:
+                child.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(child.pid, signal.SIGKILL)
+                child.wait(timeout=grace)
+
+
+def main(args):
+    """Run the stack until interrupted; return the exit code."""
+    if not args.sim:
+        print('bringup: only --sim exists so far (the CAN driver comes with its issue)',
+              file=sys.stderr)
+        return 2
+    events = []
+
+    def note(signum, frame):
+        events.append(signum)
+    # A signal to bringup, or a child that exits, ends the wait; the children are then stopped.
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
+        signal.signal(signum, note)
+    stack = Stack(sim=True, scene=args.scene)
+    try:
+        while stack.alive() and not any(e != signal.SIGCHLD for e in events):
+            signal.pause()
+    finally:
+        stack.stop()
+    return 0 if any(e != signal.SIGCHLD for e in events) else 1

@@ -1,0 +1,1 @@
+"""The controller: core logic (no ROS) and its node."""

@@ -1,0 +1,172 @@
+"""The follow_trajectory action: task-space waypoints with times, one segment after another.
+
+Every waypoint is checked before motion (finite, inside the limits, reachable through inverse
+kinematics, times strictly increasing, each segment feasible within its time slot at the rack
+limits); then each segment is a timed move (Ruckig with a minimum duration) from the state the
+previous one left, with feedback while it runs.
+"""
+
+import numpy as np
+import ruckig
+from rclpy.task import Future
+
+from dsbeam_msgs.action import FollowTaskTrajectory
+from dsbeam_msgs.msg import ErrorCode, TaskGoal
+
+from ..kinematics import KinematicsError, rack_lengths_exact, solve_ik
+from ..kinematics.configuration import check_configuration
+from ..ros_msgs import configuration_msg, configuration_vector
+from .core import Mode
+
+_POLL = 0.02  # [s] feedback and completion checks
+
+
+def _seconds(d):
+    return d.sec + d.nanosec * 1e-9
+
+
+def _waypoint_configurations(node, waypoints):
+    """Configurations of the waypoints (IK chained from the current configuration)."""
+    seed = node.core.config
+    out = []
+    for k, wp in enumerate(waypoints):
+        goal = wp.goal
+        if goal.type == TaskGoal.TYPE_CONFIGURATION:
+            x = configuration_vector(goal.configuration)
+            check_configuration(node.geometry, x)
+        elif goal.type == TaskGoal.TYPE_TIP_TARGET:
+            p, d = goal.tip_target.position, goal.tip_target.direction
+            result = solve_ik(node.geometry, [p.x, p.y, p.z], [d.x, d.y, d.z],
+                              tier=node.core.ik_tier, seed=seed, position_tol=1e-7,
+                              direction_tol=1e-7)
+            if not result.converged:
+                raise KinematicsError('waypoint %d is unreachable: %s' % (k, result.message))
+            x = result.x
+        else:
+            raise KinematicsError('waypoint %d has goal type %d; use 0 or 1' % (k, goal.type))
+        out.append(x)
+        seed = x
+    return out
+
+
+def _segment_minimum_times(node, configurations, scaling):
+    """Shortest rest-to-rest time of each segment at the scaled rack limits [s]."""
+    lim = node.core.limits
+    otg = ruckig.Ruckig(6)
+    times = []
+    start = node.core.command_position
+    for x in configurations:
+        target = rack_lengths_exact(node.geometry, x)
+        inp = ruckig.InputParameter(6)
+        inp.current_position, inp.target_position = start.tolist(), target.tolist()
+        inp.max_velocity = [lim.velocity * scaling] * 6
+        inp.max_acceleration = [lim.acceleration * scaling] * 6
+        inp.max_jerk = [lim.jerk * scaling] * 6
+        trajectory = ruckig.Trajectory(6)
+        otg.calculate(inp, trajectory)
+        times.append(trajectory.duration)
+        start = target
+    return times
+
+
+def _wait(node, done, on_tick, timeout):
+    """A Future that a timer completes when ``done()`` holds or ``timeout`` [s] passes."""
+    future = Future()
+    clock = node.get_clock()
+    start = clock.now()
+
+    def check():
+        if future.done():
+            return
+        on_tick()
+        if done():
+            future.set_result(True)
+        elif (clock.now() - start).nanoseconds * 1e-9 > timeout:
+            future.set_result(False)
+    timer = node.create_timer(_POLL, check)
+    future.add_done_callback(lambda _: node.destroy_timer(timer))
+    return future
+
+
+async def follow_trajectory(node, goal_handle):
+    """Execute one FollowTaskTrajectory goal; return its Result."""
+    goal = goal_handle.request
+    result = FollowTaskTrajectory.Result()
+    times = [_seconds(wp.time_from_start) for wp in goal.waypoints]
+    scaling = goal.speed_scaling or 1.0
+    slack = goal.goal_time_tolerance or 0.5
+    tip_tolerance = goal.goal_tip_tolerance or 1e-3
+
+    def fail(code, message):
+        goal_handle.abort()
+        result.error_code, result.message = code, message
+        return result
+    if not 0 < scaling <= 1:
+        return fail(ErrorCode.INVALID_INPUT, 'speed_scaling must be in (0, 1], got %g' % scaling)
+    if any(not np.isfinite(t) for t in times) or any(
+            b <= a for a, b in zip([0.0] + times[:-1], times, strict=True)):
+        return fail(ErrorCode.INVALID_INPUT, 'waypoint times must increase strictly from 0, '
+                    'got %s' % times)
+    if node.core.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+        return fail(ErrorCode.FEEDBACK_LOST, 'no rack feedback: not moving')
+    try:
+        configurations = _waypoint_configurations(node, goal.waypoints)
+    except KinematicsError as exc:
+        return fail(ErrorCode.UNREACHABLE if 'unreachable' in str(exc) else
+                    ErrorCode.OUT_OF_LIMITS, 'trajectory refused: %s' % exc)
+    slots = np.diff([0.0] + times)
+    needed = _segment_minimum_times(node, configurations, scaling)
+    for k, (slot, need) in enumerate(zip(slots, needed, strict=True)):
+        if need > slot + slack:
+            return fail(ErrorCode.OUT_OF_LIMITS, 'waypoint %d needs %.3g s at the rack limits '
+                        'but its slot is %.3g s' % (k, need, slot))
+    tier = node.state_tier
+    feedback = FollowTaskTrajectory.Feedback()
+    total = times[-1]
+    clock = node.get_clock()
+    start = clock.now()
+    for k, x in enumerate(configurations):
+        outcome = node.core.move_to_configuration(x, scaling, max(slots[k], needed[k]))
+        if not outcome.success:
+            return fail(outcome.error_code, 'waypoint %d: %s' % (k, outcome.message))
+
+        def tick(k=k, x=x):
+            feedback.header.stamp = clock.now().to_msg()
+            feedback.current_waypoint = k
+            elapsed = (clock.now() - start).nanoseconds * 1e-9
+            feedback.progress = float(min(1.0, elapsed / total))
+            feedback.desired = configuration_msg(node.core.config if node.core.config is not None
+                                                 else x)
+            snapshot = getattr(node, 'latest_snapshot', None)
+            if snapshot is not None and node.core.config is not None:
+                feedback.actual = configuration_msg(snapshot.x)
+                planned = tier.tip_pose(node.geometry, node.core.config)[0]
+                feedback.tip_error = float(np.linalg.norm(snapshot.tip_position - planned))
+            goal_handle.publish_feedback(feedback)
+            if goal_handle.is_cancel_requested:
+                node.core.stop()
+
+        finished = await _wait(node, lambda: node.core.mode != Mode.MOVING, tick,
+                               max(slots[k], needed[k]) + slack + 1.0)
+        if goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+            result.error_code, result.message = ErrorCode.CANCELED, 'canceled at waypoint %d' % k
+            return result
+        if not finished or node.core.mode != Mode.HOLDING or node.core.abort_reason:
+            node.core.stop()
+            return fail(ErrorCode.TRACKING_ERROR if node.core.abort_reason else ErrorCode.TIMEOUT,
+                        'waypoint %d: %s' % (k, node.core.abort_reason or node.core.message))
+    # Settle: the servos lag the command a little; then measure the final tip error.
+    await _wait(node, lambda: False, lambda: None, 0.2)
+    target_p, target_r = tier.tip_pose(node.geometry, configurations[-1])
+    snapshot = getattr(node, 'latest_snapshot', None)
+    if snapshot is not None:
+        result.final_tip_error = float(np.linalg.norm(snapshot.tip_position - target_p))
+        cos = float(np.clip(snapshot.tip_rotation[:, 2] @ target_r[:, 2], -1, 1))
+        result.final_direction_error = float(np.arccos(cos))
+    if result.final_tip_error > tip_tolerance:
+        return fail(ErrorCode.TRACKING_ERROR, 'final tip error %.3g m exceeds %.3g m'
+                    % (result.final_tip_error, tip_tolerance))
+    goal_handle.succeed()
+    result.error_code, result.message = ErrorCode.SUCCESS, 'trajectory followed'
+    return result

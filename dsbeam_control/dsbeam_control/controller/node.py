@@ -1,0 +1,339 @@
+"""controller: task-space goals to the rack command stream, at a fixed rate from a timer.
+
+- ``~/move_to`` (dsbeam_msgs/MoveTo), ``~/stop`` and ``~/home`` (dsbeam_msgs/Command),
+  ``~/follow_trajectory`` (dsbeam_msgs/FollowTaskTrajectory), ``~/target`` (dsbeam_msgs/TaskGoal,
+  streaming: the latest wins, dropped after ``target_timeout``);
+- ``~/forward_kinematics`` and ``~/inverse_kinematics`` model queries;
+- subscribes ``/joint_states``; publishes ``/dsbeam/rack_command`` every cycle, the estimated
+  ``~/arm_state`` (dsbeam_msgs/ArmState) and ``/diagnostics`` (rate, jitter, overruns, goal).
+"""
+
+import time
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from dsbeam_msgs.action import FollowTaskTrajectory
+from dsbeam_msgs.msg import ArmState, ErrorCode, RackCommand, TaskGoal
+from dsbeam_msgs.srv import Command, ForwardKinematics, InverseKinematics, MoveTo
+
+from ..kinematics import (
+    RACK_NAMES,
+    ArmGeometry,
+    GeometryError,
+    KinematicsError,
+    configuration_from_racks,
+    make_tier,
+    solve_ik,
+)
+from ..kinematics.snapshot import ArmSnapshot
+from ..kinematics.tiers import TIER_NAMES
+from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
+from .core import STRATEGIES, ControllerCore, Limits, Mode
+from .timing import CycleStats
+
+
+def _float_param(low, high, description, read_only=False):
+    return ParameterDescriptor(description=description, read_only=read_only,
+                               floating_point_range=[FloatingPointRange(from_value=low,
+                                                                        to_value=high)])
+
+
+class ControllerNode(Node):
+    """ROS glue around :class:`ControllerCore`."""
+
+    def __init__(self):
+        super().__init__('controller')
+        self.declare_parameter('geometry_file', '', ParameterDescriptor(
+            description='arm geometry YAML; empty: the embedded default', read_only=True))
+        path = self.get_parameter('geometry_file').value
+        try:
+            geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
+        except GeometryError as exc:
+            raise SystemExit('controller: %s' % exc) from None
+        self.geometry = geometry
+        self.declare_parameter('rate', 250.0, _float_param(50.0, 1000.0, 'control rate [Hz]',
+                                                           read_only=True))
+        self.declare_parameter('max_velocity', geometry.rack_max_velocity, _float_param(
+            1e-6, geometry.rack_max_velocity, 'rack velocity limit [m/s]'))
+        self.declare_parameter('max_acceleration', geometry.rack_max_acceleration, _float_param(
+            1e-6, geometry.rack_max_acceleration, 'rack acceleration limit [m/s^2]'))
+        self.declare_parameter('max_jerk', geometry.rack_max_jerk, _float_param(
+            1e-6, geometry.rack_max_jerk, 'rack jerk limit [m/s^3]'))
+        self.declare_parameter('tracking_tolerance', 2e-3, _float_param(
+            1e-6, 0.05, 'abort when a rack lags its command by more [m]'))
+        self.declare_parameter('feedback_timeout', 0.1, _float_param(
+            0.005, 5.0, 'hold when /joint_states is older [s]'))
+        self.declare_parameter('target_timeout', 0.5, _float_param(
+            0.01, 10.0, 'drop a streamed target older than this [s]'))
+        self.declare_parameter('home_length', 0.2, _float_param(0.0, 10.0, 'home: straight at [m]'))
+        self.declare_parameter('ik_tier', 'exact_3d', ParameterDescriptor(
+            description='model tier for inverse kinematics: ' + ', '.join(TIER_NAMES)))
+        self.declare_parameter('interpolation', 'task', ParameterDescriptor(
+            description='task (consistent rack sets every cycle) or rack (straight line)'))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        rate = self.get_parameter('rate').value
+        self.core = ControllerCore(
+            geometry, rate, self._limits(), self.get_parameter('interpolation').value,
+            self.get_parameter('ik_tier').value, self.get_parameter('tracking_tolerance').value,
+            self.get_parameter('feedback_timeout').value)
+        self.stats = CycleStats(1.0 / rate)
+        self.state_tier = make_tier('exact_3d')
+        self._command = RackCommand(name=list(RACK_NAMES))
+        self._command.header.frame_id = 'dsbeam_base'
+        self._streamed = None
+        self._action = None
+
+        self.command_pub = self.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10)
+        self.create_subscription(TaskGoal, '~/target', self._on_target, 10)
+        self.create_service(MoveTo, '~/move_to', self._on_move_to)
+        self.create_service(Command, '~/stop', self._on_stop)
+        self.create_service(Command, '~/home', self._on_home)
+        self.create_service(ForwardKinematics, '~/forward_kinematics', self._on_fk)
+        self.create_service(InverseKinematics, '~/inverse_kinematics', self._on_ik)
+        ActionServer(self, FollowTaskTrajectory, '~/follow_trajectory', self._execute_follow,
+                     goal_callback=self._accept_follow,
+                     cancel_callback=lambda _: CancelResponse.ACCEPT)
+        self.create_timer(1.0 / rate, self._cycle)
+        self.create_timer(0.02, self._publish_state)
+        self.create_timer(1.0, self._publish_diagnostics)
+
+    # ------------------------------------------------------------------------------ parameters
+    def _limits(self):
+        return Limits(self.get_parameter('max_velocity').value,
+                      self.get_parameter('max_acceleration').value,
+                      self.get_parameter('max_jerk').value)
+
+    def _on_set_parameters(self, params):
+        for p in params:
+            if p.name == 'ik_tier' and p.value not in TIER_NAMES:
+                return SetParametersResult(successful=False, reason='ik_tier must be one of %s, '
+                                           'got %r' % (', '.join(TIER_NAMES), p.value))
+            if p.name == 'interpolation' and p.value not in STRATEGIES:
+                return SetParametersResult(successful=False, reason='interpolation must be one '
+                                           'of %s, got %r' % (', '.join(STRATEGIES), p.value))
+        if hasattr(self, 'core'):
+            for p in params:
+                if p.name == 'ik_tier':
+                    self.core.ik_tier = p.value
+                elif p.name == 'interpolation':
+                    self.core.strategy = p.value
+                elif p.name == 'tracking_tolerance':
+                    self.core.tracking_tolerance = p.value
+                elif p.name == 'feedback_timeout':
+                    self.core.feedback_timeout = p.value
+                elif p.name in ('max_velocity', 'max_acceleration', 'max_jerk'):
+                    values = {'max_velocity': self.core.limits.velocity,
+                              'max_acceleration': self.core.limits.acceleration,
+                              'max_jerk': self.core.limits.jerk, p.name: p.value}
+                    self.core.limits = Limits(values['max_velocity'], values['max_acceleration'],
+                                              values['max_jerk'])
+        return SetParametersResult(successful=True)
+
+    # -------------------------------------------------------------------------------- callbacks
+    def _on_joint_states(self, msg):
+        try:
+            order = [list(msg.name).index(n) for n in RACK_NAMES]
+            racks = np.array(msg.position, dtype=float)[order]
+        except (ValueError, IndexError):
+            self.get_logger().warning('ignoring /joint_states without the six racks',
+                                      throttle_duration_sec=2.0)
+            return
+        if np.all(np.isfinite(racks)):
+            self.core.on_feedback(racks, time.monotonic())
+
+    def _cycle(self):
+        self.stats.tick(time.monotonic())
+        now = time.monotonic()
+        if self._streamed is not None and now - self._streamed[1] > self.get_parameter(
+                'target_timeout').value:
+            self._streamed = None
+            if self.core.mode == Mode.MOVING:
+                self.core.stop()
+        command = self.core.step(now)
+        if command is None:
+            return
+        q, v, a = command
+        msg = self._command
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position, msg.velocity, msg.acceleration = q.tolist(), v.tolist(), a.tolist()
+        self.command_pub.publish(msg)
+        self.stats.work_done(time.monotonic())
+
+    def _outcome_to(self, response, outcome):
+        response.success, response.error_code, response.message = (
+            outcome.success, outcome.error_code, outcome.message)
+        return response
+
+    def _plan_goal(self, goal):
+        if goal.type == TaskGoal.TYPE_CONFIGURATION:
+            return self.core.move_to_configuration(configuration_vector(goal.configuration),
+                                                   goal.speed_scaling, goal.duration)
+        if goal.type == TaskGoal.TYPE_TIP_TARGET:
+            p, d = goal.tip_target.position, goal.tip_target.direction
+            return self.core.move_to_tip([p.x, p.y, p.z], [d.x, d.y, d.z], goal.speed_scaling,
+                                         goal.duration)
+        from .core import INVALID_INPUT, Outcome
+        return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d (tip '
+                       'target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
+                                            TaskGoal.TYPE_TIP_TARGET, goal.type))
+
+    def _on_move_to(self, request, response):
+        if self._action is not None:
+            response.success, response.error_code = False, ErrorCode.BUSY
+            response.message = 'a follow_trajectory goal is running: cancel it first'
+            return response
+        outcome = self._plan_goal(request.goal)
+        self._outcome_to(response, outcome)
+        if outcome.success:
+            response.target = configuration_msg(outcome.target)
+            response.rack_target = outcome.rack_target.tolist()
+            response.planned_duration = outcome.duration
+        return response
+
+    def _on_target(self, msg):
+        outcome = self._plan_goal(msg)
+        if outcome.success:
+            self._streamed = (msg, time.monotonic())
+        else:
+            self.get_logger().warning('streamed target refused: %s' % outcome.message,
+                                      throttle_duration_sec=1.0)
+
+    def _on_stop(self, request, response):
+        return self._outcome_to(response, self.core.stop())
+
+    def _on_home(self, request, response):
+        home = [self.get_parameter('home_length').value, 0.0, 0.0, 0.0, 0.0]
+        return self._outcome_to(response, self.core.move_to_configuration(home))
+
+    def _on_fk(self, request, response):
+        try:
+            tier = make_tier(request.tier or 'exact_3d')
+            if request.input == ForwardKinematics.Request.INPUT_RACKS:
+                est = configuration_from_racks(self.geometry, request.rack_position)
+                x, residual = est.x, est.residual
+            else:
+                x, residual = configuration_vector(request.configuration), 0.0
+            racks = tier.rack_lengths(self.geometry, x)
+            p, rot = tier.tip_pose(self.geometry, x)
+        except KinematicsError as exc:
+            response.success, response.error_code, response.message = (
+                False, ErrorCode.INVALID_INPUT, str(exc))
+            return response
+        response.success, response.error_code, response.message = True, 0, 'ok'
+        response.configuration = configuration_msg(x)
+        response.rack_position = racks.tolist()
+        response.consistency_residual = residual
+        response.tip_pose = pose_msg(p, rot)
+        return response
+
+    def _on_ik(self, request, response):
+        p, d = request.target.position, request.target.direction
+        try:
+            seed = configuration_vector(request.seed) if request.use_seed else self.core.config
+            result = solve_ik(self.geometry, [p.x, p.y, p.z], [d.x, d.y, d.z],
+                              tier=request.tier or self.core.ik_tier, seed=seed)
+        except KinematicsError as exc:
+            response.success, response.error_code, response.message = (
+                False, ErrorCode.INVALID_INPUT, str(exc))
+            return response
+        response.success = bool(result.converged)
+        response.error_code = 0 if result.converged else ErrorCode.UNREACHABLE
+        response.message = result.message
+        response.configuration = configuration_msg(result.x)
+        response.rack_position = make_tier('exact_3d').rack_lengths(self.geometry,
+                                                                    result.x).tolist()
+        response.tip_pose = pose_msg(result.position, result.rotation)
+        response.converged = bool(result.converged)
+        response.position_error = result.position_error
+        response.direction_error = result.direction_error
+        response.iterations = int(result.iterations)
+        return response
+
+    # --------------------------------------------------------------------------------- action
+    def _accept_follow(self, goal):
+        if not goal.waypoints:
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    async def _execute_follow(self, goal_handle):
+        from .follow import follow_trajectory
+        self._action = goal_handle
+        try:
+            return await follow_trajectory(self, goal_handle)
+        finally:
+            self._action = None
+
+    # ---------------------------------------------------------------------------------- state
+    def _publish_state(self):
+        if self.core.mode == Mode.WAITING:
+            return
+        try:
+            est = configuration_from_racks(self.geometry, self.core.measured,
+                                           initial=self.core.config, tol=1e-9)
+            p, rot = self.state_tier.tip_pose(self.geometry, est.x)
+            snapshot = ArmSnapshot(self.core.measured, est.x, p, rot, None, None, est.residual,
+                                   est.residual_vector / self.core.measured, np.zeros(0),
+                                   'exact_3d', 'estimate from /joint_states', (), True, 'ok')
+        except KinematicsError as exc:
+            self.get_logger().warning('state estimate failed: %s' % exc,
+                                      throttle_duration_sec=2.0)
+            return
+        self.latest_snapshot = snapshot
+        self.state_pub.publish(arm_state_msg(snapshot, self.get_clock().now().to_msg()))
+
+    def _publish_diagnostics(self):
+        summary = self.stats.summary()
+        status = DiagnosticStatus(name='dsbeam controller', hardware_id='dsbeam')
+        status.level = DiagnosticStatus.OK if self.core.mode != Mode.FEEDBACK_LOST else (
+            DiagnosticStatus.WARN)
+        status.message = self.core.message
+        status.values = [KeyValue(key=k, value='%.6g' % v) for k, v in summary.items()]
+        status.values.append(KeyValue(key='mode', value=self.core.mode.name))
+        goal = self.core.goal
+        status.values.append(KeyValue(key='goal', value='none' if goal is None else
+                                      ' '.join('%.5g' % v for v in goal[0])))
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+
+def seconds(duration_msg):
+    """Seconds of a builtin_interfaces/Duration."""
+    return duration_msg.sec + duration_msg.nanosec * 1e-9
+
+
+def duration_msg(value):
+    """builtin_interfaces/Duration of ``value`` seconds."""
+    sec = int(np.floor(value))
+    return Duration(sec=sec, nanosec=int(round((value - sec) * 1e9)))
+
+
+def main(args=None):
+    """Run the controller node (``ros2 run dsbeam_control controller``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,25 @@
+"""Launch file for full ROS 2 installs, mirroring ``dsbeam bringup --sim``."""
+
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+
+def generate_launch_description():
+    """Simulator and controller with the shared parameter files."""
+    sim_params = os.path.join(get_package_share_directory('dsbeam_sim_node'), 'config',
+                              'sim_node.yaml')
+    ctl_params = os.path.join(get_package_share_directory('dsbeam_control'), 'config',
+                              'controller.yaml')
+    scene = LaunchConfiguration('scene')
+    return LaunchDescription([
+        DeclareLaunchArgument('scene', default_value='', description='scene YAML file'),
+        Node(package='dsbeam_sim_node', executable='sim_node', name='sim_node',
+             parameters=[sim_params, {'scene_file': scene}], output='screen'),
+        Node(package='dsbeam_control', executable='controller', name='controller',
+             parameters=[ctl_params], output='screen'),
+    ])
