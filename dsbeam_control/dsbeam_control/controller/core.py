@@ -38,6 +38,10 @@ SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE = 0, -1, -2, -3
 TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
 STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
+# The task strategy bends the Ruckig rack path onto the consistent rack sets; that projection
+# adds a little velocity, acceleration and jerk, so it plans inside the limits by these factors
+# (velocity, acceleration, jerk). The sim-in-the-loop tests check the stream against the limits.
+TASK_MARGINS = (0.97, 0.9, 0.7)
 
 
 class Mode(enum.Enum):
@@ -162,9 +166,10 @@ class ControllerCore:
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
         lim = self.limits
-        inp.max_velocity = [lim.velocity * scaling] * 6
-        inp.max_acceleration = [lim.acceleration * scaling] * 6
-        inp.max_jerk = [lim.jerk * scaling] * 6
+        mv, ma, mj = TASK_MARGINS if self.strategy == 'task' else (1.0, 1.0, 1.0)
+        inp.max_velocity = [lim.velocity * scaling * mv] * 6
+        inp.max_acceleration = [lim.acceleration * scaling * ma] * 6
+        inp.max_jerk = [lim.jerk * scaling * mj] * 6
         inp.minimum_duration = duration if duration > 0 else None
         trajectory = ruckig.Trajectory(6)
         result = self._otg.calculate(inp, trajectory)
@@ -210,8 +215,9 @@ class ControllerCore:
         inp.control_interface = ruckig.ControlInterface.Velocity
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
-        inp.max_acceleration = [self.limits.acceleration] * 6
-        inp.max_jerk = [self.limits.jerk] * 6
+        mv, ma, mj = TASK_MARGINS if self.strategy == 'task' else (1.0, 1.0, 1.0)
+        inp.max_acceleration = [self.limits.acceleration * ma] * 6
+        inp.max_jerk = [self.limits.jerk * mj] * 6
         inp.minimum_duration = None
         self._otg.reset()
         self.mode, self.message = Mode.STOPPING, reason

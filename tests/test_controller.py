@@ -1,0 +1,297 @@
+"""Controller and simulator as separate processes over real DDS: the sim-in-the-loop tests."""
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+from ros_helpers import HERE, spin_until
+
+RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
+
+
+class Stack:
+    """sim_node and controller as child processes, plus the test's client node."""
+
+    def __init__(self, context, controller_params=()):
+        import rclpy
+        from dsbeam_control.bringup import Stack as ChildStack
+        from rclpy.executors import SingleThreadedExecutor
+
+        from dsbeam_msgs.msg import ArmState, RackCommand
+        self.children = ChildStack(sim=True, params=controller_params, quiet=True)
+        self.node = rclpy.create_node('controller_tester', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.truth, self.commands = [], []
+        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.truth.append, 100)
+        self.node.create_subscription(RackCommand, '/dsbeam/rack_command', self.commands.append,
+                                      1000)
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.children.stop()
+
+    def spin_for(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def call(self, srv_type, name, request, timeout=15.0):
+        client = self.node.create_client(srv_type, name)
+        assert spin_until(self.executor, client.service_is_ready, timeout), name + ' missing'
+        future = client.call_async(request)
+        assert spin_until(self.executor, future.done, timeout), name + ' did not answer'
+        return future.result()
+
+    def command(self, name):
+        from dsbeam_msgs.srv import Command
+        return self.call(Command, name, Command.Request())
+
+    def move(self, tip=None, direction=None, config=None, speed=1.0, duration=0.0):
+        from dsbeam_msgs.srv import MoveTo
+        request = MoveTo.Request()
+        goal = request.goal
+        # Python ints in float64 fields are mis-read by the message layer: always floats.
+        tip = None if tip is None else [float(v) for v in tip]
+        direction = None if direction is None else [float(v) for v in direction]
+        config = None if config is None else [float(v) for v in config]
+        if tip is not None:
+            goal.type = 1
+            goal.tip_target.position.x, goal.tip_target.position.y, \
+                goal.tip_target.position.z = tip
+            goal.tip_target.direction.x, goal.tip_target.direction.y, \
+                goal.tip_target.direction.z = direction
+        else:
+            goal.type = 0
+            goal.configuration.length = config[0]
+            goal.configuration.a = list(config[1:3])
+            goal.configuration.b = list(config[3:5])
+        goal.speed_scaling, goal.duration = float(speed), float(duration)
+        return self.call(MoveTo, '/controller/move_to', request)
+
+    def tip(self):
+        self.truth.clear()
+        assert spin_until(self.executor, lambda: self.truth, 5.0)
+        p = self.truth[-1].tip_pose.position
+        return np.array([p.x, p.y, p.z])
+
+    def racks(self):
+        self.truth.clear()
+        assert spin_until(self.executor, lambda: self.truth, 5.0)
+        return np.array(self.truth[-1].rack_position)
+
+
+@pytest.fixture
+def stack(ros_context):
+    s = Stack(ros_context)
+    assert s.command('/dsbeam/drive/enable').success
+    yield s
+    assert s.children.alive(), 'a node died during the test'
+    s.close()
+
+
+@pytest.mark.ros
+def test_move_to_tip_target_within_tolerance_in_the_planned_time(stack):
+    target, direction = np.array([0.04, 0.0, 0.22]), [0.45, 0.0, 1.0]
+    response = stack.move(tip=target, direction=direction)
+    assert response.success and response.error_code == 0, response.message
+    assert 0 < response.planned_duration < 5
+    stack.spin_for(response.planned_duration + 0.15)
+    assert np.linalg.norm(stack.tip() - target) < 1e-6
+
+
+@pytest.mark.ros
+def test_invalid_goals_are_rejected_and_the_arm_does_not_move(stack):
+    # Settle first: holding at the (quantised) measured racks moves them by < 1 encoder count.
+    stack.spin_for(0.5)
+    before = stack.racks()
+    cases = [
+        ({'tip': [0, 0, 0.5], 'direction': [0, 0, 1]}, -3, 'unreachable'),
+        ({'tip': [0, 0, float('nan')], 'direction': [0, 0, 1]}, -1, 'finite'),
+        ({'tip': [0, 0, 0.2], 'direction': [0, 0, 0]}, -1, 'non-zero'),
+        ({'config': [0.6, 0, 0, 0, 0]}, -2, 'outside'),
+        ({'config': [0.2, 99.0, 0, 0, 0]}, -2, 'bend too strong'),
+        ({'config': [0.2, 0, 0, 0, 0], 'speed': 2.0}, -1, 'speed scaling'),
+        ({'config': [0.3, 0, 0, 0, 0], 'duration': 0.01}, -2, 'shorter than'),
+    ]
+    for kwargs, code, text in cases:
+        response = stack.move(**kwargs)
+        assert not response.success and response.error_code == code, (kwargs, response.message)
+        assert text in response.message, response.message
+    from dsbeam_msgs.srv import ForwardKinematics
+    fk = ForwardKinematics.Request(input=1, rack_position=[0.2] * 5)
+    response = stack.call(ForwardKinematics, '/controller/forward_kinematics', fk)
+    assert not response.success and 'shape (6,)' in response.message
+    stack.spin_for(0.3)
+    np.testing.assert_allclose(stack.racks(), before, atol=1e-12)
+
+
+@pytest.mark.ros
+def test_preemption_keeps_the_command_stream_continuous(stack):
+    from dsbeam_control.kinematics import ArmGeometry
+    g = ArmGeometry.default()
+    assert stack.move(config=[0.3, 0, 0, 0, 0]).success
+    stack.spin_for(0.4)
+    stack.commands.clear()
+    assert stack.move(config=[0.15, 0.0, 5.0, 0.0, 0.0]).success   # preempt mid-motion
+    stack.spin_for(2.5)
+    positions = np.array([c.position for c in stack.commands])
+    velocities = np.array([c.velocity for c in stack.commands])
+    accelerations = np.array([c.acceleration for c in stack.commands])
+    assert len(positions) > 100
+    dt = 1 / 250.0
+    # Continuity at the preemption and throughout: no jumps beyond the limits.
+    # Position steps within the velocity limit (plus rounding of the 1/250 s cycle).
+    assert np.max(np.abs(np.diff(positions, axis=0))) <= g.rack_max_velocity * dt * 1.001
+    assert np.max(np.abs(velocities)) <= g.rack_max_velocity
+    assert np.max(np.abs(np.diff(velocities, axis=0))) <= g.rack_max_acceleration * dt * 1.001
+    jerk = np.abs(np.diff(accelerations, axis=0)) / dt
+    assert np.max(jerk) <= g.rack_max_jerk
+
+
+@pytest.mark.ros
+def test_stop_decelerates_to_a_hold(stack):
+    from dsbeam_control.kinematics import ArmGeometry
+    g = ArmGeometry.default()
+    assert stack.move(config=[0.32, 0, 0, 0, 0]).success
+    stack.spin_for(0.6)
+    stack.commands.clear()
+    assert stack.command('/controller/stop').success
+    stack.spin_for(0.6)
+    velocities = np.array([c.velocity for c in stack.commands])
+    accelerations = np.array([c.acceleration for c in stack.commands])
+    assert np.max(np.abs(velocities[0])) > 1e-3          # it was moving
+    np.testing.assert_allclose(velocities[-1], 0.0, atol=1e-12)
+    jerk = np.abs(np.diff(accelerations, axis=0)) * 250.0
+    assert np.max(jerk) <= g.rack_max_jerk
+    held = stack.racks()
+    stack.spin_for(0.3)
+    np.testing.assert_allclose(stack.racks(), held, atol=1e-9)
+
+
+@pytest.mark.ros
+def test_follow_a_five_waypoint_trajectory_with_feedback(stack):
+    from dsbeam_control.controller.node import duration_msg
+    from rclpy.action import ActionClient
+
+    from dsbeam_msgs.action import FollowTaskTrajectory
+    from dsbeam_msgs.msg import TrajectoryWaypoint
+    goal = FollowTaskTrajectory.Goal()
+    points = [([0.02, 0.0, 0.21], [0.2, 0, 1]), ([0.04, 0.0, 0.22], [0.45, 0, 1]),
+              ([0.0, -0.04, 0.22], [0, -0.4, 1]), ([-0.03, 0.0, 0.24], [-0.3, 0, 1]),
+              ([0.0, 0.0, 0.25], [0, 0, 1])]
+    for k, (p, d) in enumerate(points):
+        w = TrajectoryWaypoint()
+        w.goal.type = 1
+        w.goal.tip_target.position.x, w.goal.tip_target.position.y, \
+            w.goal.tip_target.position.z = (float(v) for v in p)
+        w.goal.tip_target.direction.x, w.goal.tip_target.direction.y, \
+            w.goal.tip_target.direction.z = (float(v) for v in d)
+        w.time_from_start = duration_msg(1.2 * (k + 1))
+        goal.waypoints.append(w)
+    client = ActionClient(stack.node, FollowTaskTrajectory, '/controller/follow_trajectory')
+    assert spin_until(stack.executor, client.server_is_ready, 10.0)
+    feedback = []
+    sent = client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
+    assert spin_until(stack.executor, sent.done, 10.0) and sent.result().accepted
+    result_future = sent.result().get_result_async()
+    assert spin_until(stack.executor, result_future.done, 20.0)
+    result = result_future.result().result
+    assert result.error_code == 0, result.message
+    assert result.final_tip_error < 1e-4
+    assert len(feedback) > 20
+    assert {f.current_waypoint for f in feedback} == set(range(5))
+    assert max(f.progress for f in feedback) > 0.8
+    assert np.linalg.norm(stack.tip() - points[-1][0]) < 1e-4
+    # A trajectory whose times go backwards is rejected before any motion.
+    bad = FollowTaskTrajectory.Goal(waypoints=[goal.waypoints[1], goal.waypoints[0]])
+    sent = client.send_goal_async(bad)
+    assert spin_until(stack.executor, sent.done, 10.0)
+    result_future = sent.result().get_result_async()
+    assert spin_until(stack.executor, result_future.done, 10.0)
+    assert result_future.result().result.error_code == -1
+
+
+@pytest.mark.ros
+def test_lost_feedback_holds_and_reports(ros_context):
+    from diagnostic_msgs.msg import DiagnosticArray
+    s = Stack(ros_context, controller_params=['feedback_timeout:=0.1'])
+    try:
+        assert s.command('/dsbeam/drive/enable').success
+        assert s.move(config=[0.3, 0, 0, 0, 0]).success
+        s.spin_for(0.3)
+        sim = s.children.children[0]
+        os.killpg(sim.pid, __import__('signal').SIGINT)       # the simulator goes away
+        sim.wait(timeout=10)
+        s.commands.clear()
+        s.spin_for(0.6)
+        last = s.commands[-1]
+        np.testing.assert_allclose(last.velocity, 0.0, atol=1e-12)
+        np.testing.assert_allclose(s.commands[-2].position, last.position, atol=1e-15)
+        diags = []
+        s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+        assert spin_until(s.executor, lambda: diags, 5.0)
+        assert 'no /joint_states' in diags[-1].status[0].message
+        response = s.move(config=[0.2, 0, 0, 0, 0])
+        assert not response.success and response.error_code == -10
+        assert s.children.children[1].poll() is None   # the controller is still up
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('rate', [50.0, 1000.0])
+def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
+    s = Stack(ros_context, controller_params=['rate:=%.1f' % rate])
+    try:
+        assert s.command('/dsbeam/drive/enable').success
+        target = [0.25, 0.0, 3.0, 0.0, 0.0]
+        response = s.move(config=target)
+        assert response.success, response.message
+        s.commands.clear()
+        start = time.monotonic()
+        from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+        expected = rack_lengths_exact(ArmGeometry.default(), target)
+        # The trajectory advances one cycle per timer tick: a late cycle slows the motion (it
+        # never jumps), so wait for the arm rather than for the wall clock.
+        reached = False
+        while time.monotonic() - start < 3 * response.planned_duration + 2.0 and not reached:
+            s.spin_for(0.1)
+            reached = np.max(np.abs(s.racks() - expected)) < 1e-7
+        elapsed = time.monotonic() - start
+        assert reached, 'not reached in %.2f s (planned %.2f s)' % (
+            elapsed, response.planned_duration)
+        # The stream stays within the rack velocity limit at every rate (timing itself is
+        # measured by the controller benchmark, not here).
+        positions = np.array([c.position for c in s.commands])
+        assert len(positions) > 10
+        assert np.max(np.abs(np.diff(positions, axis=0))) <= 0.05 / rate * 1.001
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
+def test_cli_move_state_stop(stack):
+    dsbeam = shutil.which('dsbeam')
+    assert dsbeam, 'run through ros2_ws/run test'
+
+    def cli(*argv):
+        proc = subprocess.run([dsbeam, *argv], capture_output=True, text=True, timeout=60)
+        return proc.returncode, json.loads(proc.stdout.strip().splitlines()[-1])
+    code, out = cli('move', '--tip', '0.03', '0', '0.22', '--direction', '0.3', '0', '1')
+    assert code == 0 and out['success'] and out['tip_error'] < 1e-4, out
+    code, out = cli('state')
+    assert code == 0 and {'length', 'a', 'b', 'tip', 'residual', 'tier'} <= set(out)
+    assert np.linalg.norm(np.array(out['tip']['position']) - [0.03, 0, 0.22]) < 1e-4
+    code, out = cli('move', '--length', '0.9', '--a', '0', '0', '--b', '0', '0')
+    assert code == 1 and not out['success'] and 'outside' in out['message']
+    code, out = cli('stop')
+    assert code == 0 and out['success']
+    code, out = cli('scene', 'load', os.path.join(os.path.dirname(HERE), 'dsbeam_sim_node',
+                                                  'scenes', 'mid_span_push.yaml'))
+    assert code == 0 and out['tier'] == 'statics_rigid'
