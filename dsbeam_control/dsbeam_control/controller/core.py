@@ -31,13 +31,17 @@ from ..kinematics import (
     rack_lengths_exact,
     solve_ik,
 )
-from ..kinematics.configuration import as_config_vector, check_configuration
+from ..kinematics.configuration import (as_config_vector, check_configuration,
+                                       configuration_problem)
+from ..kinematics.estimation import consistency_direction
+from ..kinematics.racks import _exact, _jacobian_exact
 
 # dsbeam_msgs/ErrorCode values (this module imports no ROS).
 SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE = 0, -1, -2, -3
 TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
 STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
+_JACOBIAN_REFRESH = 10  # cycles between Jacobian refreshes of the consistency projection
 # The task strategy bends the Ruckig rack path onto the consistent rack sets; that projection
 # adds a little velocity, acceleration and jerk, so it plans inside the limits by these factors
 # (velocity, acceleration, jerk). The sim-in-the-loop tests check the stream against the limits.
@@ -102,6 +106,8 @@ class ControllerCore:
         self.goal = None
         self.abort_reason = ''
         self._measured_time = None
+        self._projector = None
+        self._projector_age = 0
 
     # --------------------------------------------------------------------------------- feedback
     def on_feedback(self, racks, now):
@@ -264,15 +270,26 @@ class ControllerCore:
         return self.command_position, self.command_velocity, self.command_acceleration
 
     def _consistent(self, q, v, a):
-        """Map a rack set-point onto the consistent rack sets through the exact rack map."""
-        try:
-            est = configuration_from_racks(self.geometry, q, initial=self.config, tol=1e-10,
-                                           validate=False)
-        except KinematicsError:
+        """Map a rack set-point onto the consistent rack sets through the exact rack map.
+
+        One Gauss-Newton step of rack-space least squares from the last configuration, with the
+        Jacobian's pseudo-inverse refreshed every ``_JACOBIAN_REFRESH`` cycles; the command is
+        the exact rack set of the result, so it is consistent however small the step was.
+        """
+        x = self.config
+        if x is None:
             return q, v, a
-        self.config = est.x
-        n = est.consistency_direction
-        return q - est.residual_vector, v - n * (n @ v), a - n * (n @ a)
+        if self._projector is None or self._projector_age >= _JACOBIAN_REFRESH:
+            jac = _jacobian_exact(self.geometry, x)
+            self._projector = (np.linalg.pinv(jac), consistency_direction(jac))
+            self._projector_age = 0
+        self._projector_age += 1
+        pinv, n = self._projector
+        x = x + pinv @ (q - _exact(self.geometry, x))
+        if configuration_problem(self.geometry, x):
+            return q, v, a
+        self.config = x
+        return _exact(self.geometry, x), v - n * (n @ v), a - n * (n @ a)
 
     @property
     def consistency_residual(self):

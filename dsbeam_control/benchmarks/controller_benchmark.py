@@ -1,0 +1,212 @@
+#!/usr/bin/env python3
+"""Controller benchmark: timing of the real nodes over DDS, and the speed/accuracy trades.
+
+Run: ``ros2_ws/run python dsbeam_control/benchmarks/controller_benchmark.py [--quick]``.
+Writes ``results/controller.md`` and ``results/controller.csv`` beside this script and the
+table into README.md between the controller-benchmark markers.
+
+1. Node timing (controller and sim_node as separate processes): achieved rate and period jitter
+   (p50, p99, max, from the controller's /diagnostics), controller busy time per cycle, and the
+   latency from a move_to request to the first rack command of the new motion, at 250, 500 and
+   1000 Hz.
+2. Core timing (no ROS, same process): Ruckig update, consistency projection and IK per call.
+3. Interpolation: the consistency residual of the command stream, ``rack`` (straight line in
+   rack space) against ``task`` (projected onto consistent rack sets), over seeded moves.
+4. Trades at the simulator's tip (ground truth): tip error against speed scaling, against the
+   controller's IK tier, and against the control rate.
+"""
+
+import argparse
+import csv
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, 'results')
+README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
+MARKERS = ('<!-- controller-benchmark:start -->', '<!-- controller-benchmark:end -->')
+TARGETS = [([0.04, 0.0, 0.22], [0.45, 0.0, 1.0]), ([0.0, -0.06, 0.20], [0.0, -0.7, 1.0]),
+           ([-0.05, 0.03, 0.25], [-0.4, 0.2, 1.0]), ([0.02, 0.02, 0.30], [0.1, 0.1, 1.0])]
+
+
+def core_timing(repeats):
+    """Per-call times of Ruckig, the consistency projection and IK in the controller core."""
+    from dsbeam_control.controller.core import ControllerCore, Limits
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact, solve_ik
+    g = ArmGeometry.default()
+    core = ControllerCore(g, 250.0, Limits(0.05, 0.5, 10.0))
+    core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
+    core.move_to_configuration([0.3, 0.0, 5.0, 2.0, 10.0])
+    times = {'ruckig': [], 'projection': []}
+    for k in range(repeats):
+        start = time.perf_counter()
+        result = core._otg.update(core._inp, core._out)
+        times['ruckig'].append(time.perf_counter() - start)
+        core._out.pass_to_input(core._inp)
+        q = np.array(core._out.new_position)
+        start = time.perf_counter()
+        core._consistent(q, np.array(core._out.new_velocity), np.array(core._out.new_acceleration))
+        times['projection'].append(time.perf_counter() - start)
+        core._measured_time = k
+        if result.name == 'Finished':
+            break
+    ik = []
+    for position, direction in TARGETS:
+        for tier in ('planar', 'exact_3d'):
+            start = time.perf_counter()
+            solve_ik(g, position, direction, tier=tier, seed=core.config)
+            ik.append((tier, time.perf_counter() - start))
+    return {'ruckig_update_us': 1e6 * np.median(times['ruckig']),
+            'projection_us': 1e6 * np.median(times['projection']),
+            'ik_planar_ms': 1e3 * np.median([t for n, t in ik if n == 'planar']),
+            'ik_exact_3d_ms': 1e3 * np.median([t for n, t in ik if n == 'exact_3d'])}
+
+
+def consistency(strategy, moves, seed=5):
+    """Max |consistency residual| of the command stream over seeded moves [m]."""
+    from dsbeam_control.controller.core import ControllerCore, Limits, Mode
+    from dsbeam_control.kinematics import ArmGeometry, configuration_from_racks, rack_lengths_exact
+    g = ArmGeometry.default()
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    core = ControllerCore(g, 250.0, Limits(0.05, 0.5, 10.0), strategy=strategy)
+    core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
+    now = 0.0
+    for _ in range(moves):
+        goal = [rng.uniform(0.1, 0.33), *rng.uniform(-12, 12, 2), *rng.uniform(-20, 20, 2)]
+        if not core.move_to_configuration(goal).success:
+            continue
+        guess = core.config
+        while core.mode == Mode.MOVING:
+            now += core.dt
+            core._measured_time = now
+            core.measured = core.command_position
+            q, _, _ = core.step(now)
+            est = configuration_from_racks(g, q, initial=guess, validate=False, tol=1e-12)
+            guess = est.x
+            worst = max(worst, abs(est.residual))
+    return worst
+
+
+def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
+    """Bring up sim + controller at ``rate``; visit targets; return timing and tip errors."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from dsbeam_control.bringup import Stack
+    from dsbeam_control.cli.ros_commands import RosClient
+
+    from dsbeam_msgs.msg import ArmState, RackCommand
+    from dsbeam_msgs.srv import Command, MoveTo
+    stack = Stack(sim=True, scene=sim_scene, quiet=True,
+                  params=['rate:=%.1f' % rate, 'ik_tier:=%s' % ik_tier])
+    client = RosClient('controller_benchmark')
+    stamps = []
+    client.node.create_subscription(RackCommand, '/dsbeam/rack_command',
+                                    lambda m: stamps.append(time.monotonic()), 1000)
+    errors, latencies = [], []
+    try:
+        response, error = client.call(Command, '/dsbeam/drive/enable', Command.Request(), 30.0)
+        if response is None:
+            raise RuntimeError(error)
+        # Discovery first, so that the latency below is the controller's, not DDS matching.
+        client.call(MoveTo, '/controller/move_to', MoveTo.Request(), 15.0)
+        for position, direction in targets:
+            request = MoveTo.Request()
+            request.goal.type = 1
+            t = request.goal.tip_target
+            t.position.x, t.position.y, t.position.z = (float(v) for v in position)
+            t.direction.x, t.direction.y, t.direction.z = (float(v) for v in direction)
+            request.goal.speed_scaling = float(speed)
+            sent = time.monotonic()
+            response, error = client.call(MoveTo, '/controller/move_to', request, 15.0)
+            if response is None or not response.success:
+                errors.append(float('nan'))
+                continue
+            # Latency: from sending the request to the first command after the answer.
+            client.spin_until(lambda s=sent: any(x > s for x in stamps), 2.0)
+            first = min((x for x in stamps if x > sent), default=float('nan'))
+            latencies.append(first - sent)
+            # A late cycle slows the motion (one Ruckig step per tick): allow for it.
+            client.spin_until(lambda: False, response.planned_duration * 2.0 + 0.5)
+            msg = client.latest(ArmState, '/sim_node/arm_state', 5.0)
+            p = msg.tip_pose.position
+            errors.append(float(np.linalg.norm(np.array([p.x, p.y, p.z]) - position)))
+        diag = client.latest(DiagnosticArray, '/diagnostics', 3.0)
+        values = {v.key: v.value for v in diag.status[0].values} if diag else {}
+    finally:
+        client.close()
+        stack.stop()
+    return {'rate': rate, 'achieved_rate_hz': float(values.get('achieved_rate_hz', 'nan')),
+            'period_p50_ms': 1e3 * float(values.get('period_p50_s', 'nan')),
+            'period_p99_ms': 1e3 * float(values.get('period_p99_s', 'nan')),
+            'period_max_ms': 1e3 * float(values.get('period_max_s', 'nan')),
+            'busy_ms': 1e3 * float(values.get('busy_mean_s', 'nan')),
+            'latency_ms': 1e3 * float(np.median(latencies)) if latencies else float('nan'),
+            'max_tip_error_m': float(np.nanmax(errors)) if errors else float('nan')}
+
+
+def main(argv=None):
+    """Run the benchmark, print and save the tables."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    targets = TARGETS[:2] if args.quick else TARGETS
+    lines = ['Controller benchmark (%s, Python %s, %s); controller and sim_node as separate '
+             'processes on one 2-core machine' % (platform.machine(), platform.python_version(),
+                                                  time.strftime('%Y-%m-%d')), '']
+    rows = []
+    lines += ['| configured rate [Hz] | achieved [Hz] | period p50 [ms] | p99 [ms] | max [ms] '
+              '| busy per cycle [ms] | goal to first command [ms] | max tip error [m] |',
+              '|---|---|---|---|---|---|---|---|']
+    for rate in (250.0, 500.0, 1000.0):
+        r = node_run(rate, targets)
+        rows.append(r)
+        lines.append('| %d | %.0f | %.3g | %.3g | %.3g | %.3g | %.3g | %.1e |' % (
+            rate, r['achieved_rate_hz'], r['period_p50_ms'], r['period_p99_ms'],
+            r['period_max_ms'], r['busy_ms'], r['latency_ms'], r['max_tip_error_m']))
+        print(lines[-1], file=sys.stderr)
+    core = core_timing(200 if args.quick else 2000)
+    lines += ['', 'Core, per call (medians): Ruckig update %.3g us; consistency projection %.3g us;'
+              ' IK from a warm start: planar tier %.3g ms, exact_3d tier %.3g ms.' % (
+                  core['ruckig_update_us'], core['projection_us'], core['ik_planar_ms'],
+                  core['ik_exact_3d_ms'])]
+    moves = 3 if args.quick else 12
+    from dsbeam_control.kinematics import ArmGeometry
+    step = ArmGeometry.default().encoder_step
+    res_rack, res_task = consistency('rack', moves), consistency('task', moves)
+    lines += ['', 'Consistency residual of the command stream over %d seeded moves (one encoder '
+              'count = %.3g um): rack (straight line) %.3g um = %.2g counts; task (projected) '
+              '%.3g um = %.2g counts.' % (moves, step * 1e6, res_rack * 1e6, res_rack / step,
+                                         res_task * 1e6, res_task / step)]
+    lines += ['', 'Trades at the simulator tip (ground truth):', '',
+              '| knob | value | max tip error [m] |', '|---|---|---|']
+    for speed in ((0.25, 1.0) if args.quick else (0.1, 0.25, 0.5, 1.0)):
+        r = node_run(250.0, targets, speed=speed)
+        lines.append('| speed scaling | %g | %.1e |' % (speed, r['max_tip_error_m']))
+    for tier in ('first_order', 'planar', 'exact_3d'):
+        r = node_run(250.0, targets, ik_tier=tier)
+        lines.append('| controller IK tier | %s | %.1e |' % (tier, r['max_tip_error_m']))
+    for row in rows:
+        lines.append('| control rate [Hz] | %d | %.1e |' % (row['rate'], row['max_tip_error_m']))
+    text = '\n'.join(lines) + '\n'
+    os.makedirs(RESULTS, exist_ok=True)
+    with open(os.path.join(RESULTS, 'controller.md'), 'w') as stream:
+        stream.write(text)
+    with open(os.path.join(RESULTS, 'controller.csv'), 'w', newline='') as stream:
+        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    print(text)
+    if not args.quick:
+        readme = open(README).read()
+        start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
+        with open(README, 'w') as stream:
+            stream.write(readme[:start] + MARKERS[0] + '\n' + text + readme[end:])
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
