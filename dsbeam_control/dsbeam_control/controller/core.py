@@ -31,8 +31,7 @@ from ..kinematics import (
     rack_lengths_exact,
     solve_ik,
 )
-from ..kinematics.configuration import (as_config_vector, check_configuration,
-                                       configuration_problem)
+from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
 from ..kinematics.estimation import consistency_direction
 from ..kinematics.racks import _exact, _jacobian_exact
 
