@@ -295,3 +295,58 @@ def test_cli_move_state_stop(stack):
     code, out = cli('scene', 'load', os.path.join(os.path.dirname(HERE), 'dsbeam_sim_node',
                                                   'scenes', 'mid_span_push.yaml'))
     assert code == 0 and out['tier'] == 'statics_rigid'
+
+
+@pytest.mark.ros
+def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
+    from dsbeam_msgs.msg import TaskGoal
+    s = Stack(ros_context, controller_params=['target_timeout:=0.5'])
+    try:
+        assert s.command('/dsbeam/drive/enable').success
+        pub = s.node.create_publisher(TaskGoal, '/controller/target', 10)
+        goal = TaskGoal(type=0)
+        goal.configuration.length = 0.24
+        goal.configuration.a = [0.0, 2.0]
+        goal.speed_scaling = 1.0
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:       # latest wins: the same target, streamed
+            pub.publish(goal)
+            s.spin_for(0.05)
+        from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+        g = ArmGeometry.default()
+        np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.24, 0, 2.0, 0, 0]),
+                                   atol=1e-7)
+        response = s.command('/controller/home')
+        assert response.success, response.message
+        s.spin_for(2.5)
+        np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),
+                                   atol=1e-7)
+        # The follow command of the CLI, from a YAML file.
+        trajectory = tmp_path / 'trajectory.yaml'
+        trajectory.write_text('waypoints:\n'
+                              '  - {time: 1.0, length: 0.22, a: [0, 1.0], b: [0, 0]}\n'
+                              '  - {time: 2.0, tip: [0.0, 0.0, 0.21], direction: [0, 0, 1]}\n')
+        proc = subprocess.run([shutil.which('dsbeam'), 'follow', str(trajectory)],
+                              capture_output=True, text=True, timeout=60)
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert proc.returncode == 0 and out['success'], out
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
+def test_tracking_error_aborts_with_a_reason(ros_context):
+    from diagnostic_msgs.msg import DiagnosticArray
+    # A tolerance below the servo lag: the first motion must abort and brake to a hold.
+    s = Stack(ros_context, controller_params=['tracking_tolerance:=1e-06'])
+    try:
+        assert s.command('/dsbeam/drive/enable').success
+        assert s.move(config=[0.3, 0, 0, 0, 0]).success
+        s.spin_for(1.5)
+        diags = []
+        s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+        assert spin_until(s.executor, lambda: diags, 5.0)
+        assert 'tracking error' in diags[-1].status[0].message
+        assert s.racks()[0] < 0.25          # it stopped well short of the goal
+    finally:
+        s.close()

@@ -170,7 +170,8 @@ def main(argv=None):
         print(lines[-1], file=sys.stderr)
     core = core_timing(200 if args.quick else 2000)
     lines += ['', 'Core, per call (medians): Ruckig update %.3g us; consistency projection %.3g us;'
-              ' IK from a warm start: planar tier %.3g ms, exact_3d tier %.3g ms.' % (
+              ' IK of the benchmark targets from the current configuration (a cold start, not '
+              'a seed near the solution): planar tier %.3g ms, exact_3d tier %.3g ms.' % (
                   core['ruckig_update_us'], core['projection_us'], core['ik_planar_ms'],
                   core['ik_exact_3d_ms'])]
     moves = 3 if args.quick else 12

@@ -34,6 +34,20 @@ def test_round_trip_x_q_x_first_order_is_closed_form(geometry, rng):
         assert est.iterations == 0
 
 
+@pytest.mark.parametrize('tier,method', [('first_order', 'first_order'), ('planar', 'exact'),
+                                         ('exact_3d', 'exact'), ('disk_chain', 'disk_chain'),
+                                         ('reference', 'exact')])
+def test_round_trip_for_every_tier(geometry, rng, tier, method):
+    # x -> q -> x with each tier's own rack map, and q -> x -> q back.
+    model = make_tier(tier)
+    for x in random_configurations(geometry, rng, 8 if tier != 'reference' else 3, bend=0.8):
+        q = model.rack_lengths(geometry, x)
+        est = configuration_from_racks(geometry, q, method=method, tol=1e-13)
+        scale = np.array([1, x[0], x[0], x[0] ** 2, x[0] ** 2])
+        np.testing.assert_allclose(est.x * scale, x * scale, atol=1e-9)
+        np.testing.assert_allclose(model.rack_lengths(geometry, est.x), q, atol=1e-11)
+
+
 def test_round_trip_q_x_q_of_a_consistent_rack_set(geometry, rng):
     for x in random_configurations(geometry, rng, 50):
         q = rack_lengths_exact(geometry, x)

@@ -72,7 +72,7 @@ def handle(operation, obj, geometry, tier):
         return {'racks': tier.rack_lengths(geometry, _configuration(obj)).tolist()}
     if operation == 'config':
         racks = _numbers('racks', _field(obj, 'racks'), 6)
-        method = 'first_order' if tier.name == 'first_order' else 'exact'
+        method = tier.name if tier.name in ('first_order', 'disk_chain') else 'exact'
         est = configuration_from_racks(geometry, racks, method=method)
         return {**_config_dict(est.x), 'residual': est.residual}
     if operation == 'tip':

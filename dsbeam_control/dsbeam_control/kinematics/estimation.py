@@ -73,6 +73,13 @@ def first_order_inverse(geometry, racks):
     return configuration_from_integrals(length, u_int, v_int)
 
 
+ESTIMATION_METHODS = ('exact', 'first_order', 'disk_chain')
+
+
+def _central_difference(fn, x, step=1e-7):
+    return np.array([(fn(x + step * e) - fn(x - step * e)) / (2 * step) for e in np.eye(5)]).T
+
+
 def _inside_formula_domain(geometry, x):
     """Whether the rack formula applies (L > 0, no rack folds); cheap sufficient test first."""
     length, ax, ay, bx, by = x.tolist()
@@ -107,8 +114,8 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     geometry : ArmGeometry
     racks : array_like, shape (6,)
         Rack coordinates q [m], order p0, p1, p2, c0, c1, c2.
-    method : {'exact', 'first_order'}
-        Rack map to invert.
+    method : {'exact', 'first_order', 'disk_chain'}
+        Rack map to invert (the disk chain's with a finite-difference Jacobian).
     tol : float
         Stop when the Gauss-Newton step changes no rack length by more than ``tol`` [m].
     validate : bool
@@ -122,8 +129,9 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     RackEstimate
     """
     q = finite_array('racks', racks, (6,))
-    if method not in ('exact', 'first_order'):
-        raise KinematicsError("method must be 'exact' or 'first_order', got %r" % (method,))
+    if method not in ESTIMATION_METHODS:
+        raise KinematicsError('method must be one of %s, got %r'
+                              % (', '.join(ESTIMATION_METHODS), method))
     if q[:3].mean() <= 0:
         raise ConfigurationError('racks give an exposed length L = mean(parallel racks) = %.6g m;'
                                  ' it must be positive' % q[:3].mean())
@@ -132,6 +140,13 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     if method == 'first_order':
         forward, jacobian = _first_order, _jacobian_first_order
         iterations = 0
+    elif method == 'disk_chain':
+        from .disk_chain import rack_lengths_disk_chain
+        forward = rack_lengths_disk_chain
+
+        def jacobian(g, xx):
+            return _central_difference(lambda y: rack_lengths_disk_chain(g, y), xx)
+        iterations = max_iterations
     else:
         def forward(g, xx):
             return _exact(g, xx, nodes)
