@@ -262,10 +262,17 @@ def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
         reached = False
         while time.monotonic() - start < 3 * response.planned_duration + 2.0 and not reached:
             s.spin_for(0.1)
-            reached = np.max(np.abs(s.racks() - expected)) < 1e-7
+            # Within a tenth of an encoder count: the servo model settles to about 2e-7 m.
+            reached = np.max(np.abs(s.racks() - expected)) < 7.7e-7
         elapsed = time.monotonic() - start
-        assert reached, 'not reached in %.2f s (planned %.2f s)' % (
-            elapsed, response.planned_duration)
+        if not reached:
+            from diagnostic_msgs.msg import DiagnosticArray
+            diags = []
+            s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+            spin_until(s.executor, lambda: diags, 3.0)
+            pytest.fail('not reached in %.2f s (planned %.2f s): %s' % (
+                elapsed, response.planned_duration,
+                diags[-1].status[0].message if diags else 'no diagnostics'))
         # The stream stays within the rack velocity limit at every rate (timing itself is
         # measured by the controller benchmark, not here).
         positions = np.array([c.position for c in s.commands])
@@ -308,19 +315,20 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
         goal.configuration.length = 0.24
         goal.configuration.a = [0.0, 2.0]
         goal.speed_scaling = 1.0
-        end = time.monotonic() + 2.0
-        while time.monotonic() < end:       # latest wins: the same target, streamed
-            pub.publish(goal)
-            s.spin_for(0.05)
         from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
         g = ArmGeometry.default()
-        np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.24, 0, 2.0, 0, 0]),
-                                   atol=1e-7)
+        want = rack_lengths_exact(g, [0.24, 0, 2.0, 0, 0])
+        end = time.monotonic() + 6.0        # discovery, then about a second of motion
+        while time.monotonic() < end and np.max(np.abs(s.racks() - want)) > 7.7e-7:
+            for _ in range(4):              # latest wins: the same target, streamed
+                pub.publish(goal)
+                s.spin_for(0.05)
+        np.testing.assert_allclose(s.racks(), want, atol=7.7e-7)
         response = s.command('/controller/home')
         assert response.success, response.message
         s.spin_for(2.5)
         np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),
-                                   atol=1e-7)
+                                   atol=7.7e-7)
         # The follow command of the CLI, from a YAML file.
         trajectory = tmp_path / 'trajectory.yaml'
         trajectory.write_text('waypoints:\n'

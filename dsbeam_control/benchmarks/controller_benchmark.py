@@ -17,18 +17,16 @@ table into README.md between the controller-benchmark markers.
 """
 
 import argparse
-import csv
 import os
 import platform
 import sys
 import time
 
 import numpy as np
+from dsbeam_control.benchmarking import update_readme_section, write_results
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
-README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
-MARKERS = ('<!-- controller-benchmark:start -->', '<!-- controller-benchmark:end -->')
 TARGETS = [([0.04, 0.0, 0.22], [0.45, 0.0, 1.0]), ([0.0, -0.06, 0.20], [0.0, -0.7, 1.0]),
            ([-0.05, 0.03, 0.25], [-0.4, 0.2, 1.0]), ([0.02, 0.02, 0.30], [0.1, 0.1, 1.0])]
 
@@ -193,19 +191,10 @@ def main(argv=None):
     for row in rows:
         lines.append('| control rate [Hz] | %d | %.1e |' % (row['rate'], row['max_tip_error_m']))
     text = '\n'.join(lines) + '\n'
-    os.makedirs(RESULTS, exist_ok=True)
-    with open(os.path.join(RESULTS, 'controller.md'), 'w') as stream:
-        stream.write(text)
-    with open(os.path.join(RESULTS, 'controller.csv'), 'w', newline='') as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    write_results(RESULTS, 'controller', text, rows)
     print(text)
     if not args.quick:
-        readme = open(README).read()
-        start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
-        with open(README, 'w') as stream:
-            stream.write(readme[:start] + MARKERS[0] + '\n' + text + readme[end:])
+        update_readme_section('controller-benchmark', text)
     return 0
 
 

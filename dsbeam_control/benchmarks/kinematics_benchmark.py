@@ -13,13 +13,13 @@ single calls (and per item of a 10,000-configuration batch where a tier is vecto
 """
 
 import argparse
-import csv
 import os
 import platform
 import sys
 import time
 
 import numpy as np
+from dsbeam_control.benchmarking import update_readme_section, write_results
 from dsbeam_control.kinematics import ArmGeometry, disk_chain, make_tier, racks, shape, solve_ik
 from dsbeam_control.kinematics.estimation import configuration_from_racks
 from dsbeam_control.kinematics.so3 import rotation_angle_between
@@ -192,12 +192,6 @@ def fmt(value, unit=''):
 
 def write_outputs(rows, ik, targets, header):
     """Write the CSV and the Markdown table; return the Markdown text."""
-    os.makedirs(RESULTS, exist_ok=True)
-    fields = list(rows[0])
-    with open(os.path.join(RESULTS, 'kinematics.csv'), 'w', newline='') as stream:
-        writer = csv.DictWriter(stream, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(rows)
     lines = [header, '',
              '| quantity | tier | resolution | rack error [m] | rack error, typical bends [m] '
              '| tip error [m] | tip error / L | tip angle error [rad] | residual [m] '
@@ -220,23 +214,8 @@ def write_outputs(rows, ik, targets, header):
     lines += ['', 'Targets (medians on this machine):', '']
     lines += ['- %s: %s (%s)' % t for t in targets]
     text = '\n'.join(lines) + '\n'
-    with open(os.path.join(RESULTS, 'kinematics.md'), 'w') as stream:
-        stream.write(text)
+    write_results(RESULTS, 'kinematics', text, rows)
     return text
-
-
-README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
-MARKERS = ('<!-- kinematics-benchmark:start -->', '<!-- kinematics-benchmark:end -->')
-
-
-def update_readme(text):
-    """Put the table between the README's benchmark markers, so README quotes this run."""
-    with open(README) as stream:
-        readme = stream.read()
-    start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
-    readme = readme[:start] + MARKERS[0] + '\n' + text + readme[end:]
-    with open(README, 'w') as stream:
-        stream.write(readme)
 
 
 def plot(rows):
@@ -313,9 +292,10 @@ def main(argv=None):
                                 np.__version__, time.strftime('%Y-%m-%d')))
     text = write_outputs(rows, ik, targets, header)
     print(text)
+    os.makedirs(RESULTS, exist_ok=True)
     plot(rows)
     if not args.quick:
-        update_readme(text)
+        update_readme_section('kinematics-benchmark', text)
     print('wrote %s/kinematics.{md,csv} and kinematics_pareto.png' % RESULTS, file=sys.stderr)
     return 0
 

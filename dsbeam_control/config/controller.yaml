@@ -7,7 +7,7 @@ controller:
     max_acceleration: 0.5
     max_jerk: 10.0
     tracking_tolerance: 0.002  # abort beyond this rack lag [m]
-    feedback_timeout: 0.1      # hold when /joint_states is older [s]
+    feedback_timeout: 0.25     # hold when /joint_states is older [s]
     target_timeout: 0.5        # streamed targets expire [s]
     home_length: 0.2           # home: straight at this length [m]
     ik_tier: exact_3d

@@ -12,13 +12,13 @@ each tier against the highest (elastic statics on a 256-step grid) on the exampl
 """
 
 import argparse
-import csv
 import os
 import platform
 import sys
 import time
 
 import numpy as np
+from dsbeam_control.benchmarking import update_readme_section, write_results
 from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
 from dsbeam_sim_node.arm_model import ArmModel
 from dsbeam_sim_node.scene import parse_scene
@@ -27,8 +27,6 @@ from dsbeam_sim_node.servo import ServoBank, ServoParameters
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
 SCENES = os.path.join(os.path.dirname(HERE), 'scenes')
-README = os.path.join(os.path.dirname(os.path.dirname(HERE)), 'README.md')
-MARKERS = ('<!-- sim-benchmark:start -->', '<!-- sim-benchmark:end -->')
 
 
 def motion(geometry, t):
@@ -126,11 +124,6 @@ def main(argv=None):
                                          samples[name]).items():
             acc_rows.append({'scene': name, 'tier': tier, 'tip_error_m': tip,
                              'midpoint_error_m': mid})
-    os.makedirs(RESULTS, exist_ok=True)
-    with open(os.path.join(RESULTS, 'sim.csv'), 'w', newline='') as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
     lines = ['Simulator benchmark (%s, Python %s, %s): compute loop of sim_node, %g s simulated '
              'per case' % (platform.machine(), platform.python_version(),
                            time.strftime('%Y-%m-%d'), seconds), '',
@@ -147,8 +140,7 @@ def main(argv=None):
         lines.append('| %s | %s | %.2e | %.2e |' % (r['scene'], r['tier'], r['tip_error_m'],
                                                    r['midpoint_error_m']))
     text = '\n'.join(lines) + '\n'
-    with open(os.path.join(RESULTS, 'sim.md'), 'w') as stream:
-        stream.write(text)
+    write_results(RESULTS, 'sim', text, rows)
     print(text)
     import matplotlib
     matplotlib.use('Agg')
@@ -165,10 +157,7 @@ def main(argv=None):
     fig.tight_layout()
     fig.savefig(os.path.join(RESULTS, 'sim_rtf.png'), dpi=110)
     if not args.quick:
-        readme = open(README).read()
-        start, end = readme.index(MARKERS[0]), readme.index(MARKERS[1])
-        with open(README, 'w') as stream:
-            stream.write(readme[:start] + MARKERS[0] + '\n' + text + readme[end:])
+        update_readme_section('sim-benchmark', text)
     return 0
 
 

@@ -14,7 +14,6 @@ and ``~/load_scene`` (dsbeam_msgs/LoadScene).
 
 import time
 
-import rclpy
 from dsbeam_control.drive.commands import CommandError, validate_rack_command
 from dsbeam_control.drive.state import DriveStateMachine
 from dsbeam_control.kinematics import (
@@ -24,10 +23,10 @@ from dsbeam_control.kinematics import (
     KinematicsError,
     rack_lengths_exact,
 )
+from dsbeam_control.node_tools import float_range, run_node
 from dsbeam_control.ros_msgs import arm_state_msg, path_msg
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
@@ -41,12 +40,6 @@ from .scene import Scene, SceneError, load_scene_file, parse_scene
 from .servo import ServoBank, ServoParameters
 
 
-def _range(low, high, description, read_only=True):
-    return ParameterDescriptor(description=description, read_only=read_only,
-                               floating_point_range=[FloatingPointRange(from_value=low,
-                                                                        to_value=high)])
-
-
 class SimNode(Node):
     """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
 
@@ -54,16 +47,19 @@ class SimNode(Node):
         super().__init__('sim_node')
         self.declare_parameter('geometry_file', '', ParameterDescriptor(
             description='arm geometry YAML; empty: the embedded default arm', read_only=True))
-        self.declare_parameter('rate', 250.0, _range(10.0, 2000.0, 'servo step and '
-                                                     '/joint_states rate [Hz]'))
-        self.declare_parameter('state_rate', 50.0, _range(1.0, 500.0, 'arm state rate [Hz]'))
-        self.declare_parameter('visual_rate', 10.0, _range(0.1, 60.0, 'path/markers rate [Hz]'))
-        self.declare_parameter('watchdog_timeout', 0.2, _range(0.01, 10.0, 'command timeout [s]',
-                                                               read_only=False))
-        self.declare_parameter('initial_length', 0.2, _range(0.0, 10.0, 'starting L, straight [m]'))
-        self.declare_parameter('servo_lag', 0.01, _range(0.0, 1.0, 'servo time constant [s]'))
-        self.declare_parameter('servo_backlash', 0.0, _range(0.0, 1e-3, 'rack backlash [m]'))
-        self.declare_parameter('servo_noise', 0.0, _range(0.0, 1e-3, 'encoder noise std [m]'))
+        def fixed(low, high, description):
+            # Read at start-up only: the servo model and timers are built from them.
+            return float_range(low, high, description, read_only=True)
+        self.declare_parameter('rate', 250.0, fixed(10.0, 2000.0,
+                                                    'servo step and /joint_states rate [Hz]'))
+        self.declare_parameter('state_rate', 50.0, fixed(1.0, 500.0, 'arm state rate [Hz]'))
+        self.declare_parameter('visual_rate', 10.0, fixed(0.1, 60.0, 'path/markers rate [Hz]'))
+        self.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
+                                                                    'command timeout [s]'))
+        self.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0, 'starting L, straight [m]'))
+        self.declare_parameter('servo_lag', 0.01, fixed(0.0, 1.0, 'servo time constant [s]'))
+        self.declare_parameter('servo_backlash', 0.0, fixed(0.0, 1e-3, 'rack backlash [m]'))
+        self.declare_parameter('servo_noise', 0.0, fixed(0.0, 1e-3, 'encoder noise std [m]'))
         self.declare_parameter('servo_quantise', True, ParameterDescriptor(
             description='quantise reported positions to the encoder step', read_only=True))
         self.declare_parameter('servo_seed', 0, ParameterDescriptor(description='noise seed',
@@ -112,6 +108,7 @@ class SimNode(Node):
         self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
 
         self.dt = 1.0 / self.get_parameter('rate').value
+        self._last_step = None
         self.create_timer(self.dt, self._step)
         self.create_timer(1.0 / self.get_parameter('state_rate').value, self._publish_state)
         self.create_timer(1.0 / self.get_parameter('visual_rate').value, self._publish_visuals)
@@ -148,9 +145,16 @@ class SimNode(Node):
             self.servos.command(positions, velocities)
 
     def _step(self):
-        if self.drive.check_watchdog(self._now()) or not self.drive.moving:
+        now = self._now()
+        if self.drive.check_watchdog(now) or not self.drive.moving:
             self.servos.hold()
-        self.servos.step(self.dt)
+        # The drives run in real time: a late tick steps the servos by the time that passed
+        # (in steps of dt, at most 20), so simulated racks never lag the wall clock.
+        steps = 1 if self._last_step is None else int(min(20, max(1, round(
+            (now - self._last_step) / self.dt))))
+        self._last_step = now
+        for _ in range(steps):
+            self.servos.step(self.dt)
         msg = self._joint_msg
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.position = self.servos.measured().tolist()
@@ -222,17 +226,7 @@ class SimNode(Node):
 
 def main(args=None):
     """Run the simulator node (``ros2 run dsbeam_sim_node sim_node``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, args)
 
 
 if __name__ == '__main__':

@@ -40,6 +40,7 @@ SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE = 0, -1, -2, -3
 TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
 STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
+TRACKING_GRACE = 0.05   # [s] a tracking error must persist this long to abort
 _JACOBIAN_REFRESH = 10  # cycles between Jacobian refreshes of the consistency projection
 # The task strategy bends the Ruckig rack path onto the consistent rack sets; that projection
 # adds a little velocity, acceleration and jerk, so it plans inside the limits by these factors
@@ -107,6 +108,7 @@ class ControllerCore:
         self._measured_time = None
         self._projector = None
         self._projector_age = 0
+        self._tracking_since = None
 
     # --------------------------------------------------------------------------------- feedback
     def on_feedback(self, racks, now):
@@ -244,9 +246,14 @@ class ControllerCore:
         if self.mode in (Mode.HOLDING, Mode.FEEDBACK_LOST):
             return self.command_position, self.command_velocity, self.command_acceleration
         error = np.max(np.abs(self.measured - self.command_position))
-        if error > self.tracking_tolerance and self.mode == Mode.MOVING:
-            self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m: aborted'
-                                 % (error, self.tracking_tolerance))
+        if error <= self.tracking_tolerance or self.mode != Mode.MOVING:
+            self._tracking_since = None
+        elif self._tracking_since is None:
+            self._tracking_since = now
+        elif now - self._tracking_since >= TRACKING_GRACE:
+            # Persistent, not one late sample (a scheduling hiccup of the drive's process).
+            self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m for %.3g s:'
+                                 ' aborted' % (error, self.tracking_tolerance, TRACKING_GRACE))
             self._brake(self.abort_reason)
         result = self._otg.update(self._inp, self._out)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):

@@ -11,12 +11,10 @@
 import time
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -35,15 +33,10 @@ from ..kinematics import (
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
+from ..node_tools import float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
 from .core import STRATEGIES, ControllerCore, Limits, Mode
 from .timing import CycleStats
-
-
-def _float_param(low, high, description, read_only=False):
-    return ParameterDescriptor(description=description, read_only=read_only,
-                               floating_point_range=[FloatingPointRange(from_value=low,
-                                                                        to_value=high)])
 
 
 class ControllerNode(Node):
@@ -59,21 +52,21 @@ class ControllerNode(Node):
         except GeometryError as exc:
             raise SystemExit('controller: %s' % exc) from None
         self.geometry = geometry
-        self.declare_parameter('rate', 250.0, _float_param(50.0, 1000.0, 'control rate [Hz]',
+        self.declare_parameter('rate', 250.0, float_range(50.0, 1000.0, 'control rate [Hz]',
                                                            read_only=True))
-        self.declare_parameter('max_velocity', geometry.rack_max_velocity, _float_param(
+        self.declare_parameter('max_velocity', geometry.rack_max_velocity, float_range(
             1e-6, geometry.rack_max_velocity, 'rack velocity limit [m/s]'))
-        self.declare_parameter('max_acceleration', geometry.rack_max_acceleration, _float_param(
+        self.declare_parameter('max_acceleration', geometry.rack_max_acceleration, float_range(
             1e-6, geometry.rack_max_acceleration, 'rack acceleration limit [m/s^2]'))
-        self.declare_parameter('max_jerk', geometry.rack_max_jerk, _float_param(
+        self.declare_parameter('max_jerk', geometry.rack_max_jerk, float_range(
             1e-6, geometry.rack_max_jerk, 'rack jerk limit [m/s^3]'))
-        self.declare_parameter('tracking_tolerance', 2e-3, _float_param(
+        self.declare_parameter('tracking_tolerance', 2e-3, float_range(
             1e-6, 0.05, 'abort when a rack lags its command by more [m]'))
-        self.declare_parameter('feedback_timeout', 0.1, _float_param(
+        self.declare_parameter('feedback_timeout', 0.25, float_range(
             0.005, 5.0, 'hold when /joint_states is older [s]'))
-        self.declare_parameter('target_timeout', 0.5, _float_param(
+        self.declare_parameter('target_timeout', 0.5, float_range(
             0.01, 10.0, 'drop a streamed target older than this [s]'))
-        self.declare_parameter('home_length', 0.2, _float_param(0.0, 10.0, 'home: straight at [m]'))
+        self.declare_parameter('home_length', 0.2, float_range(0.0, 10.0, 'home: straight at [m]'))
         self.declare_parameter('ik_tier', 'exact_3d', ParameterDescriptor(
             description='model tier for inverse kinematics: ' + ', '.join(TIER_NAMES)))
         self.declare_parameter('interpolation', 'task', ParameterDescriptor(
@@ -195,6 +188,8 @@ class ControllerNode(Node):
             response.message = 'a follow_trajectory goal is running: cancel it first'
             return response
         outcome = self._plan_goal(request.goal)
+        if outcome.success:
+            self._streamed = None   # a requested goal ends the stream (no stale-stream stop)
         self._outcome_to(response, outcome)
         if outcome.success:
             response.target = configuration_msg(outcome.target)
@@ -211,11 +206,15 @@ class ControllerNode(Node):
                                       throttle_duration_sec=1.0)
 
     def _on_stop(self, request, response):
+        self._streamed = None
         return self._outcome_to(response, self.core.stop())
 
     def _on_home(self, request, response):
         home = [self.get_parameter('home_length').value, 0.0, 0.0, 0.0, 0.0]
-        return self._outcome_to(response, self.core.move_to_configuration(home))
+        outcome = self.core.move_to_configuration(home)
+        if outcome.success:
+            self._streamed = None
+        return self._outcome_to(response, outcome)
 
     def _on_fk(self, request, response):
         try:
@@ -322,17 +321,7 @@ def duration_msg(value):
 
 def main(args=None):
     """Run the controller node (``ros2 run dsbeam_control controller``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':
