@@ -214,7 +214,7 @@ def follow(args, client):
             data = yaml.safe_load(stream)
         goal = FollowTaskTrajectory.Goal()
         goal.speed_scaling = float(data.get('speed_scaling', 1.0))
-        for k, wp in enumerate(data['waypoints']):
+        for wp in data['waypoints']:
             w = TrajectoryWaypoint()
             w.time_from_start = duration_msg(float(wp['time']))
             if 'tip' in wp:
@@ -228,7 +228,6 @@ def follow(args, client):
                 w.goal.configuration.a = [float(v) for v in wp['a']]
                 w.goal.configuration.b = [float(v) for v in wp['b']]
             goal.waypoints.append(w)
-            del k
     except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
         return _fail('cannot read trajectory file %s: %s (format: waypoints: [{time, tip, '
                      'direction} or {time, length, a, b}])' % (args.file, exc), -1)
