@@ -176,7 +176,7 @@ def test_stop_decelerates_to_a_hold(stack):
 
 @pytest.mark.ros
 def test_follow_a_five_waypoint_trajectory_with_feedback(stack):
-    from dsbeam_control.controller.node import duration_msg
+    from dsbeam_control.ros_msgs import duration_msg
     from rclpy.action import ActionClient
 
     from dsbeam_msgs.action import FollowTaskTrajectory

@@ -3,8 +3,9 @@
 import csv
 import os
 
+# realpath: the package may be imported through the colcon build tree's symlinks.
 REPO_README = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))), 'README.md')
+    os.path.realpath(__file__)))), 'README.md')
 
 
 def write_results(directory, stem, text, rows):

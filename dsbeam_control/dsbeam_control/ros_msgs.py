@@ -1,6 +1,7 @@
 """Conversions between library values and ROS messages (imports ROS; used by the nodes)."""
 
 import numpy as np
+from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
 from nav_msgs.msg import Path
 
@@ -70,3 +71,14 @@ def path_msg(points, stamp):
         pose.pose.orientation.w = 1.0
         path.poses.append(pose)
     return path
+
+
+def seconds(duration):
+    """Seconds of a builtin_interfaces/Duration."""
+    return duration.sec + duration.nanosec * 1e-9
+
+
+def duration_msg(value):
+    """builtin_interfaces/Duration of ``value`` seconds."""
+    sec = int(np.floor(value))
+    return Duration(sec=sec, nanosec=int(round((value - sec) * 1e9)))

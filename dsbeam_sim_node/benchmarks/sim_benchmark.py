@@ -66,15 +66,18 @@ def accuracy(geometry, scene_text, tiers, samples):
     out = {}
     for tier in tiers:
         model = ArmModel(geometry, parse_scene(scene_text + '\ntier: %s\n' % tier))
-        tip_err, mid_err = 0.0, 0.0
+        tip_err, mid_err, used = 0.0, 0.0, 0
         for x in samples:
             q = rack_lengths_exact(geometry, x)
             a, r = model.evaluate(q), reference.evaluate(q)
+            if not (a.valid and r.valid):
+                continue  # an unsettled solve keeps its last good state: not a comparison
+            used += 1
             tip_err = max(tip_err, float(np.linalg.norm(a.tip_position - r.tip_position)))
             ab, rb = model.backbone(a)[0], reference.backbone(r)[0]
             mid = len(ab) // 2
             mid_err = max(mid_err, float(np.linalg.norm(ab[mid] - rb[mid])))
-        out[tier] = (tip_err, mid_err)
+        out[tier] = (tip_err, mid_err, used)
     del base
     return out
 
@@ -120,10 +123,10 @@ def main(argv=None):
     acc_rows = []
     for name in ('mid_span_push', 'wrap_obstacle'):
         text = scenes[name].replace('tier: auto\n', '')
-        for tier, (tip, mid) in accuracy(g, text, ('kinematic', 'statics_rigid'),
-                                         samples[name]).items():
+        for tier, (tip, mid, used) in accuracy(g, text, ('kinematic', 'statics_rigid'),
+                                               samples[name]).items():
             acc_rows.append({'scene': name, 'tier': tier, 'tip_error_m': tip,
-                             'midpoint_error_m': mid})
+                             'midpoint_error_m': mid, 'samples': used})
     lines = ['Simulator benchmark (%s, Python %s, %s): compute loop of sim_node, %g s simulated '
              'per case' % (platform.machine(), platform.python_version(),
                            time.strftime('%Y-%m-%d'), seconds), '',
@@ -135,10 +138,11 @@ def main(argv=None):
             r['time_per_step_ms'], 'yes' if r['met'] else 'NO'))
     lines += ['', 'Accuracy against elastic-rack statics (the highest tier), %d rack sets per '
               'scene:' % count, '',
-              '| scene | tier | max tip error [m] | max midpoint error [m] |', '|---|---|---|---|']
+              '| scene | tier | max tip error [m] | max midpoint error [m] | rack sets compared '
+              '(both solves valid) |', '|---|---|---|---|---|']
     for r in acc_rows:
-        lines.append('| %s | %s | %.2e | %.2e |' % (r['scene'], r['tier'], r['tip_error_m'],
-                                                   r['midpoint_error_m']))
+        lines.append('| %s | %s | %.2e | %.2e | %d of %d |' % (
+            r['scene'], r['tier'], r['tip_error_m'], r['midpoint_error_m'], r['samples'], count))
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'sim', text, rows)
     print(text)

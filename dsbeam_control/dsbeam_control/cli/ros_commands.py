@@ -208,7 +208,7 @@ def follow(args, client):
     from dsbeam_msgs.action import FollowTaskTrajectory
     from dsbeam_msgs.msg import TaskGoal, TrajectoryWaypoint
 
-    from ..controller.node import duration_msg
+    from ..ros_msgs import duration_msg
     try:
         with open(args.file) as stream:
             data = yaml.safe_load(stream)

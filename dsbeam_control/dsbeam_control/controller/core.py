@@ -297,14 +297,6 @@ class ControllerCore:
         self.config = x
         return _exact(self.geometry, x), v - n * (n @ v), a - n * (n @ a)
 
-    @property
-    def consistency_residual(self):
-        """Consistency residual of the current command [m] (zero for ``task``)."""
-        if self.command_position is None:
-            return 0.0
-        return configuration_from_racks(self.geometry, self.command_position, initial=self.config,
-                                         validate=False).residual
-
 
 def _check_scaling(speed_scaling):
     scaling = 1.0 if speed_scaling == 0 else float(speed_scaling)

@@ -15,14 +15,10 @@ from dsbeam_msgs.msg import ErrorCode, TaskGoal
 
 from ..kinematics import KinematicsError, rack_lengths_exact, solve_ik
 from ..kinematics.configuration import check_configuration
-from ..ros_msgs import configuration_msg, configuration_vector
+from ..ros_msgs import configuration_msg, configuration_vector, seconds
 from .core import Mode
 
 _POLL = 0.02  # [s] feedback and completion checks
-
-
-def _seconds(d):
-    return d.sec + d.nanosec * 1e-9
 
 
 def _waypoint_configurations(node, waypoints):
@@ -92,7 +88,7 @@ async def follow_trajectory(node, goal_handle):
     """Execute one FollowTaskTrajectory goal; return its Result."""
     goal = goal_handle.request
     result = FollowTaskTrajectory.Result()
-    times = [_seconds(wp.time_from_start) for wp in goal.waypoints]
+    times = [seconds(wp.time_from_start) for wp in goal.waypoints]
     scaling = goal.speed_scaling or 1.0
     slack = goal.goal_time_tolerance or 0.5
     tip_tolerance = goal.goal_tip_tolerance or 1e-3

@@ -11,7 +11,6 @@
 import time
 
 import numpy as np
-from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -306,17 +305,6 @@ class ControllerNode(Node):
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)
-
-
-def seconds(duration_msg):
-    """Seconds of a builtin_interfaces/Duration."""
-    return duration_msg.sec + duration_msg.nanosec * 1e-9
-
-
-def duration_msg(value):
-    """builtin_interfaces/Duration of ``value`` seconds."""
-    sec = int(np.floor(value))
-    return Duration(sec=sec, nanosec=int(round((value - sec) * 1e9)))
 
 
 def main(args=None):
