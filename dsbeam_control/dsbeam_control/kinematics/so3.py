@@ -72,6 +72,16 @@ def exp_so3(omega):
     return rot
 
 
+def _identity_plus(k1, k2, wx, wy, wz):
+    """I + k1 [w]x + k2 [w]x^2 for one vector w given as three floats; a (3, 3) array."""
+    xx, yy, zz = wx * wx, wy * wy, wz * wz
+    xy, xz, yz = wx * wy, wx * wz, wy * wz
+    return np.array([
+        [1 - k2 * (yy + zz), k2 * xy - k1 * wz, k2 * xz + k1 * wy],
+        [k2 * xy + k1 * wz, 1 - k2 * (xx + zz), k2 * yz - k1 * wx],
+        [k2 * xz - k1 * wy, k2 * yz + k1 * wx, 1 - k2 * (xx + yy)]])
+
+
 def exp_so3_single(wx, wy, wz):
     """exp([w]x) of one rotation vector given as three floats; a (3, 3) array (pure math)."""
     phi = math.sqrt(wx * wx + wy * wy + wz * wz)
@@ -81,12 +91,7 @@ def exp_so3_single(wx, wy, wz):
     else:
         half = math.sin(phi / 2) / (phi / 2)
         a, b = math.sin(phi) / phi, 0.5 * half * half
-    xx, yy, zz = wx * wx, wy * wy, wz * wz
-    xy, xz, yz = wx * wy, wx * wz, wy * wz
-    return np.array([
-        [1 - b * (yy + zz), b * xy - a * wz, b * xz + a * wy],
-        [b * xy + a * wz, 1 - b * (xx + zz), b * yz - a * wx],
-        [b * xz - a * wy, b * yz + a * wx, 1 - b * (xx + yy)]])
+    return _identity_plus(a, b, wx, wy, wz)
 
 
 def left_jacobian_so3(omega):
@@ -107,12 +112,7 @@ def left_jacobian_single(wx, wy, wz):
     else:
         half = math.sin(phi / 2) / (phi / 2)
         b, c = 0.5 * half * half, (phi - math.sin(phi)) / phi ** 3
-    xx, yy, zz = wx * wx, wy * wy, wz * wz
-    xy, xz, yz = wx * wy, wx * wz, wy * wz
-    return np.array([
-        [1 - c * (yy + zz), c * xy - b * wz, c * xz + b * wy],
-        [c * xy + b * wz, 1 - c * (xx + zz), c * yz - b * wx],
-        [c * xz - b * wy, c * yz + b * wx, 1 - c * (xx + yy)]])
+    return _identity_plus(b, c, wx, wy, wz)
 
 
 def log_so3(rot):
