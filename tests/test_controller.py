@@ -358,3 +358,33 @@ def test_tracking_error_aborts_with_a_reason(ros_context):
         assert s.racks()[0] < 0.25          # it stopped well short of the goal
     finally:
         s.close()
+
+
+@pytest.mark.ros
+def test_bad_parameter_values_are_refused_with_a_reason(stack):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    def set_param(node, name, value):
+        if isinstance(value, str):
+            pv = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+        else:
+            pv = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        return stack.call(SetParameters, '/%s/set_parameters' % node, request).results[0]
+
+    refused = set_param('controller', 'interpolation', 'spline')
+    assert not refused.successful and 'task, rack' in refused.reason
+    refused = set_param('controller', 'ik_tier', 'fastest')
+    assert not refused.successful and 'exact_3d' in refused.reason
+    refused = set_param('controller', 'max_velocity', 1.0)      # above the arm's limit
+    assert not refused.successful and refused.reason
+    refused = set_param('controller', 'rate', 500.0)            # read at start-up only
+    assert not refused.successful and 'read-only' in refused.reason.lower()
+    refused = set_param('sim_node', 'servo_lag', 0.5)
+    assert not refused.successful
+    accepted = set_param('controller', 'interpolation', 'rack')
+    assert accepted.successful
+    # The controller still moves with the new setting.
+    response = stack.move(config=[0.22, 0, 1.0, 0, 0])
+    assert response.success, response.message
