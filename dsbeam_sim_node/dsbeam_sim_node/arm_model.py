@@ -47,7 +47,7 @@ class ArmModel:
         """
         try:
             snapshot = self._evaluate(np.asarray(racks, dtype=float))
-        except KinematicsError as exc:
+        except (KinematicsError, np.linalg.LinAlgError, FloatingPointError) as exc:
             if self.last_good is None:
                 raise
             return dataclasses.replace(self.last_good, valid=False, message=str(exc))

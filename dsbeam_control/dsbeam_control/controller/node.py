@@ -83,6 +83,7 @@ class ControllerNode(Node):
         self._command.header.frame_id = 'dsbeam_base'
         self._streamed = None
         self._action = None
+        self._target_timeout = self.get_parameter('target_timeout').value
 
         self.command_pub = self.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
@@ -125,6 +126,8 @@ class ControllerNode(Node):
                     self.core.tracking_tolerance = p.value
                 elif p.name == 'feedback_timeout':
                     self.core.feedback_timeout = p.value
+                elif p.name == 'target_timeout':
+                    self._target_timeout = p.value
                 elif p.name in ('max_velocity', 'max_acceleration', 'max_jerk'):
                     values = {'max_velocity': self.core.limits.velocity,
                               'max_acceleration': self.core.limits.acceleration,
@@ -148,8 +151,7 @@ class ControllerNode(Node):
     def _cycle(self):
         self.stats.tick(time.monotonic())
         now = time.monotonic()
-        if self._streamed is not None and now - self._streamed[1] > self.get_parameter(
-                'target_timeout').value:
+        if self._streamed is not None and now - self._streamed[1] > self._target_timeout:
             self._streamed = None
             if self.core.mode == Mode.MOVING:
                 self.core.stop()
