@@ -304,12 +304,15 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     model = {'rigid': _RigidRacks, 'elastic': _ElasticRacks, 'free': _FreeCantilever}[racks_model]
     if contact is not None:
         from .contact import solve_with_contact
+        warm = [initial]
 
         def solve(extra):
+            # Each solve of the contact iteration starts from the previous one.
             extra_axial = sum(ld.force[2] for ld in extra)
-            return model(geometry, q, x0, loads + extra, distributed, steps,
-                         axial_load + extra_axial).solve(tol, max_iterations, relaxation,
-                                                         initial)
+            warm[0] = model(geometry, q, x0, loads + extra, distributed, steps,
+                            axial_load + extra_axial).solve(tol, max_iterations, relaxation,
+                                                            warm[0])
+            return warm[0]
         return solve_with_contact(solve, contact)[0]
     return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
         tol, max_iterations, relaxation, initial)
