@@ -23,6 +23,7 @@ from dsbeam_control.benchmarking import update_readme_section, write_results
 from dsbeam_control.kinematics import ArmGeometry, disk_chain, make_tier, racks, shape, solve_ik
 from dsbeam_control.kinematics.estimation import configuration_from_racks
 from dsbeam_control.kinematics.so3 import rotation_angle_between
+from dsbeam_control.kinematics.tiers import is_planar
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
@@ -49,12 +50,6 @@ def configuration_set(geometry, count, seed=7):
                 [geometry.length_max, -kmax, 0, 2 * kmax / geometry.length_max, 0],
                 [geometry.length_max, 1e-12, 0, 0, 0]]
     return np.concatenate([xs, extremes])
-
-
-def is_planar(x):
-    """Whether a and b are parallel (planar bending, straight included)."""
-    return abs(x[1] * x[4] - x[2] * x[3]) <= 1e-12 * (np.hypot(x[1], x[2]) * np.hypot(
-        x[3], x[4]) + 1e-300)
 
 
 def median_call_time(fn, xs, repeats):

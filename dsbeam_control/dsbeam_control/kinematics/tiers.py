@@ -100,6 +100,31 @@ class Tier:
         return self._backbone(geometry, x, s)
 
 
+def is_planar(x):
+    """Whether a and b are parallel (planar bending, straight included).
+
+    The planar closed form is then exact.
+    """
+    ax, ay, bx, by = float(x[1]), float(x[2]), float(x[3]), float(x[4])
+    return abs(ax * by - ay * bx) <= 1e-13 * (abs(ax) + abs(ay)) * (abs(bx) + abs(by))
+
+
+def _tip_3d(steps):
+    # Planar configurations take the exact closed form; the rest the Magnus integration.
+    def tip(g, x):
+        return shape.tip_pose_planar(x) if is_planar(x) else shape.tip_pose_3d(x, steps)
+    return tip
+
+
+def _tip_and_jacobian_3d(steps):
+    def both(g, x):
+        p, rot, jac = shape.tip_pose_and_jacobian_3d(x, steps)
+        if is_planar(x):
+            p, rot = shape.tip_pose_planar(x)   # the same pose as _tip_3d gives
+        return p, rot, jac
+    return both
+
+
 def _planar_backbone(nodes):
     return lambda g, x, s: shape.backbone_planar(x, s, nodes)
 
@@ -156,14 +181,15 @@ def make_tier(name, nodes=None, steps=None, tol=None):
     if name == 'exact_3d':
         n = nodes or racks.DEFAULT_NODES
         k = steps or shape.DEFAULT_STEPS
-        return Tier(name, 'exact racks (Gauss-Legendre); 3D Magnus integration of the tip',
+        return Tier(name, 'exact racks (Gauss-Legendre); 3D Magnus integration of the tip (the '
+                    'exact planar closed form when a and b are parallel)',
                     {'nodes': n, 'steps': k},
                     lambda g, x: racks._exact(g, x, n),
                     lambda g, x: racks._jacobian_exact(g, x, n),
-                    lambda g, x: shape.tip_pose_3d(x, k),
+                    _tip_3d(k),
                     lambda g, x: shape.tip_jacobian_3d(x, k),
                     lambda g, x, s: shape.backbone_3d(x, s, k),
-                    lambda g, x: shape.tip_pose_and_jacobian_3d(x, k))
+                    _tip_and_jacobian_3d(k))
     if name == 'disk_chain':
         def pose(g):
             return lambda xx: disk_chain.tip_pose_disk_chain(g, xx)
