@@ -12,8 +12,9 @@ table into README.md between the controller-benchmark markers.
 2. Core timing (no ROS, same process): Ruckig update, consistency projection and IK per call.
 3. Interpolation: the consistency residual of the command stream, ``rack`` (straight line in
    rack space) against ``task`` (projected onto consistent rack sets), over seeded moves.
-4. Trades at the simulator's tip (ground truth): tip error against speed scaling, against the
-   controller's IK tier, and against the control rate.
+4. Trades at the simulator's tip (ground truth): the final tip error and the tip error while
+   moving (against the tip the commands asked for), against speed scaling, the controller's IK
+   tier and the control rate.
 """
 
 import argparse
@@ -101,9 +102,20 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
     stack = Stack(sim=True, scene=sim_scene, quiet=True,
                   params=['rate:=%.1f' % rate, 'ik_tier:=%s' % ik_tier])
     client = RosClient('controller_benchmark')
-    stamps = []
-    client.node.create_subscription(RackCommand, '/dsbeam/rack_command',
-                                    lambda m: stamps.append(time.monotonic()), 1000)
+    stamps, commands, truth = [], [], []
+
+    def stamp(msg):
+        return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+    def on_command(msg):
+        stamps.append(time.monotonic())
+        commands.append((stamp(msg), np.array(msg.position)))
+
+    def on_truth(msg):
+        p = msg.tip_pose.position
+        truth.append((stamp(msg), np.array([p.x, p.y, p.z])))
+    client.node.create_subscription(RackCommand, '/dsbeam/rack_command', on_command, 1000)
+    client.node.create_subscription(ArmState, '/sim_node/arm_state', on_truth, 100)
     errors, latencies = [], []
     try:
         response, error = client.call(Command, '/dsbeam/drive/enable', Command.Request(), 30.0)
@@ -132,6 +144,7 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             msg = client.latest(ArmState, '/sim_node/arm_state', 5.0)
             p = msg.tip_pose.position
             errors.append(float(np.linalg.norm(np.array([p.x, p.y, p.z]) - position)))
+        dynamic = _dynamic_error(commands, truth)
         diag = client.latest(DiagnosticArray, '/diagnostics', 3.0)
         values = {v.key: v.value for v in diag.status[0].values} if diag else {}
     finally:
@@ -143,7 +156,31 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             'period_max_ms': 1e3 * float(values.get('period_max_s', 'nan')),
             'busy_ms': 1e3 * float(values.get('busy_mean_s', 'nan')),
             'latency_ms': 1e3 * float(np.median(latencies)) if latencies else float('nan'),
-            'max_tip_error_m': float(np.nanmax(errors)) if errors else float('nan')}
+            'max_tip_error_m': float(np.nanmax(errors)) if errors else float('nan'),
+            'max_tracking_tip_error_m': dynamic}
+
+
+def _dynamic_error(commands, truth):
+    """Max distance, while moving, of the simulated tip from the commanded tip at the same time.
+
+    Both streams carry header stamps of the same clock; each ground-truth sample is compared
+    with the last command stamped before it, mapped through the exact model. What this measures
+    is the tip's lag behind the command: servo lag plus transport and scheduling latency.
+    """
+    from dsbeam_control.kinematics import ArmGeometry, configuration_from_racks, make_tier
+    g = ArmGeometry.default()
+    tier = make_tier('exact_3d')
+    times = np.array([t for t, _ in commands])
+    worst, guess = 0.0, None
+    for t, tip in truth:
+        k = int(np.searchsorted(times, t)) - 1
+        if k < 1 or np.allclose(commands[k][1], commands[k - 1][1], atol=1e-12):
+            continue   # before the first command, or holding
+        est = configuration_from_racks(g, commands[k][1], initial=guess, validate=False,
+                                       tol=1e-10)
+        guess = est.x
+        worst = max(worst, float(np.linalg.norm(tier.tip_pose(g, est.x)[0] - tip)))
+    return worst
 
 
 def main(argv=None):
@@ -181,15 +218,19 @@ def main(argv=None):
               '%.3g um = %.2g counts.' % (moves, step * 1e6, res_rack * 1e6, res_rack / step,
                                          res_task * 1e6, res_task / step)]
     lines += ['', 'Trades at the simulator tip (ground truth):', '',
-              '| knob | value | max tip error [m] |', '|---|---|---|']
+              '| knob | value | max final tip error [m] | max tip error while moving [m] |',
+              '|---|---|---|---|']
     for speed in ((0.25, 1.0) if args.quick else (0.1, 0.25, 0.5, 1.0)):
         r = node_run(250.0, targets, speed=speed)
-        lines.append('| speed scaling | %g | %.1e |' % (speed, r['max_tip_error_m']))
+        lines.append('| speed scaling | %g | %.1e | %.1e |' % (speed, r['max_tip_error_m'],
+                                                            r['max_tracking_tip_error_m']))
     for tier in ('first_order', 'planar', 'exact_3d'):
         r = node_run(250.0, targets, ik_tier=tier)
-        lines.append('| controller IK tier | %s | %.1e |' % (tier, r['max_tip_error_m']))
+        lines.append('| controller IK tier | %s | %.1e | %.1e |' % (
+            tier, r['max_tip_error_m'], r['max_tracking_tip_error_m']))
     for row in rows:
-        lines.append('| control rate [Hz] | %d | %.1e |' % (row['rate'], row['max_tip_error_m']))
+        lines.append('| control rate [Hz] | %d | %.1e | %.1e |' % (
+            row['rate'], row['max_tip_error_m'], row['max_tracking_tip_error_m']))
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'controller', text, rows)
     print(text)
