@@ -34,7 +34,7 @@ from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
 from ..node_tools import float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
-from .core import STRATEGIES, ControllerCore, Limits, Mode
+from .core import INVALID_INPUT, STRATEGIES, ControllerCore, Limits, Mode, Outcome
 from .timing import CycleStats
 
 
@@ -178,7 +178,6 @@ class ControllerNode(Node):
             p, d = goal.tip_target.position, goal.tip_target.direction
             return self.core.move_to_tip([p.x, p.y, p.z], [d.x, d.y, d.z], goal.speed_scaling,
                                          goal.duration)
-        from .core import INVALID_INPUT, Outcome
         return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d (tip '
                        'target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
                                             TaskGoal.TYPE_TIP_TARGET, goal.type))

@@ -39,17 +39,6 @@ def _tangent(theta):
     return np.stack([sc * theta[..., 1], -sc * theta[..., 0], np.cos(phi)], axis=-1)
 
 
-def _tangent_derivative(theta):
-    """dt/dtheta, shape (..., 3, 2)."""
-    tx, ty = theta[..., 0], theta[..., 1]
-    phi = np.hypot(tx, ty)
-    sc = sinc(phi)
-    g = sinc_derivative_over_phi(phi)
-    col_x = np.stack([g * tx * ty, -(g * tx * tx + sc), -sc * tx], axis=-1)
-    col_y = np.stack([g * ty * ty + sc, -g * tx * ty, -sc * ty], axis=-1)
-    return np.stack([col_x, col_y], axis=-1)
-
-
 def _theta(x, s):
     """theta(s) = a s + b s^2 / 2 for s of shape (..., n) and x of shape (..., 5) -> (..., n, 2)."""
     return x[..., None, 1:3] * s[..., None] + x[..., None, 3:5] * (s[..., None] ** 2 / 2)
@@ -141,7 +130,7 @@ def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
     sc = _sinc_fast(phi)
     g = sinc_derivative_over_phi(phi)
     gx = g * tx
-    # Entries of dt/dtheta (see _tangent_derivative) at every node, then both weightings at once:
+    # Entries of dt/dtheta, t = (sc ty, -sc tx, cos phi), at every node; both weightings at once:
     # d/da weighs by s, d/db by s^2 / 2.
     terms = np.stack([gx * ty, gx * tx + sc, g * ty * ty + sc, sc * tx, sc * ty])
     (xy_a, xx_a, yy_a, tx_a, ty_a), (xy_b, xx_b, yy_b, tx_b, ty_b) = (

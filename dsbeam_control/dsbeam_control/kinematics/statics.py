@@ -34,7 +34,7 @@ import dataclasses
 
 import numpy as np
 
-from .configuration import as_config_vector, check_configuration, configuration_problem
+from .configuration import as_config_vector, check_configuration
 from .estimation import configuration_from_racks
 from .racks import gauss_legendre
 from .shape import _magnus
@@ -521,5 +521,5 @@ def stiffness(geometry, configuration, s_load, direction, racks_model, force=1e-
     return force / moved
 
 
-__all__ = ['PointLoad', 'RACKS_MODELS', 'StaticsError', 'StaticsResult', 'configuration_problem',
+__all__ = ['PointLoad', 'RACKS_MODELS', 'StaticsError', 'StaticsResult',
            'external_moment', 'integrate_profile', 'parse_loads', 'solve_statics', 'stiffness']
