@@ -27,6 +27,7 @@ setup(
         'console_scripts': [
             'dsbeam = dsbeam_control.cli.main:main',
             'controller = dsbeam_control.controller.node:main',
+            'can_driver = dsbeam_control.can.node:main',
         ],
     },
 )

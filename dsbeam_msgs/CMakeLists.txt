@@ -10,6 +10,7 @@ find_package(geometry_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/ArmConfiguration.msg"
   "msg/ArmState.msg"
+  "msg/DriveEmergency.msg"
   "msg/DriveStatus.msg"
   "msg/ErrorCode.msg"
   "msg/RackCommand.msg"
@@ -18,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TrajectoryWaypoint.msg"
   "srv/Command.srv"
   "srv/ForwardKinematics.srv"
+  "srv/InjectFault.srv"
   "srv/InverseKinematics.srv"
   "srv/LoadScene.srv"
   "srv/MoveTo.srv"

@@ -1,4 +1,6 @@
-"""``dsbeam bringup --sim``: start the stack's nodes as child processes (no ros2 launch here).
+"""``dsbeam bringup --sim | --can [--emulate]``: start the stack's nodes as child processes.
+
+There is no ros2 launch here.
 
 The children run with the caller's environment (loopback discovery, ROS_DOMAIN_ID), get the
 shared parameter files, and are stopped by their own process ids: SIGINT first, then SIGKILL
@@ -35,7 +37,8 @@ def share(package, *parts):
 class Stack:
     """The child processes of one bringup."""
 
-    def __init__(self, sim=True, scene=None, params=(), quiet=False):
+    def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
+                 driver_params=()):
         self.children = []
         out = subprocess.DEVNULL if quiet else None
         if sim:
@@ -43,6 +46,13 @@ class Stack:
                     share('dsbeam_sim_node', 'config', 'sim_node.yaml')]
             if scene:
                 argv += ['-p', 'scene_file:=%s' % os.path.abspath(scene)]
+            self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
+                                                  start_new_session=True))
+        if can:
+            argv = [executable('dsbeam_control', 'can_driver'), '--ros-args', '--params-file',
+                    share('dsbeam_control', 'config', 'can_driver.yaml')]
+            for p in (['emulate:=true'] if emulate else []) + list(driver_params):
+                argv += ['-p', p]
             self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
                                                   start_new_session=True))
         argv = [executable('dsbeam_control', 'controller'), '--ros-args', '--params-file',
@@ -72,9 +82,15 @@ class Stack:
 
 def main(args):
     """Run the stack until interrupted; return the exit code."""
-    if not args.sim:
-        print('bringup: only --sim exists so far (the CAN driver comes with its issue)',
+    if args.sim == args.can:
+        print('bringup: give exactly one of --sim (simulator) and --can (CAN driver)',
               file=sys.stderr)
+        return 2
+    if args.emulate and not args.can:
+        print('bringup: --emulate goes with --can', file=sys.stderr)
+        return 2
+    if args.scene and not args.sim:
+        print('bringup: --scene goes with --sim', file=sys.stderr)
         return 2
     events = []
 
@@ -83,7 +99,7 @@ def main(args):
     # A signal to bringup, or a child that exits, ends the wait; the children are then stopped.
     for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
         signal.signal(signum, note)
-    stack = Stack(sim=True, scene=args.scene)
+    stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate)
     try:
         while stack.alive() and not any(e != signal.SIGCHLD for e in events):
             signal.pause()

@@ -48,6 +48,9 @@ def _ros_parsers(sub):
     b = sub.add_parser('bringup', help='start the nodes as child processes (Ctrl-C stops)')
     b.add_argument('--sim', action='store_true', help='with the simulator')
     b.add_argument('--scene', help='scene YAML for the simulator')
+    b.add_argument('--can', action='store_true', help='with the CAN driver (can_driver)')
+    b.add_argument('--emulate', action='store_true',
+                   help='with --can: emulated CiA 402 drives on the virtual bus')
 
 
 def _ros_command(args):

@@ -1,0 +1,27 @@
+# Parameters of can_driver (ros2 run dsbeam_control can_driver --ros-args --params-file ...).
+# On hardware: interface socketcan, channel can0 (bring it up at the bitrate below first).
+can_driver:
+  ros__parameters:
+    geometry_file: ''          # empty: the embedded default arm
+    interface: virtual         # python-can interface: socketcan | virtual
+    channel: dsbeam_can0
+    bitrate: 1000000           # [bit/s], for the bus budget
+    node_ids: [1, 2, 3, 4, 5, 6]   # rack_p0, rack_p1, rack_p2, rack_c0, rack_c1, rack_c2
+    rate: 250.0                # SYNC / control rate [Hz]; refused above the bus-load ceiling
+    mode: csp                  # csp | pp (profile position fallback)
+    emulate: false             # true: emulated CiA 402 drives in this process (virtual bus)
+    pinion_radius: 0.0         # [m]; 0: the geometry's
+    gear_ratio: 1.0            # motor turns per pinion turn
+    encoder_resolution: 0      # counts per motor turn; 0: the geometry's encoder_counts
+    rack_sign: [1, 1, 1, 1, 1, 1]
+    rack_offset: [0, 0, 0, 0, 0, 0]      # [counts]
+    position_min: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]   # [m]; all zero: from the geometry
+    position_max: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    heartbeat_period: 0.05     # [s]
+    heartbeat_timeout: 0.2     # [s]
+    feedback_timeout: 0.1      # [s]
+    sdo_timeout: 0.1           # [s]
+    watchdog_timeout: 0.2      # [s]
+    bus_load_ceiling: 0.5      # [1]
+    home_length: 0.2           # [m]
+    initial_length: 0.2        # [m], emulated drives only

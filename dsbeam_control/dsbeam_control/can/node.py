@@ -1,0 +1,199 @@
+"""can_driver: the six rack servos over CAN (CANopen CiA 402), behind the simulator's interfaces.
+
+- subscribes ``/dsbeam/rack_command`` (dsbeam_msgs/RackCommand);
+- publishes ``/joint_states`` (sensor_msgs/JointState, six racks, from drive feedback) at
+  ``rate`` and ``/dsbeam/drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz, with
+  the measured bus load);
+- serves ``/dsbeam/drive/{enable,disable,stop,recover,home}`` (dsbeam_msgs/Command);
+- publishes ``~/emcy`` (dsbeam_msgs/DriveEmergency), one per EMCY frame;
+- with ``emulate:=true``: emulated drives in this process on the ``virtual`` bus, and
+  ``~/inject_fault`` (dsbeam_msgs/InjectFault).
+"""
+
+import sys
+import threading
+import time
+
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
+from dsbeam_msgs.srv import Command, InjectFault
+
+from ..drive.commands import CommandError
+from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
+from ..node_tools import float_range, run_node
+from . import protocol as co
+from .settings import DriverSettings, SettingsError, declare_parameters
+
+
+class CanDriverNode(Node):
+    """Thin ROS glue around CanMaster (protocol) and CanDrive (policy)."""
+
+    def __init__(self):
+        super().__init__('can_driver')
+        declare_parameters(self, float_range, ParameterDescriptor)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        try:
+            path = self.get_parameter('geometry_file').value
+            self.geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
+            self.settings = DriverSettings.from_node(self, self.geometry)
+            self.emulation, self.master, self.drive = self.settings.start()
+        except (GeometryError, SettingsError) as exc:
+            raise SystemExit('can_driver: %s' % exc) from None
+        s = self.settings
+        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
+        self.status_pub = self.create_publisher(DriveStatus, '/dsbeam/drive_status', 10)
+        self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
+        # This node runs on a single-threaded executor (measured here: the multi-threaded one
+        # reached only 130 of 250 cycles/s). The cycle applies the newest command itself; the
+        # services live on DriveServices, spun by a second thread, and wait for the cycle.
+        self._pending_command = None
+        self.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 10)
+        self._joint_msg = JointState(name=list(RACK_NAMES))
+        self._last_status = None
+        self._load_mark = (time.monotonic(), 0)
+        self.bus_load = 0.0
+        self.create_timer(1.0 / s.rate, self._cycle)
+        self.create_timer(0.1, self._publish_status)
+        self.get_logger().info(
+            'can_driver ready: %s %s at %d bit/s, drives %s, %s at %.6g Hz, worst-case bus '
+            'load %.1f %% (ceiling %.0f %%)%s' % (
+                s.interface, s.channel, s.bitrate, list(s.node_ids), s.mode_name, s.rate,
+                100 * s.budget.load(s.rate), 100 * s.bus_load_ceiling,
+                ', emulated drives' if self.emulation else ''))
+
+    def _on_set_parameters(self, params):
+        # Only watchdog_timeout changes at run time (the rest are read-only; ranges are checked
+        # by the descriptors before this runs).
+        for p in params:
+            if p.name == 'watchdog_timeout' and hasattr(self, 'drive'):
+                self.drive.state.watchdog_timeout = p.value
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------------------ the cycle
+    def _cycle(self):
+        msg, self._pending_command = self._pending_command, None
+        if msg is not None:
+            self._apply_command(msg)
+        self.drive.tick(time.monotonic())
+        if not self.master.has_feedback():
+            return   # no rack position is known before every drive has answered a SYNC
+        positions, velocities = self.drive.feedback()
+        msg = self._joint_msg
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.position = positions.tolist()
+        msg.velocity = velocities.tolist()
+        self.joint_pub.publish(msg)
+        if (self.drive.state.state, self.drive.state.watchdog_tripped) != self._last_status:
+            self._publish_status()
+
+    def _on_command(self, msg):
+        self._pending_command = msg    # the cycle applies the newest one (a reference swap)
+
+    def _apply_command(self, msg):
+        try:
+            self.drive.command(time.monotonic(), msg.name, msg.position, msg.velocity,
+                               msg.acceleration)
+        except CommandError as exc:
+            self.get_logger().warning('rack command refused (%d so far): %s'
+                                      % (self.drive.refused_commands, exc),
+                                      throttle_duration_sec=1.0)
+
+    def _publish_status(self):
+        now = time.monotonic()
+        mark_time, mark_bits = self._load_mark
+        bits = self.master.bits_on_bus
+        if now - mark_time >= 0.5:
+            self.bus_load = (bits - mark_bits) / ((now - mark_time) * self.settings.bitrate)
+            self._load_mark = (now, bits)
+        while self.master.emcy_events:
+            self._publish_emcy(*self.master.emcy_events.popleft())
+        state = self.drive.state
+        msg = DriveStatus()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = 'dsbeam_base'
+        msg.state = int(state.state)
+        msg.name = list(RACK_NAMES)
+        msg.rack_state = self.drive.rack_states()
+        msg.rack_error_code = [int(c) for c in self.master.error_code]
+        msg.watchdog_tripped = state.watchdog_tripped
+        msg.bus_load = float(self.bus_load)
+        msg.message = state.message
+        self.status_pub.publish(msg)
+        self._last_status = (state.state, state.watchdog_tripped)
+
+    def _publish_emcy(self, stamp, node_id, code, register):
+        rack = RACK_NAMES[self.master.node_ids.index(node_id)]
+        msg = DriveEmergency(rack=rack, node_id=node_id, error_code=code,
+                             error_register=register, description=co.emcy_name(code))
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = 'dsbeam_base'
+        self.emcy_pub.publish(msg)
+        self.get_logger().error('EMCY from %s (node %d): 0x%04X %s' % (
+            rack, node_id, code, msg.description)) if code else self.get_logger().info(
+            'EMCY error reset from %s (node %d)' % (rack, node_id))
+
+    def destroy_node(self):
+        """Stop the bus threads (and the emulated drives) before the node goes."""
+        if getattr(self, 'master', None) is not None:
+            self.master.close()
+        if getattr(self, 'emulation', None) is not None:
+            self.emulation.close()
+        return super().destroy_node()
+
+
+class DriveServices(Node):
+    """The drive services of can_driver, on their own node and thread.
+
+    Each service starts a drive operation (carried out by the driver's cycle) and waits for its
+    end with a timeout: the cycle thread never waits on a service.
+    """
+
+    def __init__(self, driver):
+        super().__init__('can_driver_services')
+        self.driver = driver
+        for name in ('enable', 'disable', 'stop', 'recover', 'home'):
+            self.create_service(Command, '/dsbeam/drive/' + name, self._drive_service(name))
+        if driver.emulation is not None:
+            self.create_service(InjectFault, '/can_driver/inject_fault', self._on_inject)
+
+    def _drive_service(self, name):
+        drive, settings = self.driver.drive, self.driver.settings
+
+        def handle(request, response):
+            done, box = threading.Event(), []
+
+            def finish(result):
+                box.append(result)
+                done.set()
+            args = (settings.home_length,) if name == 'home' else ()
+            getattr(drive, name)(*args, on_done=finish)
+            if done.wait(timeout=5.0):
+                response.success, response.error_code, response.message = box[0]
+            else:
+                response.success, response.error_code = False, ErrorCode.TIMEOUT
+                response.message = '%s: the drive cycle did not finish it within 5 s' % name
+            return response
+        return handle
+
+    def _on_inject(self, request, response):
+        try:
+            response.message = self.driver.settings.inject(
+                self.driver.emulation, request.fault, request.rack, request.error_code)
+            response.success, response.error_code = True, ErrorCode.SUCCESS
+        except ValueError as exc:
+            response.success, response.error_code = False, ErrorCode.INVALID_INPUT
+            response.message = str(exc)
+        return response
+
+
+def main(args=None):
+    """Run the CAN driver node (``ros2 run dsbeam_control can_driver``)."""
+    # The process has CAN receive (and emulation) threads besides the executor's. numpy's linalg
+    # releases the GIL, and getting it back can wait a whole switch interval (5 ms by default,
+    # longer than a cycle): measured, a 6x5 SVD took 0.6 ms instead of 30 us. 0.5 ms bounds it.
+    sys.setswitchinterval(5e-4)
+    run_node(CanDriverNode, args, companion=DriveServices)
+

@@ -1,0 +1,173 @@
+"""CANopen (CiA 301) frames used by the driver: COB-IDs, NMT, SYNC, expedited SDO, EMCY, heartbeat.
+
+Only what the rack drives need: expedited SDO transfers (objects of at most 4 bytes), the
+predefined connection set of COB-IDs, and the NMT commands. Every decoder checks the frame's
+length and raises :class:`FrameError` for a malformed one, so the caller can count and ignore it.
+"""
+
+import struct
+
+# Function codes of the predefined connection set (CiA 301, 11-bit identifiers).
+NMT_ID = 0x000
+SYNC_ID = 0x080
+EMCY_BASE = 0x080
+TPDO_BASE = (0x180, 0x280, 0x380, 0x480)
+RPDO_BASE = (0x200, 0x300, 0x400, 0x500)
+SDO_TX_BASE = 0x580   # server (drive) to client (master)
+SDO_RX_BASE = 0x600   # client to server
+HEARTBEAT_BASE = 0x700
+
+# NMT commands and the node states a heartbeat reports.
+NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
+NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
+BOOT_UP, STOPPED, OPERATIONAL, PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
+NMT_STATE_NAMES = {BOOT_UP: 'boot-up', STOPPED: 'stopped', OPERATIONAL: 'operational',
+                   PRE_OPERATIONAL: 'pre-operational'}
+
+# SDO command specifiers (expedited transfers only).
+_SDO_DOWNLOAD = {1: 0x2F, 2: 0x2B, 4: 0x23}   # initiate download, expedited, size indicated
+_SDO_DOWNLOAD_OK = 0x60
+_SDO_UPLOAD_REQUEST = 0x40
+_SDO_UPLOAD_OK = {0x4F: 1, 0x4B: 2, 0x47: 3, 0x43: 4}
+_SDO_ABORT = 0x80
+
+# Common SDO abort codes (CiA 301 table 22) for the emulated server and for readable errors.
+ABORT_NO_OBJECT = 0x06020000
+ABORT_READ_ONLY = 0x06010002
+ABORT_WRITE_ONLY = 0x06010001
+ABORT_LENGTH = 0x06070010
+ABORT_RANGE = 0x06090030
+ABORT_COMMAND = 0x05040001
+ABORT_STATE = 0x08000022
+ABORT_NAMES = {ABORT_NO_OBJECT: 'object does not exist', ABORT_READ_ONLY: 'object is read-only',
+               ABORT_WRITE_ONLY: 'object is write-only', ABORT_LENGTH: 'data length mismatch',
+               ABORT_RANGE: 'value out of range', ABORT_COMMAND: 'unknown command specifier',
+               ABORT_STATE: 'not allowed in the present device state'}
+
+
+class FrameError(ValueError):
+    """A frame that does not decode (wrong length or content); the message says why."""
+
+
+class SdoAbortError(Exception):
+    """The drive refused an SDO transfer; carries the abort code."""
+
+    def __init__(self, node_id, index, subindex, code):
+        self.node_id, self.index, self.subindex, self.code = node_id, index, subindex, code
+        super().__init__('drive %d refused SDO 0x%04X:%d: 0x%08X (%s)' % (
+            node_id, index, subindex, code, ABORT_NAMES.get(code, 'abort')))
+
+
+def check_node_id(node_id):
+    """Return ``node_id`` if it is a valid CANopen node id (1..127), else raise ValueError."""
+    if isinstance(node_id, bool) or not isinstance(node_id, int) or not 1 <= node_id <= 127:
+        raise ValueError('CANopen node ids are integers in 1..127, got %r' % (node_id,))
+    return node_id
+
+
+def nmt(command, node_id=0):
+    """(arbitration id, data) of an NMT command to one node (0: all nodes)."""
+    return NMT_ID, bytes((command, node_id))
+
+
+def sdo_download(index, subindex, value, size, signed=False):
+    """Data (8 bytes) of an expedited SDO download request writing ``value`` of ``size`` bytes."""
+    if size not in _SDO_DOWNLOAD:
+        raise ValueError('expedited SDO writes 1, 2 or 4 bytes, got %r' % (size,))
+    payload = int(value).to_bytes(size, 'little', signed=signed).ljust(4, b'\0')
+    return struct.pack('<BHB', _SDO_DOWNLOAD[size], index, subindex) + payload
+
+
+def sdo_upload_request(index, subindex):
+    """Data (8 bytes) of an SDO upload (read) request."""
+    return struct.pack('<BHB4x', _SDO_UPLOAD_REQUEST, index, subindex)
+
+
+def sdo_abort(index, subindex, code):
+    """Data (8 bytes) of an SDO abort."""
+    return struct.pack('<BHBI', _SDO_ABORT, index, subindex, code)
+
+
+def decode_sdo_response(data):
+    """Decode a server's SDO response.
+
+    Returns ('download', index, sub, None), ('upload', index, sub, raw bytes) or
+    ('abort', index, sub, code).
+    """
+    if len(data) != 8:
+        raise FrameError('SDO response has %d bytes, expected 8' % len(data))
+    command, index, subindex = struct.unpack_from('<BHB', data)
+    if command == _SDO_DOWNLOAD_OK:
+        return 'download', index, subindex, None
+    if command in _SDO_UPLOAD_OK:
+        return 'upload', index, subindex, bytes(data[4:4 + _SDO_UPLOAD_OK[command]])
+    if command == _SDO_ABORT:
+        return 'abort', index, subindex, struct.unpack_from('<I', data, 4)[0]
+    raise FrameError('SDO response command 0x%02X is not an expedited response' % command)
+
+
+def decode_sdo_request(data):
+    """Decode a client's SDO request.
+
+    Returns ('download', index, sub, raw bytes) or ('upload', index, sub, None).
+    """
+    if len(data) != 8:
+        raise FrameError('SDO request has %d bytes, expected 8' % len(data))
+    command, index, subindex = struct.unpack_from('<BHB', data)
+    for size, code in _SDO_DOWNLOAD.items():
+        if command == code:
+            return 'download', index, subindex, bytes(data[4:4 + size])
+    if command == _SDO_UPLOAD_REQUEST:
+        return 'upload', index, subindex, None
+    raise FrameError('SDO request command 0x%02X is not supported (expedited only)' % command)
+
+
+def sdo_upload_response(index, subindex, raw):
+    """Data (8 bytes) of an expedited upload response carrying ``raw`` (1..4 bytes)."""
+    code = {1: 0x4F, 2: 0x4B, 3: 0x47, 4: 0x43}[len(raw)]
+    return struct.pack('<BHB', code, index, subindex) + bytes(raw).ljust(4, b'\0')
+
+
+def sdo_download_response(index, subindex):
+    """Data (8 bytes) of a download confirmation."""
+    return struct.pack('<BHB4x', _SDO_DOWNLOAD_OK, index, subindex)
+
+
+def emcy(error_code, error_register, vendor=b''):
+    """Data (8 bytes) of an EMCY frame."""
+    return struct.pack('<HB', error_code, error_register) + bytes(vendor[:5]).ljust(5, b'\0')
+
+
+def decode_emcy(data):
+    """(error code, error register) of an EMCY frame; code 0 means 'error reset / no error'."""
+    if len(data) != 8:
+        raise FrameError('EMCY frame has %d bytes, expected 8' % len(data))
+    return struct.unpack_from('<HB', data)
+
+
+def decode_heartbeat(data):
+    """The NMT state reported by a heartbeat (or boot-up) frame."""
+    if len(data) != 1:
+        raise FrameError('heartbeat frame has %d bytes, expected 1' % len(data))
+    state = data[0] & 0x7F
+    if state not in NMT_STATE_NAMES:
+        raise FrameError('heartbeat reports unknown NMT state 0x%02X' % state)
+    return state
+
+
+# EMCY error codes (CiA 301 / CiA 402) the driver names in its messages.
+EMCY_NAMES = {0x0000: 'error reset', 0x1000: 'generic error', 0x2310: 'continuous over-current',
+              0x3210: 'DC link over-voltage', 0x4210: 'excess temperature (device)',
+              0x5530: 'EEPROM fault', 0x7121: 'motor blocked', 0x7305: 'incremental encoder 1',
+              0x8130: 'life guard or heartbeat error', 0x8140: 'recovered from bus-off',
+              0x8611: 'following error', 0xFF00: 'manufacturer specific'}
+
+
+def emcy_name(code):
+    """A readable name of an EMCY error code (by its class when not listed)."""
+    if code in EMCY_NAMES:
+        return EMCY_NAMES[code]
+    classes = {0x1: 'generic', 0x2: 'current', 0x3: 'voltage', 0x4: 'temperature',
+               0x5: 'device hardware', 0x6: 'device software', 0x7: 'additional modules',
+               0x8: 'monitoring / communication', 0x9: 'external error', 0xF: 'device specific'}
+    return '%s error' % classes.get(code >> 12, 'unknown')

@@ -1,0 +1,244 @@
+"""Parameters of can_driver: declaration with descriptors, validation, and building the parts.
+
+Kept out of the node class so the validation and the wiring (bus, emulation, master, drive)
+are plain code; every error names the parameter, the value and what is allowed.
+"""
+
+import dataclasses
+
+import can
+import numpy as np
+from rcl_interfaces.msg import IntegerRange
+
+from ..kinematics import RACK_NAMES, rack_lengths_exact
+from . import cia402 as p402
+from .bus_budget import cycle_budget
+from .driver import CanDrive
+from .emulator import DriveEmulation
+from .master import CanMaster, CanStartupError, MasterConfig
+from .pdo import CYCLIC_TPDO_BYTES, RPDO_BYTES, TPDO_BYTES, TPDO_EVENT_TIMER
+from .protocol import SdoAbortError
+from .units import RackScaling
+
+MODES = {'csp': p402.MODE_CSP, 'pp': p402.MODE_PP}
+FAULTS = ('drive_fault', 'silence', 'heartbeat_loss', 'restore', 'bus_off', 'malformed')
+
+
+class SettingsError(ValueError):
+    """A parameter value the driver cannot run with."""
+
+
+def declare_parameters(node, float_range, descriptor):
+    """Declare every parameter of can_driver with its descriptor (all read-only but one)."""
+    def fixed(low, high, text):
+        return float_range(low, high, text, read_only=True)
+
+    def plain(text):
+        return descriptor(description=text, read_only=True)
+    node.declare_parameter('geometry_file', '', plain('arm geometry YAML; empty: default arm'))
+    node.declare_parameter('interface', 'virtual', plain(
+        'python-can interface: socketcan on hardware, virtual here'))
+    node.declare_parameter('channel', 'dsbeam_can0', plain('CAN channel (can0 on hardware)'))
+    node.declare_parameter('bitrate', 1000000, descriptor(
+        description='CAN bitrate [bit/s] (for the bus budget; set on the interface itself)',
+        read_only=True, integer_range=[IntegerRange(from_value=10000, to_value=1000000)]))
+    node.declare_parameter('node_ids', [1, 2, 3, 4, 5, 6], plain(
+        'CANopen node ids of the drives of rack_p0 .. rack_c2'))
+    node.declare_parameter('rate', 250.0, fixed(10.0, 1000.0, 'control (SYNC) rate [Hz]'))
+    node.declare_parameter('mode', 'csp', plain('csp (cyclic synchronous position) or pp '
+                                                '(profile position fallback)'))
+    node.declare_parameter('emulate', False, plain('emulated drives in this process'))
+    node.declare_parameter('pinion_radius', 0.0, fixed(0.0, 0.1,
+                                                       'pinion pitch radius [m]; 0: geometry'))
+    node.declare_parameter('gear_ratio', 1.0, fixed(1e-3, 1e4, 'motor turns per pinion turn'))
+    node.declare_parameter('encoder_resolution', 0, descriptor(
+        description='encoder counts per motor turn; 0: the geometry encoder_counts',
+        read_only=True, integer_range=[IntegerRange(from_value=0, to_value=2 ** 24)]))
+    node.declare_parameter('rack_sign', [1, 1, 1, 1, 1, 1], plain(
+        'motor direction that extends each rack: +1 or -1'))
+    node.declare_parameter('rack_offset', [0, 0, 0, 0, 0, 0], plain(
+        'counts at rack position 0, per rack'))
+    node.declare_parameter('position_min', [0.0] * 6, plain(
+        'software limit per rack [m]; all zero: derived from the geometry'))
+    node.declare_parameter('position_max', [0.0] * 6, plain(
+        'software limit per rack [m]; all zero: derived from the geometry'))
+    node.declare_parameter('heartbeat_period', 0.05, fixed(0.005, 1.0,
+                                                           'drive heartbeat period [s]'))
+    node.declare_parameter('heartbeat_timeout', 0.2, fixed(0.01, 5.0,
+                                                           'a silent drive is lost after [s]'))
+    node.declare_parameter('feedback_timeout', 0.1, fixed(0.005, 5.0,
+                                                          'no TPDO feedback for [s]: fault'))
+    node.declare_parameter('sdo_timeout', 0.1, fixed(0.001, 5.0, 'per SDO transfer [s]'))
+    node.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
+                                                                'command timeout [s]'))
+    node.declare_parameter('bus_load_ceiling', 0.5, fixed(0.01, 1.0,
+                                                          'largest worst-case bus load [1]'))
+    node.declare_parameter('home_length', 0.2, fixed(0.0, 10.0,
+                                                     'homing: straight arm at this L [m]'))
+    node.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0,
+                                                        'emulate: straight at start-up [m]'))
+
+
+def default_limits(geometry):
+    """Software limits (6, 2) [m] that contain every rack length the arm can reach.
+
+    |u x d| <= bend_limit, so w lies in [1 - bend_limit, 1 + bend_limit] and each rack length
+    l_j = int sqrt(w^2 + |d_j'|^2) in [L_min (1 - bend_limit), L_max sqrt((1 + bl)^2 + e_j^2)].
+    """
+    e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
+    low = np.full(6, geometry.length_min * (1 - geometry.bend_limit))
+    high = geometry.length_max * np.sqrt((1 + geometry.bend_limit) ** 2 + e2)
+    return np.stack([low, high], axis=1)
+
+
+def driver_budget(bitrate, heartbeat_period):
+    """The bus budget of the driver's PDO mapping (pdo.py) for six drives."""
+    periodic = [(n, ms / 1000.0) for n, ms in zip(TPDO_BYTES, TPDO_EVENT_TIMER, strict=True)
+                if ms]
+    return cycle_budget(RPDO_BYTES, CYCLIC_TPDO_BYTES, 6, bitrate, heartbeat_period, periodic)
+
+
+@dataclasses.dataclass
+class DriverSettings:
+    """Validated parameters of the driver and what follows from them."""
+
+    geometry: object
+    interface: str
+    channel: str
+    bitrate: int
+    node_ids: tuple
+    rate: float
+    mode_name: str
+    emulate: bool
+    scaling: RackScaling
+    limits: np.ndarray
+    config: MasterConfig
+    budget: object
+    bus_load_ceiling: float
+    watchdog_timeout: float
+    home_length: float
+    initial_length: float
+
+    @classmethod
+    def from_node(cls, node, geometry):
+        """Read and check the node's parameters; raise SettingsError with the reason."""
+        def get(name):
+            return node.get_parameter(name).value
+        return cls.build(geometry, {name: get(name) for name in (
+            'interface', 'channel', 'bitrate', 'node_ids', 'rate', 'mode', 'emulate',
+            'pinion_radius', 'gear_ratio', 'encoder_resolution', 'rack_sign', 'rack_offset',
+            'position_min', 'position_max', 'heartbeat_period', 'heartbeat_timeout',
+            'feedback_timeout', 'sdo_timeout', 'watchdog_timeout', 'bus_load_ceiling',
+            'home_length', 'initial_length')})
+
+    @classmethod
+    def build(cls, geometry, p):
+        """Settings from a dict of parameter values (the node's, or a test's)."""
+        if p['mode'] not in MODES:
+            raise SettingsError('mode must be csp or pp, got %r' % (p['mode'],))
+        if p['emulate'] and p['interface'] != 'virtual':
+            raise SettingsError('emulate needs interface virtual (the emulated drives live in '
+                                'this process), got %r' % (p['interface'],))
+        node_ids = tuple(int(v) for v in p['node_ids'])
+        try:
+            scaling = RackScaling(p['pinion_radius'] or geometry.pinion_radius, p['gear_ratio'],
+                                  p['encoder_resolution'] or geometry.encoder_counts,
+                                  list(p['rack_sign']), list(p['rack_offset']))
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
+        limits = default_limits(geometry)
+        low, high = np.asarray(p['position_min'], float), np.asarray(p['position_max'], float)
+        if low.shape != (6,) or high.shape != (6,):
+            raise SettingsError('position_min and position_max need 6 entries, got %d and %d'
+                                % (low.size, high.size))
+        if np.any(low) or np.any(high):
+            if not np.all(low < high):
+                raise SettingsError('position_min %s must be below position_max %s per rack'
+                                    % (low, high))
+            limits = np.stack([low, high], axis=1)
+        for length_name in ('home_length', 'initial_length'):
+            length = p[length_name]
+            if not geometry.length_min <= length <= geometry.length_max:
+                raise SettingsError('%s %.6g m is outside the arm [%g, %g] m' % (
+                    length_name, length, geometry.length_min, geometry.length_max))
+        counts_limits = [tuple(sorted(scaling.to_counts(limits[:, k])[j] for k in (0, 1)))
+                         for j in range(6)]
+        cpm = scaling.counts_per_metre
+        try:
+            config = MasterConfig(
+                node_ids, p['rate'], MODES[p['mode']], p['heartbeat_period'],
+                p['heartbeat_timeout'], p['feedback_timeout'], p['sdo_timeout'],
+                soft_limits=tuple(counts_limits),
+                # The drives' own limits sit 20 % above the rack limits: the driver's are tighter.
+                max_velocity=int(1.2 * geometry.rack_max_velocity * cpm),
+                profile_velocity=int(geometry.rack_max_velocity * cpm),
+                profile_acceleration=int(geometry.rack_max_acceleration * cpm),
+                quick_stop_deceleration=int(geometry.rack_max_acceleration * cpm))
+            budget = driver_budget(p['bitrate'], p['heartbeat_period'])
+            budget.check_rate(p['rate'], p['bus_load_ceiling'])
+        except ValueError as exc:
+            raise SettingsError(str(exc)) from None
+        return cls(geometry, p['interface'], p['channel'], int(p['bitrate']), node_ids,
+                   float(p['rate']), p['mode'], bool(p['emulate']), scaling, limits, config,
+                   budget, p['bus_load_ceiling'], p['watchdog_timeout'], p['home_length'],
+                   p['initial_length'])
+
+    def open_bus(self):
+        """A new python-can bus on the configured interface and channel."""
+        kwargs = {} if self.interface == 'virtual' else {'bitrate': self.bitrate}
+        if self.interface == 'virtual':
+            kwargs['receive_own_messages'] = False
+        return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
+
+    def start(self):
+        """Emulated drives (if asked), the started master and the drive.
+
+        Raises SettingsError if the bus or the drives do not come up.
+        """
+        emulation = None
+        if self.emulate:
+            q0 = rack_lengths_exact(self.geometry, [self.initial_length, 0, 0, 0, 0])
+            emulation = DriveEmulation(self.channel, self.node_ids, self.scaling.to_counts(q0),
+                                       max_velocity=self.config.max_velocity)
+        master = None
+        try:
+            master = CanMaster(self.open_bus, self.config)
+            master.start_up()
+        except (CanStartupError, SdoAbortError, can.CanError, OSError, ValueError) as exc:
+            if master is not None:
+                master.close()
+            if emulation is not None:
+                emulation.close()
+            raise SettingsError('drives did not come up on %s %s: %s'
+                                % (self.interface, self.channel, exc)) from None
+        drive = CanDrive(master, self.geometry, self.scaling, self.limits, self.watchdog_timeout)
+        return emulation, master, drive
+
+    def inject(self, emulation, fault, rack, error_code):
+        """Inject a fault into the emulation; return what was done (ValueError if invalid)."""
+        if fault not in FAULTS:
+            raise ValueError('fault must be one of %s, got %r' % (', '.join(FAULTS), fault))
+        if fault == 'bus_off':
+            emulation.send_raw(0x40, bytes(8), is_error_frame=True)   # CAN_ERR_BUSOFF
+            return 'bus-off error frame sent'
+        if fault == 'malformed':
+            nid = self.node_ids[0]
+            for cob, data in ((0x180 + nid, b'\x01\x02'), (0x280 + nid, bytes(7)),
+                              (0x700 + nid, b'\x33'), (0x080 + nid, b'\x01'), (0x123, b'x'),
+                              (0x580 + nid, bytes(3))):
+                emulation.send_raw(cob, data, is_extended_id=False)
+            emulation.send_raw(0x1ABCDEF, b'\x00', is_extended_id=True)
+            return '7 malformed or unexpected frames sent'
+        if rack not in RACK_NAMES:
+            raise ValueError('rack must be one of %s, got %r' % (', '.join(RACK_NAMES), rack))
+        nid = self.node_ids[RACK_NAMES.index(rack)]
+        if fault == 'drive_fault':
+            emulation.inject_fault(nid, error_code or 0x2310)
+        elif fault == 'silence':
+            emulation.set_silent(nid, True)
+        elif fault == 'heartbeat_loss':
+            emulation.set_heartbeat_lost(nid, True)
+        else:
+            emulation.set_silent(nid, False)
+            emulation.set_heartbeat_lost(nid, False)
+        return '%s injected on %s (node %d)' % (fault, rack, nid)
