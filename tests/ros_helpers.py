@@ -5,7 +5,10 @@ import signal
 import subprocess
 import time
 
+import numpy as np
+
 HERE = os.path.dirname(os.path.abspath(__file__))
+RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
 
 def spin_until(executor, predicate, timeout, step=0.02, on_wait=None):
@@ -38,3 +41,71 @@ class ChildProcess:
                 os.killpg(self.proc.pid, signal.SIGKILL)
                 self.proc.wait(timeout=timeout)
         return self.proc.stdout.read() if self.proc.stdout else ''
+
+
+class DriveClient:
+    """The test's side of the driver interface (sim_node or can_driver), spun by one executor."""
+
+    def __init__(self, context):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import JointState
+
+        from dsbeam_msgs.msg import ArmState, DriveEmergency, DriveStatus, RackCommand
+        from dsbeam_msgs.srv import Command, InjectFault, LoadScene
+        self.node = rclpy.create_node('sim_tester', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        from nav_msgs.msg import Path
+        from visualization_msgs.msg import MarkerArray
+        self.joints, self.status, self.state, self.paths, self.markers = [], [], [], [], []
+        self.node.create_subscription(Path, '/sim_node/backbone', self.paths.append, 10)
+        self.node.create_subscription(MarkerArray, '/sim_node/markers', self.markers.append, 10)
+        self.node.create_subscription(JointState, '/joint_states', self.joints.append, 50)
+        self.node.create_subscription(DriveStatus, '/dsbeam/drive_status', self.status.append, 50)
+        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.state.append, 50)
+        self.emcy = []
+        self.node.create_subscription(DriveEmergency, '/can_driver/emcy', self.emcy.append, 50)
+        self.inject = self.node.create_client(InjectFault, '/can_driver/inject_fault')
+        self.InjectFault = InjectFault
+        self.command_pub = self.node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        self.clients = {name: self.node.create_client(Command, '/dsbeam/drive/' + name)
+                        for name in ('enable', 'disable', 'stop', 'recover', 'home')}
+        self.load_scene = self.node.create_client(LoadScene, '/sim_node/load_scene')
+        self.RackCommand, self.LoadScene = RackCommand, LoadScene
+
+    def spin_for(self, seconds):
+        """Spin for ``seconds``."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def call(self, client, request, timeout=10.0):
+        """Call a service and return its response (asserts on timeout)."""
+        assert spin_until(self.executor, client.service_is_ready, timeout), 'service missing'
+        future = client.call_async(request)
+        assert spin_until(self.executor, future.done, timeout), 'no response'
+        return future.result()
+
+    def command(self, name):
+        """Call /dsbeam/drive/NAME (dsbeam_msgs/Command)."""
+        from dsbeam_msgs.srv import Command
+        return self.call(self.clients[name], Command.Request())
+
+    def send(self, positions, names=RACKS, velocity=()):
+        """Publish one rack command."""
+        msg = self.RackCommand(name=list(names), position=[float(v) for v in positions],
+                               velocity=[float(v) for v in velocity])
+        msg.header.stamp = self.node.get_clock().now().to_msg()
+        self.command_pub.publish(msg)
+
+    def stream(self, target, seconds, rate=100.0):
+        """Publish the same rack command at ``rate`` for ``seconds``, spinning in between."""
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.send(target)
+            self.spin_for(1.0 / rate)
+
+    def racks(self):
+        """The last /joint_states positions (6,) [m]."""
+        return np.array(self.joints[-1].position)

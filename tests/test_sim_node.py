@@ -2,88 +2,27 @@
 
 import os
 import sys
-import time
 
 import numpy as np
 import pytest
-from ros_helpers import HERE, spin_until
+from ros_helpers import HERE, RACKS, DriveClient, spin_until
 
 REPO = os.path.dirname(HERE)
 SIM = os.path.join(REPO, 'ros2_ws', 'install', 'dsbeam_sim_node', 'lib', 'dsbeam_sim_node',
                    'sim_node')
 SCENES = os.path.join(REPO, 'dsbeam_sim_node', 'scenes')
-RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
-
-
-class SimClient:
-    """The test's side of the driver interface, spun by one executor."""
-
-    def __init__(self, context):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import JointState
-
-        from dsbeam_msgs.msg import ArmState, DriveStatus, RackCommand
-        from dsbeam_msgs.srv import Command, LoadScene
-        self.node = rclpy.create_node('sim_tester', context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        from nav_msgs.msg import Path
-        from visualization_msgs.msg import MarkerArray
-        self.joints, self.status, self.state, self.paths, self.markers = [], [], [], [], []
-        self.node.create_subscription(Path, '/sim_node/backbone', self.paths.append, 10)
-        self.node.create_subscription(MarkerArray, '/sim_node/markers', self.markers.append, 10)
-        self.node.create_subscription(JointState, '/joint_states', self.joints.append, 50)
-        self.node.create_subscription(DriveStatus, '/dsbeam/drive_status', self.status.append, 50)
-        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.state.append, 50)
-        self.command_pub = self.node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
-        self.clients = {name: self.node.create_client(Command, '/dsbeam/drive/' + name)
-                        for name in ('enable', 'disable', 'stop', 'recover')}
-        self.load_scene = self.node.create_client(LoadScene, '/sim_node/load_scene')
-        self.RackCommand, self.LoadScene = RackCommand, LoadScene
-
-    def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def call(self, client, request, timeout=10.0):
-        assert spin_until(self.executor, client.service_is_ready, timeout), 'service missing'
-        future = client.call_async(request)
-        assert spin_until(self.executor, future.done, timeout), 'no response'
-        return future.result()
-
-    def command(self, name):
-        from dsbeam_msgs.srv import Command
-        return self.call(self.clients[name], Command.Request())
-
-    def send(self, positions, names=RACKS, velocity=()):
-        msg = self.RackCommand(name=list(names), position=[float(v) for v in positions],
-                               velocity=[float(v) for v in velocity])
-        msg.header.stamp = self.node.get_clock().now().to_msg()
-        self.command_pub.publish(msg)
-
-    def racks(self):
-        return np.array(self.joints[-1].position)
 
 
 @pytest.fixture
 def sim(ros_context, child_process):
     proc = child_process([SIM, '--ros-args', '-p', 'watchdog_timeout:=0.3'])
-    client = SimClient(ros_context)
+    client = DriveClient(ros_context)
     assert spin_until(client.executor, lambda: client.joints and client.status, 20.0), \
         'sim_node did not come up: ' + proc.stop()
     yield client, proc
     assert proc.proc.poll() is None, 'sim_node died: ' + proc.stop()
     client.executor.shutdown()
     client.node.destroy_node()
-
-
-def _stream(client, target, seconds, rate=100.0):
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        client.send(target)
-        client.spin_for(1.0 / rate)
 
 
 @pytest.mark.ros
@@ -97,10 +36,10 @@ def test_driver_interface_enable_move_stop_watchdog(sim):
     np.testing.assert_allclose(start, rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),
                                atol=g.encoder_step)
     target = rack_lengths_exact(g, [0.205, 0.0, 2.0, 0.0, 0.0])
-    _stream(client, target, 0.3)                               # disabled: ignored
+    client.stream(target, 0.3)                               # disabled: ignored
     np.testing.assert_allclose(client.racks(), start, atol=1e-12)
     assert client.command('enable').success
-    _stream(client, target, 1.5)
+    client.stream(target, 1.5)
     np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
     assert client.status[-1].state == 1                       # ENABLED while streaming
     # Watchdog: the stream stops; the drives hold and say so.
@@ -111,7 +50,7 @@ def test_driver_interface_enable_move_stop_watchdog(sim):
     client.spin_for(0.3)
     np.testing.assert_allclose(client.racks(), held, atol=1e-12)
     # Stop while streaming: hold, and a new command resumes.
-    _stream(client, rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.3)
+    client.stream(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.3)
     response = client.command('stop')
     assert response.success and response.error_code == 0
     client.spin_for(0.1)
@@ -129,7 +68,7 @@ def test_bad_commands_are_refused_and_the_state_is_kept(sim):
     g = ArmGeometry.default()
     assert client.command('enable').success
     good = rack_lengths_exact(g, [0.21, 0, 0, 0, 0])
-    _stream(client, good, 1.0)
+    client.stream(good, 1.0)
     before = client.racks()
     bad = [
         (np.full(6, 0.6), RACKS),                                  # beyond the longest L
@@ -163,12 +102,12 @@ def test_ground_truth_visuals_and_inconsistent_racks(sim):
     # Extremes accepted: fully extended straight, then strongest bend at mid length.
     for x in ([g.length_max, 0, 0, 0, 0], [0.2, 0, 0.99 * g.max_curvature, 0, 0]):
         target = rack_lengths_exact(g, x)
-        _stream(client, target, 4.0 if x[0] == g.length_max else 6.0)
+        client.stream(target, 4.0 if x[0] == g.length_max else 6.0)
         np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
     # An inconsistent rack set (the sixth condition broken by 50 um) is applied by least
     # squares and reported as strain, never a crash.
     target = rack_lengths_exact(g, [0.2, 0, 5.0, 0, 0]) + np.array([0, 0, 0, 5e-5, 5e-5, 5e-5])
-    _stream(client, target, 6.0)
+    client.stream(target, 6.0)
     client.state.clear()
     assert spin_until(client.executor, lambda: client.state, 5.0)
     state = client.state[-1]

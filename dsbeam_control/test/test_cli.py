@@ -109,3 +109,13 @@ def test_statics_operation():
     assert 'racks_model' in out[2]['error']
     assert 'outside the arm' in out[3]['error']
     assert 'list of 6 numbers' in out[4]['error']
+
+
+@pytest.mark.parametrize('flags,match', [
+    ([], 'exactly one of --sim'), (['--sim', '--can'], 'exactly one of --sim'),
+    (['--sim', '--emulate'], '--emulate goes with --can'),
+    (['--can', '--scene', 'x.yaml'], '--scene goes with --sim'),
+])
+def test_bringup_refuses_unclear_stacks(flags, match):
+    proc = subprocess.run([DSBEAM, 'bringup', *flags], capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and match in proc.stderr

@@ -2,7 +2,11 @@
 
 import numpy as np
 import pytest
-from dsbeam_control.drive.commands import CommandError, validate_rack_command
+from dsbeam_control.drive.commands import (
+    CommandError,
+    RackCommandValidator,
+    validate_rack_command,
+)
 from dsbeam_control.drive.state import DriveState, DriveStateMachine
 from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 
@@ -10,7 +14,8 @@ from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 def test_valid_command_is_reordered_by_name(geometry):
     q = rack_lengths_exact(geometry, [0.2, 1.0, 2.0, 0, 0])
     names = list(reversed(RACK_NAMES))
-    positions, velocities = validate_rack_command(geometry, names, q[::-1], [0.01] * 6)
+    positions, velocities, x = validate_rack_command(geometry, names, q[::-1], [0.01] * 6)
+    np.testing.assert_allclose(x, [0.2, 1.0, 2.0, 0, 0], atol=1e-9)
     np.testing.assert_allclose(positions, q)
     np.testing.assert_allclose(velocities, 0.01)
 
@@ -33,6 +38,29 @@ def test_velocity_limit(geometry):
     q = rack_lengths_exact(geometry, [0.2, 0, 0, 0, 0])
     with pytest.raises(CommandError, match='exceeds the limit'):
         validate_rack_command(geometry, RACK_NAMES, q, [0.2] * 6)
+
+
+def test_stream_validator_decides_like_the_one_off_check(geometry, rng):
+    # Warm-started from the last accepted command, the check accepts and refuses the same
+    # commands as the cold one, including after a refusal and across large jumps.
+    from kin_helpers import random_configurations
+    validate = RackCommandValidator(geometry)
+    xs = random_configurations(geometry, rng, 80, bend=1.0)
+    refused = 0
+    for k, x in enumerate(xs):
+        # Every other rack set is pushed off the arm's set by up to millimetres: some of those
+        # leave the limits (bend, length) and must be refused.
+        q = rack_lengths_exact(geometry, x) + (rng.normal(0, 3e-3, 6) if k % 2 else 0.0)
+        try:
+            cold = validate_rack_command(geometry, RACK_NAMES, q)[0]
+        except CommandError as exc:
+            with pytest.raises(CommandError, match='outside the arm'):
+                validate(RACK_NAMES, q)
+            assert 'outside the arm' in str(exc)
+            refused += 1
+            continue
+        np.testing.assert_array_equal(validate(RACK_NAMES, q)[0], cold)
+    assert 0 < refused < len(xs) // 2
 
 
 def test_state_machine_and_watchdog():

@@ -14,7 +14,7 @@ and ``~/load_scene`` (dsbeam_msgs/LoadScene).
 
 import time
 
-from dsbeam_control.drive.commands import CommandError, validate_rack_command
+from dsbeam_control.drive.commands import CommandError, RackCommandValidator
 from dsbeam_control.drive.state import DriveStateMachine
 from dsbeam_control.kinematics import (
     RACK_NAMES,
@@ -93,6 +93,7 @@ class SimNode(Node):
             noise=self.get_parameter('servo_noise').value,
             seed=self.get_parameter('servo_seed').value), start)
         self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value)
+        self.validate = RackCommandValidator(self.geometry)
         self.refused_commands = 0
         self.snapshot = self.model.evaluate(start)
         self._last_status = None
@@ -132,8 +133,8 @@ class SimNode(Node):
 
     def _on_command(self, msg):
         try:
-            positions, velocities = validate_rack_command(
-                self.geometry, msg.name, msg.position, msg.velocity, msg.acceleration)
+            positions, velocities = self.validate(msg.name, msg.position, msg.velocity,
+                                                  msg.acceleration)
         except CommandError as exc:
             self.refused_commands += 1
             self.get_logger().warning('rack command refused (%d so far): %s'

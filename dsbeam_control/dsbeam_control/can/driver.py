@@ -13,7 +13,7 @@ a timeout; the cycle never waits on a service.
 
 import numpy as np
 
-from ..drive.commands import CommandError, validate_rack_command
+from ..drive.commands import CommandError, RackCommandValidator
 from ..drive.state import FAULT_CODE, NOT_ENABLED, SUCCESS, TIMEOUT, DriveState, DriveStateMachine
 from ..kinematics import RACK_NAMES, KinematicsError, rack_lengths_exact
 from . import cia402 as p402
@@ -76,6 +76,7 @@ class CanDrive:
         self.master, self.geometry, self.scaling = master, geometry, scaling
         self.limits = np.asarray(limits, dtype=float)
         self.state = DriveStateMachine(watchdog_timeout)
+        self.validate = RackCommandValidator(geometry)
         self.operation = None        # the Operation in progress, if any
         self.now = 0.0               # time of the current cycle [s]
         n = len(master.node_ids)
@@ -111,7 +112,7 @@ class CanDrive:
             m.send_cycle(self.controlword, self.target)
         except Exception as exc:   # noqa: BLE001 - any bus failure is a safe stop, not a crash
             if self.state.state != DriveState.FAULT:
-                self._safe_stop('CAN bus fault: %s' % exc)
+                self._safe_stop('CAN bus fault: %s' % (m.bus_error or exc))
         if self._reset_cycles:
             self._reset_cycles -= 1
         self.cycles += 1
@@ -155,7 +156,7 @@ class CanDrive:
         changes then.
         """
         try:
-            q, _ = validate_rack_command(self.geometry, names, position, velocity, acceleration)
+            q, _ = self.validate(names, position, velocity, acceleration)
             self._check_limits(q)
             counts = self.scaling.to_counts(q)
         except (CommandError, ValueError) as exc:

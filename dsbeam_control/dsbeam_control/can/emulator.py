@@ -145,6 +145,8 @@ class EmulatedDrive:
         self.od[key] = value
         if 0x1400 <= index < 0x1C00:
             self._tpdos = self._rpdos = None
+        if key == p402.MODES_OF_OPERATION[:2]:
+            self.od[p402.MODES_DISPLAY[:2]] = value      # the switch is immediate here
         if key == p402.CONTROLWORD[:2]:
             self._apply_controlword(value)
             self._publish_statusword()

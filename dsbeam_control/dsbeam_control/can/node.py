@@ -25,6 +25,7 @@ from ..drive.commands import CommandError
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
 from ..node_tools import float_range, run_node
 from . import protocol as co
+from .master import GIL_SWITCH_INTERVAL
 from .settings import DriverSettings, SettingsError, declare_parameters
 
 
@@ -191,9 +192,6 @@ class DriveServices(Node):
 
 def main(args=None):
     """Run the CAN driver node (``ros2 run dsbeam_control can_driver``)."""
-    # The process has CAN receive (and emulation) threads besides the executor's. numpy's linalg
-    # releases the GIL, and getting it back can wait a whole switch interval (5 ms by default,
-    # longer than a cycle): measured, a 6x5 SVD took 0.6 ms instead of 30 us. 0.5 ms bounds it.
-    sys.setswitchinterval(5e-4)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)   # see master.py
     run_node(CanDriverNode, args, companion=DriveServices)
 

@@ -16,8 +16,12 @@ class CommandError(ValueError):
     """A rack command that must not be applied; the message says what and what is allowed."""
 
 
-def validate_rack_command(geometry, names, position, velocity=(), acceleration=()):
-    """Check a rack command and return (positions (6,), velocities (6,)) in rack order.
+def validate_rack_command(geometry, names, position, velocity=(), acceleration=(),
+                          initial=None):
+    """Check a rack command; return (positions (6,), velocities (6,), configuration (5,)).
+
+    Positions and velocities are in rack order; the configuration is the rack-space estimate
+    the limits were checked on.
 
     Parameters
     ----------
@@ -26,6 +30,8 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
         Rack names, any order; exactly the six of :data:`RACK_NAMES`.
     position, velocity, acceleration : sequences of float
         One entry per name (velocity and acceleration may be empty: zero).
+    initial : ndarray (5,), optional
+        A nearby configuration (the last accepted command's) to start the limit check from.
 
     Raises
     ------
@@ -55,8 +61,33 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
     if np.max(np.abs(arrays['velocity'])) > vmax * _VELOCITY_SLACK:
         raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s'
                            % (np.max(np.abs(arrays['velocity'])), vmax))
+    return arrays['position'], arrays['velocity'], _check_configuration(
+        geometry, arrays['position'], initial)
+
+
+def _check_configuration(geometry, q, initial):
     try:
-        configuration_from_racks(geometry, arrays['position'], nodes=8)
+        # 1e-7 m, a seventieth of an encoder count, decides the limits well enough; from a warm
+        # start it takes two Gauss-Newton steps.
+        return configuration_from_racks(geometry, q, nodes=8, tol=1e-7, initial=initial).x
     except KinematicsError as exc:
         raise CommandError('rack positions refused: %s' % exc) from None
-    return arrays['position'], arrays['velocity']
+
+
+class RackCommandValidator:
+    """validate_rack_command for a stream: each check starts from the last accepted command.
+
+    Calling it returns (positions (6,), velocities (6,)) in rack order or raises CommandError;
+    a refused command leaves the warm start as it was.
+    """
+
+    def __init__(self, geometry):
+        self.geometry = geometry
+        self._last = None
+
+    def __call__(self, names, position, velocity=(), acceleration=()):
+        """Check one command of the stream (see validate_rack_command)."""
+        positions, velocities, x = validate_rack_command(
+            self.geometry, names, position, velocity, acceleration, self._last)
+        self._last = x
+        return positions, velocities

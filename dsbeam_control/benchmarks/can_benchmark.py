@@ -1,0 +1,211 @@
+#!/usr/bin/env python3
+"""CAN driver benchmark: achieved cycle rate against the bus limit, latency, CPU per cycle.
+
+Run: ``ros2_ws/run python dsbeam_control/benchmarks/can_benchmark.py [--quick]``. Writes
+``results/can.md`` and ``results/can.csv`` beside this script and the table into README.md
+between the can-benchmark markers (full runs only).
+
+The driver's own code (CanMaster and CanDrive, as can_driver runs them) against six emulated
+CiA 402 drives on python-can's ``virtual`` bus, in one process as with ``emulate:=true``:
+
+- **closed loop**: each cycle sends the next SYNC as soon as all six TPDOs of the previous one
+  are in: the highest rate this software reaches, against the bus's theoretical limit for the
+  PDO mapping (worst-case stuffing, 1 Mbit/s, heartbeats and status included) as a ratio. A
+  virtual bus has no bit timing, so a ratio above 1 means the software is not the bottleneck.
+- **paced** at 100, 250 and 300 Hz (absolute deadlines, like a timer): achieved rate, the bus
+  load the master counted, SYNC-to-feedback latency (SYNC sent to the sixth TPDO in), the time
+  from a new command to the first feedback that moves with it, and CPU per cycle (the cycle
+  thread alone, and the whole process with the receive and emulation threads).
+"""
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import can
+import numpy as np
+from dsbeam_control.benchmarking import update_readme_section, write_results
+from dsbeam_control.can.driver import CanDrive
+from dsbeam_control.can.emulator import DriveEmulation
+from dsbeam_control.can.master import GIL_SWITCH_INTERVAL, CanMaster, MasterConfig
+from dsbeam_control.can.settings import default_limits, driver_budget
+from dsbeam_control.can.units import RackScaling
+from dsbeam_control.kinematics import RACK_NAMES, ArmGeometry, rack_lengths_exact
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+RESULTS = os.path.join(HERE, 'results')
+NODE_IDS = (1, 2, 3, 4, 5, 6)
+BITRATE = 1_000_000
+
+
+def make_rig(geometry, rate, channel):
+    """Emulated drives, a started master and its CanDrive on a private virtual channel."""
+    scaling = RackScaling(geometry.pinion_radius, 1.0, geometry.encoder_counts, [1] * 6, [0] * 6)
+    q0 = rack_lengths_exact(geometry, [0.2, 0, 0, 0, 0])
+    cpm = scaling.counts_per_metre
+    emulation = DriveEmulation(channel, NODE_IDS, scaling.to_counts(q0),
+                               max_velocity=int(0.06 * cpm))
+    master = CanMaster(lambda: can.Bus(interface='virtual', channel=channel,
+                                       receive_own_messages=False),
+                       MasterConfig(NODE_IDS, rate, max_velocity=int(0.06 * cpm),
+                                    heartbeat_timeout=1.0, feedback_timeout=1.0))
+    master.start_up()
+    drive = CanDrive(master, geometry, scaling, default_limits(geometry), 1.0)
+    return emulation, master, drive, q0
+
+
+def wait_feedback(master, since, timeout=0.05):
+    """Closed loop only: poll (bounded) until every drive's TPDO arrived after ``since``."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if np.all(master.last_feedback >= since):
+            return float(master.last_feedback.max())
+        time.sleep(0)
+    return None
+
+
+def feedback_after(master, since):
+    """Arrival of the last of the six TPDOs answering the SYNC sent at ``since``, or None.
+
+    The receive thread stamps each TPDO as it arrives.
+    """
+    stamps = master.last_feedback
+    return float(stamps.max()) if np.all(stamps >= since) else None
+
+
+def enable(drive, deadline=2.0):
+    """Enable the drives, cycling every 4 ms."""
+    op = drive.enable()
+    end = time.monotonic() + deadline
+    while not op.done and time.monotonic() < end:
+        drive.tick(time.monotonic())
+        time.sleep(0.004)
+    assert op.done and op.result[0], op.result
+
+
+def closed_loop(geometry, seconds):
+    """Cycles per second when each SYNC follows the six answers to the previous one."""
+    emulation, master, drive, _ = make_rig(geometry, 250.0, 'bench_closed')
+    try:
+        enable(drive)
+        cycles, start = 0, time.monotonic()
+        while time.monotonic() - start < seconds:
+            sent = time.monotonic()
+            drive.tick(sent)
+            if wait_feedback(master, sent) is None:
+                break
+            cycles += 1
+        return cycles / (time.monotonic() - start), drive.state.state.name
+    finally:
+        master.close()
+        emulation.close()
+
+
+def paced(geometry, rate, seconds):
+    """A smooth move streamed at ``rate``: rate, bus load, latency and CPU figures (a dict)."""
+    emulation, master, drive, q0 = make_rig(geometry, rate, 'bench_%d' % rate)
+    try:
+        enable(drive)
+        period = 1.0 / rate
+        steps = int(seconds * rate)
+        goal = rack_lengths_exact(geometry, [0.22, 2.0, 0.0, 1.0, 0.0])
+        s = (1 - np.cos(np.linspace(0, np.pi, steps))) / 2
+        targets = q0[None] + s[:, None] * (goal - q0)[None]
+        latency, thread_cpu, command_cpu, motion_latency = [], [], [], []
+        bits0, process0 = master.bits_on_bus, time.process_time()
+        deadline = start = time.monotonic()
+        step_at = None
+        for k in range(steps):
+            now = time.monotonic()
+            if k == steps // 2:
+                # A step of 20 counts on rack_p0: how long until the feedback moves with it.
+                targets[k:, 0] += 20 * drive.scaling.metres_per_count
+                step_at, moved_from = now, int(master.position[0])
+            c0 = time.thread_time()
+            drive.command(now, RACK_NAMES, targets[k])
+            c1 = time.thread_time()
+            sent = time.monotonic()
+            drive.tick(sent)
+            thread_cpu.append(time.thread_time() - c1)
+            command_cpu.append(c1 - c0)
+            deadline += period
+            time.sleep(max(0.0, deadline - time.monotonic()))
+            # By the next deadline the answers to this SYNC are in (or late: counted).
+            got = feedback_after(master, sent)
+            if got is not None:
+                latency.append(got - sent)
+            if step_at is not None and not motion_latency and abs(
+                    int(master.position[0]) - moved_from) >= 10:
+                motion_latency.append(float(master.last_feedback[0]) - step_at)
+        wall = time.monotonic() - start
+        process_cpu = time.process_time() - process0
+        load = (master.bits_on_bus - bits0) / (wall * BITRATE)
+        return {
+            'rate_hz': rate, 'achieved_hz': steps / wall, 'measured_bus_load': load,
+            'budget_bus_load': driver_budget(BITRATE, 0.05).load(rate),
+            'latency_median_ms': 1e3 * float(np.median(latency)),
+            'latency_p99_ms': 1e3 * float(np.percentile(latency, 99)),
+            'feedback_lost_cycles': steps - len(latency),
+            'command_to_motion_ms': 1e3 * motion_latency[0] if motion_latency else float('nan'),
+            'command_check_cpu_us': 1e6 * float(np.mean(command_cpu)),
+            'cycle_cpu_us': 1e6 * float(np.mean(thread_cpu)),
+            'process_cpu_per_cycle_us': 1e6 * process_cpu / steps,
+            'final_error_counts': float(np.max(np.abs(drive.master.position - drive.scaling
+                                                      .to_counts(targets[-1])))),
+            'state': drive.state.state.name}
+    finally:
+        master.close()
+        emulation.close()
+
+
+def main(argv=None):
+    """Run the benchmark, print and save the table."""
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument('--quick', action='store_true')
+    args = parser.parse_args(argv)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)     # as can_driver does
+    geometry = ArmGeometry.default()
+    seconds = 1.0 if args.quick else 4.0
+    budget = driver_budget(BITRATE, 0.05)
+    limit = budget.max_rate(1.0)
+    achieved, state = closed_loop(geometry, seconds)
+    rows = [paced(geometry, rate, seconds) for rate in (100.0, 250.0, 300.0)]
+    lines = [
+        'CAN driver benchmark (%s, Python %s, %s): CanMaster + CanDrive against six emulated '
+        'CiA 402 drives on the python-can virtual bus, %g s per case' % (
+            platform.machine(), platform.python_version(), time.strftime('%Y-%m-%d'), seconds),
+        '',
+        'PDO mapping: %d frames and %d bits per cycle with worst-case stuffing, plus %.0f bit/s '
+        'of heartbeats and status; at %d bit/s the bus carries at most **%.0f cycles/s** '
+        '(100 %% load), %.0f at the 50 %% ceiling.' % (
+            budget.frames_per_cycle, budget.bits_per_cycle, budget.background_bits_per_second,
+            BITRATE, limit, budget.max_rate(0.5)),
+        '',
+        'Closed loop (next SYNC as soon as the six TPDOs are in): **%.0f cycles/s**, %.2f times '
+        'the bus limit (state %s).' % (achieved, achieved / limit, state.lower()),
+        '',
+        '| rate [Hz] | achieved [Hz] | bus load measured / budget | SYNC to feedback median / '
+        'p99 [ms] | cycles without feedback in time | command to motion [ms] | CPU per cycle: '
+        'command check / cycle / whole process [us] | final error [counts] |',
+        '|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append('| %.0f | %.1f | %.1f %% / %.1f %% | %.3f / %.3f | %d | %.2f | %.0f / %.0f / '
+                     '%.0f | %.0f |' % (
+                         r['rate_hz'], r['achieved_hz'], 100 * r['measured_bus_load'],
+                         100 * r['budget_bus_load'], r['latency_median_ms'], r['latency_p99_ms'],
+                         r['feedback_lost_cycles'], r['command_to_motion_ms'],
+                         r['command_check_cpu_us'], r['cycle_cpu_us'],
+                         r['process_cpu_per_cycle_us'], r['final_error_counts']))
+    text = '\n'.join(lines) + '\n'
+    write_results(RESULTS, 'can', text, rows + [{
+        'rate_hz': 'closed loop', 'achieved_hz': achieved, 'budget_bus_load': achieved / limit}])
+    print(text)
+    if not args.quick:
+        update_readme_section('can-benchmark', text)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
