@@ -94,6 +94,7 @@ class SimNode(Node):
             seed=self.get_parameter('servo_seed').value), start)
         self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value)
         self.validate = RackCommandValidator(self.geometry)
+        self._pending_command = None
         self.refused_commands = 0
         self.snapshot = self.model.evaluate(start)
         self._last_status = None
@@ -132,6 +133,11 @@ class SimNode(Node):
         return time.monotonic()
 
     def _on_command(self, msg):
+        # The newest command wins: the servos take one set-point per step, so commands faster
+        # than the servo rate are checked (and counted) only when a step uses them.
+        self._pending_command = msg
+
+    def _apply_command(self, msg):
         try:
             positions, velocities = self.validate(msg.name, msg.position, msg.velocity,
                                                   msg.acceleration)
@@ -146,6 +152,9 @@ class SimNode(Node):
             self.servos.command(positions, velocities)
 
     def _step(self):
+        msg, self._pending_command = self._pending_command, None
+        if msg is not None:
+            self._apply_command(msg)
         now = self._now()
         if self.drive.check_watchdog(now) or not self.drive.moving:
             self.servos.hold()
