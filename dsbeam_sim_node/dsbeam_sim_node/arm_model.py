@@ -11,11 +11,26 @@
 import dataclasses
 
 import numpy as np
-from dsbeam_control.kinematics import KinematicsError, configuration_from_racks, make_tier
+from dsbeam_control.kinematics import KinematicsError, make_tier
+from dsbeam_control.kinematics.configuration import check_configuration
+from dsbeam_control.kinematics.shape import tip_pose_3d, tip_pose_planar
 from dsbeam_control.kinematics.snapshot import ArmSnapshot
 from dsbeam_control.kinematics.statics import solve_statics
+from dsbeam_control.kinematics.stream import RackStream
+from dsbeam_control.kinematics.tiers import is_planar
 
 BACKBONE_SAMPLES = 21
+_NO_TENSIONS = np.zeros(0)
+# Magnus steps of the 3D shape: 2e-8 m at the tip against the reference at a strong 3D bend
+# (a four-hundredth of an encoder count; the library's 48 steps give 3e-12 m at three times the
+# cost); planar configurations take the exact closed form.
+SHAPE_STEPS = 6
+# Statics convergence on the tip [m]: a hundredth of the contact tolerance and ~1/800 of an
+# encoder count (the library's default, 1e-9 m, costs an extra fixed-point iteration per solve).
+STATICS_TOL = 1e-7
+# Contact penetration and gap allowed at convergence [m]: an eighth of an encoder count. The
+# library's 1e-7 m costs a third statics solve per servo step in a moving contact.
+CONTACT_TOL = 1e-6
 
 
 class ArmModel:
@@ -29,9 +44,11 @@ class ArmModel:
         """Switch to ``scene`` (already validated)."""
         self.scene = scene
         self.tier, self.tier_reason, self.ignored = scene.choose_tier()
+        self._ignored = tuple(self.ignored)
         self.last_good = None
         self._statics = None   # last statics solution: the warm start of the next
-        self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d')
+        self._stream = RackStream(self.geometry)   # the kinematic tier's configuration
+        self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d', steps=SHAPE_STEPS)
 
     def backbone(self, snapshot):
         """Backbone samples (K, 3) and frames (K, 3, 3) of a snapshot (computed on demand)."""
@@ -39,6 +56,14 @@ class ArmModel:
             return snapshot.backbone, snapshot.frames
         s = np.linspace(0.0, snapshot.x[0], BACKBONE_SAMPLES)
         return self._shape_tier.backbone(self.geometry, snapshot.x, s)
+
+    def _tip_pose(self, x):
+        # The shape tier's tip, called directly: the stream hands over checked floats, and the
+        # tier's argument handling costs as much as a planar tip here.
+        check_configuration(self.geometry, x)
+        if self.scene.planar or is_planar(x):
+            return tip_pose_planar(x)
+        return tip_pose_3d(x, SHAPE_STEPS)
 
     def evaluate(self, racks):
         """Return the snapshot for rack positions ``racks`` (6,).
@@ -55,32 +80,32 @@ class ArmModel:
         return snapshot
 
     def _evaluate(self, racks):
-        # Warm start from the last estimate: the racks move little between evaluations.
-        initial = self.last_good.x if self.last_good is not None else None
-        # tol 1e-8 m: about a thousandth of an encoder count.
-        est = configuration_from_racks(self.geometry, racks, nodes=8, initial=initial, tol=1e-8)
-        s = np.linspace(0.0, est.x[0], BACKBONE_SAMPLES)
+        # The racks move little between evaluations: the unloaded configuration by one chord
+        # step per rack set, exact to well below an encoder count (kinematics/stream.py).
+        x, residual, vector = self._stream.update(racks)
         if self.tier == 'kinematic':
-            tip_p, tip_r = self._shape_tier.tip_pose(self.geometry, est.x)
+            tip_p, tip_r = self._tip_pose(x)
             # The backbone is sampled on demand (visual rate), see backbone().
-            return ArmSnapshot(racks, est.x, tip_p, tip_r, None, None, est.residual,
-                               est.residual_vector / racks, np.zeros(0), self.tier,
-                               self.tier_reason, tuple(self.ignored), True, 'ok')
+            return ArmSnapshot(racks, x, tip_p, tip_r, None, None, residual, vector / racks,
+                               _NO_TENSIONS, self.tier, self.tier_reason, self._ignored, True,
+                               'ok')
+        s = np.linspace(0.0, x[0], BACKBONE_SAMPLES)
         scene = self.scene
         model = 'elastic' if self.tier == 'statics_elastic' else 'rigid'
         contact = scene.contact() if 'obstacles' not in self.ignored else None
         loads = [] if 'loads' in self.ignored else [
-            ld for ld in scene.loads if ld['s'] <= est.x[0]]
+            ld for ld in scene.loads if ld['s'] <= x[0]]
         # A load beyond the exposed length acts on the part still behind the guide: say so.
-        beyond = tuple('load at s = %.3g m beyond L = %.3g m' % (ld['s'], est.x[0])
-                       for ld in scene.loads if ld['s'] > est.x[0] and 'loads' not in self.ignored)
+        beyond = tuple('load at s = %.3g m beyond L = %.3g m' % (ld['s'], x[0])
+                       for ld in scene.loads if ld['s'] > x[0] and 'loads' not in self.ignored)
         distributed = None if 'gravity' in self.ignored else scene.distributed_load()
         result = solve_statics(self.geometry, racks=racks, loads=loads, racks_model=model,
-                               distributed=distributed, contact=contact, initial=self._statics)
+                               distributed=distributed, contact=contact, initial=self._statics,
+                               unloaded=x, tol=STATICS_TOL, contact_tol=CONTACT_TOL)
         self._statics = result
         penetration = contact.max_penetration(result.positions) if contact else 0.0
         return ArmSnapshot(racks, result.linear_part, result.tip_position, result.tip_rotation,
-                           result.sample(s), result.sample_frames(s), est.residual,
+                           result.sample(s), result.sample_frames(s), residual,
                            result.rack_strain, result.tensions,
                            self.tier, self.tier_reason, tuple(self.ignored) + beyond, True, 'ok',
                            penetration)

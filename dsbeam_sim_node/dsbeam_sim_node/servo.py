@@ -69,9 +69,11 @@ class ServoBank:
         # Discrete form: braking by a dt per step from v covers v dt + (v - a dt) dt + ...
         step_dv = p.max_acceleration * dt
         brake = np.sqrt(2 * p.max_acceleration * np.abs(error) + step_dv ** 2 / 4) - step_dv / 2
-        wanted = self.feed_forward + np.clip(correction, -brake, brake)
-        wanted = np.clip(wanted, -p.max_velocity, p.max_velocity)
-        dv = np.clip(wanted - self.velocity, -p.max_acceleration * dt, p.max_acceleration * dt)
+        # np.minimum/np.maximum rather than np.clip: a third of the cost on six values, and
+        # this runs every servo step.
+        wanted = self.feed_forward + np.minimum(np.maximum(correction, -brake), brake)
+        wanted = np.minimum(np.maximum(wanted, -p.max_velocity), p.max_velocity)
+        dv = np.minimum(np.maximum(wanted - self.velocity, -step_dv), step_dv)
         self.velocity += dv
         self.motor += self.velocity * dt
         if p.backlash > 0:

@@ -75,7 +75,7 @@ class PointContact:
         return max(0.0, *depth) if depth else 0.0
 
 
-def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
+def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, warm=None):
     """Solve statics with point contacts.
 
     Parameters
@@ -85,12 +85,14 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
     contact : PointContact
     tol : float
         Allowed penetration (and gap while pressing) at convergence [m].
+    warm : StaticsResult, optional
+        A previous solution with the same obstacles (a stream): its contact forces, points and
+        secant slopes are the start, so a small change of the racks takes two or three solves.
 
     Returns
     -------
-    result : StaticsResult
-    forces : list of float
-        Contact force magnitude per obstacle [N].
+    StaticsResult
+        With ``contact_forces``, ``contact_points`` and ``contact_slopes`` filled in.
 
     Rounds: with each contact's point (arc length) and normal held, every force magnitude f is
     the root of depth(f) = 0 (or f = 0 when the arm is clear), found by a secant kept inside a
@@ -100,21 +102,34 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
     from .statics import StaticsError
     count = len(contact.obstacles)
     forces = np.zeros(count)
-    result = solve([])
+    slopes = [None] * count
+    applied = None           # the (arc length, normal) points the forces of ``result`` act at
+    if warm is not None and len(warm.contact_forces) == count:
+        forces = np.array(warm.contact_forces, dtype=float)
+        slopes = list(warm.contact_slopes)
+        applied = [(s_c, np.asarray(n, dtype=float)) for s_c, n in warm.contact_points]
+        result = solve(_loads(applied, forces))
+    else:
+        result = solve([])
     solves = 1
+
+    def done(result):
+        points = tuple((s_c, n) for _, s_c, n in contact.deepest(result.s, result.positions))
+        return dataclasses.replace(result, contact_forces=tuple(forces.tolist()),
+                                   contact_points=points, contact_slopes=tuple(slopes))
     for _ in range(max_rounds):
         frozen = contact.deepest(result.s, result.positions)
         if all(d <= tol for d, _, _ in frozen) and not np.any(forces):
-            return result, forces.tolist()
+            return done(result)
         low = np.zeros(count)
         high = np.full(count, np.inf)
         previous = [None] * count
-        if np.any(forces):
+        if np.any(forces) and not _same_points(applied, frozen):
             # Re-apply the forces at the new points first, so that every depth of this round
             # belongs to this round's points and the bracket stays consistent.
-            result = solve([PointLoad(s_c, f * n) for (_, s_c, n), f
-                            in zip(frozen, forces, strict=True) if f > 0])
+            result = solve(_loads([(s_c, n) for _, s_c, n in frozen], forces))
             solves += 1
+        applied = [(s_c, n) for _, s_c, n in frozen]
         while solves < max_solves:
             depths = _depths_at(contact, result, frozen)
             if all(abs(d) <= tol or (f == 0.0 and d <= 0)
@@ -126,18 +141,18 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
                     low[i] = max(low[i], f)
                 else:
                     high[i] = min(high[i], f)
-                new = f + contact.gain * depth
                 if previous[i] is not None and previous[i][0] != f:
                     slope = (depth - previous[i][1]) / (f - previous[i][0])
                     if slope < 0:
-                        new = f - depth / slope
+                        slopes[i] = slope
+                # Secant on the latest slope (this stream's last one at first), else the gain.
+                new = f - depth / slopes[i] if slopes[i] is not None else f + contact.gain * depth
                 if not low[i] <= new <= high[i]:
                     new = ((low[i] + high[i]) / 2 if np.isfinite(high[i])
                            else 2 * max(low[i], 1e-3))
                 previous[i] = (f, depth)
                 forces[i] = max(0.0, new)
-            result = solve([PointLoad(s_c, f * n) for (_, s_c, n), f
-                            in zip(frozen, forces, strict=True) if f > 0])
+            result = solve(_loads(applied, forces))
             solves += 1
         moved = contact.deepest(result.s, result.positions)
         # Settled: the contact point moved by less than a millimetre of arc, its normal by
@@ -145,9 +160,24 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8):
         settled = all(abs(a[1] - b[1]) < 1e-3 and np.linalg.norm(a[2] - b[2]) < 1e-2
                       for a, b in zip(moved, frozen, strict=True))
         if settled and all(d <= tol for d, _, _ in moved):
-            return result, forces.tolist()
+            return done(result)
     raise StaticsError('contact did not settle in %d statics solves (penetration %.3g m)'
                        % (solves, contact.max_penetration(result.positions)))
+
+
+def _loads(points, forces):
+    """Point loads of the pressing contacts (force > 0) at (arc length, normal) points."""
+    return [PointLoad(s_c, f * n) for (s_c, n), f in zip(points, forces, strict=True) if f > 0]
+
+
+def _same_points(applied, frozen, arc=1e-3, angle=1e-2):
+    """Whether the forces already act at the frozen points (within the settling tolerances).
+
+    Then no solve is spent re-applying them.
+    """
+    return applied is not None and all(
+        abs(a[0] - b[1]) < arc and np.linalg.norm(a[1] - b[2]) < angle
+        for a, b in zip(applied, frozen, strict=True))
 
 
 def _depths_at(contact, result, frozen):
@@ -155,11 +185,11 @@ def _depths_at(contact, result, frozen):
     out = []
     for obstacle, (_, s_c, normal) in zip(contact.obstacles, frozen, strict=True):
         point = result.sample([s_c])[0]
-        depth = contact.arm_radius - (point - obstacle.point) @ normal
-        if obstacle.kind != 'plane':
-            rel = point - obstacle.point
-            if obstacle.kind == 'cylinder':
-                rel = rel - (rel @ obstacle.vector) * obstacle.vector
-            depth = obstacle.radius + contact.arm_radius - rel @ normal
-        out.append(float(depth))
+        rel = point - obstacle.point
+        if obstacle.kind == 'plane':
+            out.append(float(contact.arm_radius - rel @ normal))
+            continue
+        if obstacle.kind == 'cylinder':
+            rel = rel - (rel @ obstacle.vector) * obstacle.vector
+        out.append(float(obstacle.radius + contact.arm_radius - rel @ normal))
     return out

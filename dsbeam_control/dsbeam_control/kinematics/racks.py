@@ -13,6 +13,7 @@ Kernels prefixed ``_`` take already-validated arrays of shape (..., 5).
 """
 
 import functools
+import math
 
 import numpy as np
 from scipy import integrate
@@ -116,6 +117,42 @@ def _exact(geometry, x, nodes=DEFAULT_NODES):
     _, f, _ = _convergent_integrand(geometry, x, t)
     conv = x[..., 0:1] * (f @ wts)
     return np.concatenate([_parallel(geometry, x), conv], axis=-1)
+
+
+class ExactRacksFloats:
+    """:func:`_exact` for one configuration in float arithmetic (a stream's hot path).
+
+    The geometry's constants are unpacked once; an evaluation then costs a fraction of the
+    numpy version's per-call overhead (same formula, equal to rounding).
+    """
+
+    def __init__(self, geometry, nodes=4):
+        t, w = gauss_legendre(nodes)
+        self._nodes = tuple(zip(t.tolist(), w.tolist(), strict=True))
+        self._body = float(geometry.body_length)
+        self._parallel = [tuple(row) for row in geometry._perp_parallel.tolist()]
+        self._convergent = [
+            (tuple(p), tuple(e), float(c * c - 1)) for p, e, c in zip(
+                geometry._perp_proximal.tolist(), geometry._perp_slope.tolist(),
+                geometry._convergent_stretch.tolist(), strict=True)]
+
+    def __call__(self, x):
+        """Rack lengths (6,) [m] of configuration ``x`` (5,)."""
+        length, ax, ay, bx, by = (float(v) for v in x)
+        ux, uy = ax * length + bx * length * length / 2, ay * length + by * length * length / 2
+        out = [length + px * ux + py * uy for px, py in self._parallel]
+        free = self._body - length
+        for (p0x, p0y), (ex, ey), e2 in self._convergent:
+            dx, dy = p0x + free * ex, p0y + free * ey
+            c0 = 1.0 + dx * ax + dy * ay
+            c1 = length * (ex * ax + ey * ay + dx * bx + dy * by)
+            c2 = length * length * (ex * bx + ey * by)
+            total = 0.0
+            for t, wt in self._nodes:
+                w = c0 + t * (c1 + t * c2)
+                total += wt * math.sqrt(w * w + e2)
+            out.append(length * total)
+        return np.array(out)
 
 
 def _check_batch(geometry, xs):

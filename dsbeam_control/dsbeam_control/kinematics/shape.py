@@ -236,8 +236,63 @@ def backbone_3d(x, s, steps=DEFAULT_STEPS):
 def tip_pose_3d(x, steps=DEFAULT_STEPS):
     """Tip pose by fourth-order Magnus integration with ``steps`` steps: ((3,), (3, 3))."""
     _check_steps(steps)
+    if steps <= _FLOAT_STEPS:
+        return _tip_pose_3d_floats(x, steps)
     positions, rotations = _integrate_magnus(x, x[0] * _unit_grid(steps))
     return positions[-1], rotations[-1]
+
+
+# Up to this many steps the tip is integrated in plain floats: the same method as
+# _integrate_magnus, without numpy's per-call cost (measured here: 8 steps in about a third of
+# the time). The simulator evaluates its arm every servo step with few steps.
+_FLOAT_STEPS = 16
+_G1, _G2 = float(_GAUSS2_T[0]), float(_GAUSS2_T[1])
+_W1, _W2 = float(_GAUSS2_W[0]), float(_GAUSS2_W[1])
+
+
+def _magnus_floats(ax, ay, bx, by, s0, h):
+    mid = s0 + h / 2
+    ux, uy = ax + bx * mid, ay + by * mid
+    return h * ux, h * uy, -(h * h * h / 12) * (bx * uy - by * ux)
+
+
+def _rodrigues_coefficients(wx, wy, wz):
+    sq = wx * wx + wy * wy + wz * wz
+    if sq < 1e-8:
+        return 1 - sq / 6, 0.5 - sq / 24, sq
+    phi = math.sqrt(sq)
+    half = math.sin(phi / 2) / (phi / 2)
+    return math.sin(phi) / phi, 0.5 * half * half, sq
+
+
+def _tip_pose_3d_floats(x, steps):
+    """tip_pose_3d in float arithmetic: R = I + a [w]x + b ([w]x)^2 per Magnus increment."""
+    length, ax, ay, bx, by = (float(v) for v in x)
+    h = length / steps
+    r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]      # row-major rotation
+    px = py = pz = 0.0
+    for k in range(steps):
+        s0 = k * h
+        # Position increment in the step frame: 2-point Gauss of the z column of E(sigma).
+        lx = ly = lz = 0.0
+        for t, wt in ((_G1, _W1), (_G2, _W2)):
+            wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, t * h)
+            a, b, sq = _rodrigues_coefficients(wx, wy, wz)
+            lx += wt * (a * wy + b * wx * wz)
+            ly += wt * (b * wy * wz - a * wx)
+            lz += wt * (1 + b * (wz * wz - sq))
+        lx, ly, lz = lx * h, ly * h, lz * h
+        px += r[0] * lx + r[1] * ly + r[2] * lz
+        py += r[3] * lx + r[4] * ly + r[5] * lz
+        pz += r[6] * lx + r[7] * ly + r[8] * lz
+        wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, h)
+        a, b, sq = _rodrigues_coefficients(wx, wy, wz)
+        e = (1 + b * (wx * wx - sq), b * wx * wy - a * wz, b * wx * wz + a * wy,
+             b * wx * wy + a * wz, 1 + b * (wy * wy - sq), b * wy * wz - a * wx,
+             b * wx * wz - a * wy, b * wy * wz + a * wx, 1 + b * (wz * wz - sq))
+        r = [r[i] * e[j] + r[i + 1] * e[j + 3] + r[i + 2] * e[j + 6]
+             for i in (0, 3, 6) for j in (0, 1, 2)]
+    return np.array([px, py, pz]), np.array(r).reshape(3, 3)
 
 
 def tip_pose_3d_adaptive(x, rtol=1e-12):

@@ -37,7 +37,7 @@ import numpy as np
 from .configuration import as_config_vector, check_configuration
 from .estimation import configuration_from_racks
 from .racks import gauss_legendre
-from .shape import _magnus
+from .shape import _magnus, _prefix_products
 from .so3 import exp_so3
 from .validation import KinematicsError, finite_array, finite_scalar
 
@@ -94,6 +94,9 @@ class StaticsResult:
     racks_model: str
     external_curvature: np.ndarray = None   # m_ext / EI at the grid (G, 2): a warm start
     unknowns: np.ndarray = None             # the solver's unknowns: a warm start
+    contact_forces: tuple = ()              # contact force magnitude per obstacle [N]
+    contact_points: tuple = ()              # per obstacle (arc length [m], normal (3,))
+    contact_slopes: tuple = ()              # per obstacle d(depth)/d(force) [m/N] or None
 
     @property
     def tip_position(self):
@@ -168,11 +171,10 @@ def integrate_profile(s, u):
     incr = exp_so3(_magnus(local[:, None, :], np.zeros_like(sig), sig))          # (S, 3, 3, 3)
     step_pos = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
     rotations = np.empty((len(s), 3, 3))
-    positions = np.zeros((len(s), 3))
     rotations[0] = np.eye(3)
-    for k in range(len(h)):
-        positions[k + 1] = positions[k] + rotations[k] @ step_pos[k]
-        rotations[k + 1] = rotations[k] @ incr[k, 2]
+    rotations[1:] = _prefix_products(incr[:, 2])
+    positions = np.zeros((len(s), 3))
+    np.cumsum(np.einsum('kij,kj->ki', rotations[:-1], step_pos), axis=0, out=positions[1:])
     return positions, rotations
 
 
@@ -202,32 +204,52 @@ def external_moment(s, positions, rotations, loads, distributed=None):
     return np.einsum('gji,gj->gi', rotations, moment)[:, :2]
 
 
+class _RackGrid:
+    """The grid-only parts of the rack lengths for one grid and exposed length.
+
+    A solve evaluates the racks several times on the same grid: the offsets and weights at the
+    Gauss points are computed once here.
+    """
+
+    def __init__(self, geometry, s, length):
+        self.s, self.length = s, length
+        h = np.diff(s)
+        self.sg = s[:-1, None] + h[:, None] * _GAUSS2_T                  # (S, 2)
+        d = (geometry.rack_offsets_at_guide(length)[None, None]
+             + geometry.rack_slopes()[None, None] * self.sg[..., None, None])  # (S, 2, 6, 2)
+        self.dx, self.dy = d[..., 0], d[..., 1]
+        self.e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
+        self.weights = h[:, None] * _GAUSS2_W[None, :]                   # (S, 2)
+
+    def matches(self, s, length):
+        """Whether this grid serves (s, length)."""
+        return s is self.s and length == self.length
+
+    def lengths(self, u, jacobian=False):
+        """Rack lengths (6,) of profile u (G, 2); with ``jacobian`` also d/d(a, b) (6, 4)."""
+        ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
+        w = 1 + ug[..., None, 0] * self.dy - ug[..., None, 1] * self.dx
+        if np.any(w <= 0):
+            raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
+                               % w.min())
+        f = np.sqrt(w * w + self.e2)
+        lengths = np.einsum('sgj,sg->j', f, self.weights)
+        if not jacobian:
+            return lengths
+        ratio = w / f * self.weights[..., None]                          # (S, 2, 6)
+        dx, dy, sg = self.dx, self.dy, self.sg
+        jac = np.stack([np.einsum('sgj,sgj->j', ratio, dy), -np.einsum('sgj,sgj->j', ratio, dx),
+                        np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
+                        -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
+        return lengths, jac
+
+
 def _rack_lengths(geometry, s, u, length, jacobian=False):
     """Exact rack lengths for a profile linear between grid nodes (2-point Gauss per step).
 
     With ``jacobian``, also d(lengths)/d(a, b) for u = a + b s + (anything fixed), (6, 4).
     """
-    h = np.diff(s)
-    sg = s[:-1, None] + h[:, None] * _GAUSS2_T                      # (S, 2)
-    ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
-    d = (geometry.rack_offsets_at_guide(length)[None, None]
-         + geometry.rack_slopes()[None, None] * sg[..., None, None])   # (S, 2, 6, 2)
-    w = 1 + ug[..., None, 0] * d[..., 1] - ug[..., None, 1] * d[..., 0]
-    if np.any(w <= 0):
-        raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
-                           % w.min())
-    e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
-    f = np.sqrt(w * w + e2)
-    weights = h[:, None] * _GAUSS2_W[None, :]                         # (S, 2)
-    lengths = np.einsum('sgj,sg->j', f, weights)
-    if not jacobian:
-        return lengths
-    ratio = w / f * weights[..., None]                                # (S, 2, 6)
-    dx, dy = d[..., 0], d[..., 1]
-    jac = np.stack([np.einsum('sgj,sgj->j', ratio, dy), -np.einsum('sgj,sgj->j', ratio, dx),
-                    np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
-                    -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
-    return lengths, jac
+    return _RackGrid(geometry, s, length).lengths(u, jacobian)
 
 
 # ------------------------------------------------------------------------------- the solver
@@ -248,7 +270,7 @@ def _tensions_from_linear(geometry, x, axial_load):
 
 def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
                   distributed=None, contact=None, steps=64, tol=1e-9, max_iterations=300,
-                  relaxation=1.0, initial=None):
+                  relaxation=1.0, initial=None, unloaded=None, contact_tol=1e-7):
     """Solve the loaded shape of the arm with held racks (or without racks).
 
     Parameters
@@ -267,11 +289,17 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     contact : PointContact, optional
         Obstacles in contact (see :mod:`.contact`): their reaction forces are solved for.
     initial : StaticsResult, optional
-        A previous solution of the same rack model to start from (a stream of solves).
+        A previous solution of the same rack model to start from (a stream of solves): its
+        shape, and with ``contact`` its contact forces and points.
+    unloaded : array_like (5,), optional
+        With ``racks``: their unloaded configuration when the caller already has it (from
+        :func:`configuration_from_racks`), saving that solve.
     steps : int
         Grid steps along the arm (load points are added as nodes).
     tol : float
         Convergence on the tip position between iterations [m].
+    contact_tol : float
+        Allowed penetration (and gap while pressing) of each contact at convergence [m].
 
     Returns
     -------
@@ -296,7 +324,11 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
         q = _exact(geometry, x0, 16)
     else:
         q = finite_array('racks', racks, (6,))
-        x0 = configuration_from_racks(geometry, q, nodes=16).x
+        if unloaded is not None:
+            x0 = as_config_vector(unloaded)
+        else:
+            start = initial.linear_part[:5] if initial is not None else None
+            x0 = configuration_from_racks(geometry, q, nodes=16, initial=start).x
     distributed = (np.zeros(3) if distributed is None
                    else finite_array('distributed load', distributed, (3,)))
     loads = parse_loads(loads, x0[0])
@@ -313,7 +345,14 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
                             axial_load + extra_axial).solve(tol, max_iterations, relaxation,
                                                             warm[0])
             return warm[0]
-        return solve_with_contact(solve, contact)[0]
+        try:
+            return solve_with_contact(solve, contact, tol=contact_tol, warm=initial)
+        except StaticsError:
+            if initial is None or not initial.contact_forces:
+                raise
+            # The previous contact state can mislead when the contact point jumps (a wide
+            # patch whose deepest point changes side): start the contact from zero once more.
+            return solve_with_contact(solve, contact, tol=contact_tol)
     return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
         tol, max_iterations, relaxation, initial)
 
@@ -329,12 +368,20 @@ class _Problem:
         self.axial_load = axial_load
         self.ei = geometry.ei
 
+    def racks(self, s, u, length, jacobian=False):
+        """Rack lengths on grid s (the grid's constant parts cached while it stays)."""
+        grid = getattr(self, '_grid', None)
+        if grid is None or not grid.matches(s, length):
+            grid = self._grid = _RackGrid(self.geometry, s, length)
+        return grid.lengths(u, jacobian)
+
     def profile(self, p, s, mu):
         """Curvature at the grid for unknowns p and the external-moment curvature mu."""
         x = self.linear_part(p)
         return x[1:3] + np.outer(s, x[3:5]) + mu
 
     def solve(self, tol, max_iterations, relaxation, initial=None):
+        """Alternate shape, external moment and rack conditions until the tip settles."""
         warm = initial is not None and initial.racks_model == self.name and (
             initial.unknowns is not None)
         p = initial.unknowns.copy() if warm else self.initial()
@@ -382,7 +429,7 @@ class _Problem:
             raise StaticsError('the statics did not converge in %d iterations (tip still moving '
                                'by %.3g m): the load is too large for this solver'
                                % (max_iterations, moved))
-        lengths = _rack_lengths(self.geometry, s, u, length)
+        lengths = self.racks(s, u, length)
         x = self.linear_part(p)
         return StaticsResult(s, u, positions, rotations, x, self.tensions(p),
                              lengths, (lengths - self.q) / self.q, iteration, self.name,
@@ -413,16 +460,19 @@ class _RigidRacks(_Problem):
 
     def solve_racks(self, p, s, mu, iterations=20):
         # Gauss-Newton on (a, b) for equal-weight least squares of the six held lengths, with
-        # mu held; the analytic Jacobian comes with the lengths.
+        # mu held. The analytic Jacobian of the first step is kept for the next ones (a chord
+        # method): (a, b) moves little within one call, and lengths alone cost half as much.
         p = p.copy()
         p[0] = self.q[:3].mean()
         scale = np.array([10.0, 10.0, 100.0, 100.0])
+        lengths, jac = self.racks(s, self.profile(p, s, mu), p[0], True)
+        solve = np.linalg.pinv(jac / scale) / scale[:, None]
         for _ in range(iterations):
-            lengths, jac = _rack_lengths(self.geometry, s, self.profile(p, s, mu), p[0], True)
-            step = np.linalg.lstsq(jac / scale, self.q - lengths, rcond=None)[0] / scale
+            step = solve @ (self.q - lengths)
             p[1:] += step
-            if np.max(np.abs(jac @ step)) < 1e-15:
+            if np.max(np.abs(jac @ step)) < 1e-13:   # [m], far below the outer tolerance
                 break
+            lengths = self.racks(s, self.profile(p, s, mu), p[0])
         return p
 
     def tensions(self, p):
