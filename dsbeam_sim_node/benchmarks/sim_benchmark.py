@@ -5,10 +5,12 @@ Run: ``ros2_ws/run python dsbeam_sim_node/benchmarks/sim_benchmark.py [--quick]`
 ``results/sim.md``, ``results/sim.csv`` and ``results/sim_rtf.png`` beside this script and the
 table into README.md between the sim-benchmark markers.
 
-Real-time factor: simulated seconds per wall-clock second of the simulator's compute loop (six
-servo steps and one arm evaluation per period, as sim_node does when ``state_rate`` equals
-``rate``), with the racks following a slow seeded motion. Accuracy: tip and midpoint error of
-each tier against the highest (elastic statics on a 256-step grid) on the example scenes.
+Real-time factor: simulated seconds per wall-clock second of the simulator's compute loop at
+the tier's rate: every period the six servos step and the arm model is evaluated (the full
+snapshot: configuration, invariants, tip pose, and under load the statics), with the racks
+following a slow smooth motion; the first, cold evaluation is included. Accuracy: tip and
+midpoint error of each tier against the highest (elastic statics on a 256-step grid) on the
+example scenes, and how closely the per-step configuration stream follows full solves.
 """
 
 import argparse
@@ -19,7 +21,13 @@ import time
 
 import numpy as np
 from dsbeam_control.benchmarking import update_readme_section, write_results
-from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+from dsbeam_control.kinematics import (
+    ArmGeometry,
+    configuration_from_racks,
+    make_tier,
+    rack_lengths_exact,
+)
+from dsbeam_control.kinematics.stream import RackStream
 from dsbeam_sim_node.arm_model import ArmModel
 from dsbeam_sim_node.scene import parse_scene
 from dsbeam_sim_node.servo import ServoBank, ServoParameters
@@ -35,10 +43,10 @@ def motion(geometry, t):
                      0.0, 0.0])
 
 
-def real_time_factor(geometry, scene, rate, seconds, state_rate=None):
+def real_time_factor(geometry, scene, rate, seconds):
     """Return simulated seconds per wall second, and the wall time per servo step.
 
-    Servos at ``rate`` Hz, the arm evaluated at ``state_rate`` Hz (default: every step).
+    Servos stepped and the arm evaluated at ``rate`` Hz.
     """
     model = ArmModel(geometry, scene)
     servos = ServoBank(ServoParameters(geometry.rack_max_velocity,
@@ -48,15 +56,33 @@ def real_time_factor(geometry, scene, rate, seconds, state_rate=None):
     dt = 1.0 / rate
     steps = int(seconds * rate)
     targets = [rack_lengths_exact(geometry, motion(geometry, k * dt)) for k in range(steps)]
-    every = 1 if state_rate is None else max(1, int(round(rate / state_rate)))
     start = time.perf_counter()
     for k in range(steps):
         servos.command(targets[k])
         servos.step(dt)
-        if k % every == 0:
-            model.evaluate(servos.rack)
+        model.evaluate(servos.rack)
     wall = time.perf_counter() - start
     return steps * dt / wall, wall / steps
+
+
+def stream_drift(geometry, seconds, rate=500):
+    """The configuration stream against full solves along the benchmark motion.
+
+    Returns (steps, max rack error [m], encoder step [m], max tip error [m], anchors).
+    """
+    stream = RackStream(geometry)
+    tier = make_tier('exact_3d')
+    rack_err = tip_err = 0.0
+    steps = int(seconds * rate)
+    for k in range(steps):
+        q = rack_lengths_exact(geometry, motion(geometry, k / rate))
+        x = stream.update(q)[0]
+        full = configuration_from_racks(geometry, q, nodes=8).x
+        rack_err = max(rack_err, float(np.max(np.abs(rack_lengths_exact(geometry, x)
+                                                     - rack_lengths_exact(geometry, full)))))
+        tip_err = max(tip_err, float(np.linalg.norm(tier.tip_pose(geometry, x)[0]
+                                                    - tier.tip_pose(geometry, full)[0])))
+    return steps, rack_err, geometry.encoder_step, tip_err, stream.anchors
 
 
 def accuracy(geometry, scene_text, tiers, samples):
@@ -93,26 +119,25 @@ def main(argv=None):
               for name in ('free_space', 'mid_span_push', 'wrap_obstacle')}
     planar_free = scenes['free_space'].replace('planar: false', 'planar: true')
     elastic_push = scenes['mid_span_push'].replace('tier: auto', 'tier: statics_elastic')
-    cases = [('free_space', 'auto (kinematic, 3D)', scenes['free_space'], 500, None, 10.0),
-             ('free_space, planar', 'auto (kinematic, planar)', planar_free, 500, None, 10.0),
-             ('mid_span_push', 'auto (statics_rigid)', scenes['mid_span_push'], 100, None, 1.0),
-             ('mid_span_push', 'statics_elastic', elastic_push, 100, None, 1.0),
+    # Targets of the issue: free space 10x at 500 Hz, load and contact scenes 1x at 100 Hz (the
+    # auto tiers). statics_elastic is the accuracy tier a scene may request: no target; its
+    # real-time rate is shown instead.
+    cases = [('free_space', 'auto (kinematic, 3D)', scenes['free_space'], 500, 10.0),
+             ('free_space, planar', 'auto (kinematic, planar)', planar_free, 500, 10.0),
+             ('mid_span_push', 'auto (statics_rigid)', scenes['mid_span_push'], 100, 1.0),
              ('wrap_obstacle', 'auto (statics_rigid, contact)', scenes['wrap_obstacle'], 100,
-              None, 1.0),
-             ('free_space', 'auto (kinematic, 3D), arm state at 50 Hz', scenes['free_space'],
-              500, 50, 10.0),
-             ('mid_span_push', 'auto (statics_rigid), arm state at 50 Hz',
-              scenes['mid_span_push'], 100, 50, 1.0),
-             ('wrap_obstacle', 'auto (statics_rigid, contact), arm state at 10 Hz',
-              scenes['wrap_obstacle'], 100, 10, 1.0)]
+              1.0),
+             ('mid_span_push', 'statics_elastic (requested)', elastic_push, 100, None),
+             ('mid_span_push', 'statics_elastic (requested)', elastic_push, 25, None)]
     rows = []
-    for scene_name, tier, text, rate, state_rate, target in cases:
+    for scene_name, tier, text, rate, target in cases:
         scene = parse_scene(text)
-        rtf, per_step = real_time_factor(g, scene, rate, seconds, state_rate)
+        rtf, per_step = real_time_factor(g, scene, rate, seconds)
         rows.append({'scene': scene_name, 'tier': tier, 'rate_hz': rate,
                      'real_time_factor': rtf, 'target': target,
-                     'time_per_step_ms': per_step * 1e3, 'met': rtf >= target})
-        print('%-22s %-32s %4d Hz  RTF %.3g (target %g)' % (scene_name, tier, rate, rtf, target),
+                     'time_per_step_ms': per_step * 1e3,
+                     'met': None if target is None else rtf >= target})
+        print('%-22s %-32s %4d Hz  RTF %.3g (target %s)' % (scene_name, tier, rate, rtf, target),
               file=sys.stderr)
     count = 3 if args.quick else 6
     # The wrap scene's post overlaps the straight arm; bent towards it, the backbone would start
@@ -133,9 +158,10 @@ def main(argv=None):
              '| scene | tier | rate [Hz] | real-time factor | target | time per step [ms] | met |',
              '|---|---|---|---|---|---|---|']
     for r in rows:
-        lines.append('| %s | %s | %d | %.3g | %g | %.3g | %s |' % (
-            r['scene'], r['tier'], r['rate_hz'], r['real_time_factor'], r['target'],
-            r['time_per_step_ms'], 'yes' if r['met'] else 'NO'))
+        lines.append('| %s | %s | %d | %.3g | %s | %.3g | %s |' % (
+            r['scene'], r['tier'], r['rate_hz'], r['real_time_factor'],
+            '-' if r['target'] is None else '%g' % r['target'], r['time_per_step_ms'],
+            '-' if r['met'] is None else 'yes' if r['met'] else 'NO'))
     lines += ['', 'Accuracy against elastic-rack statics (the highest tier), %d rack sets per '
               'scene:' % count, '',
               '| scene | tier | max tip error [m] | max midpoint error [m] | rack sets compared '
@@ -143,6 +169,11 @@ def main(argv=None):
     for r in acc_rows:
         lines.append('| %s | %s | %.2e | %.2e | %d of %d |' % (
             r['scene'], r['tier'], r['tip_error_m'], r['midpoint_error_m'], r['samples'], count))
+    drift = stream_drift(g, 2.0 if not args.quick else 0.4)
+    lines += ['', 'Per-step configuration stream (kinematics/stream.py) against a full '
+              'least-squares solve at every one of %d steps of the motion at 500 Hz: rack-space '
+              'error %.1e m (one encoder count: %.2e m), tip error %.1e m; %d full solves '
+              '(anchors).' % drift]
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'sim', text, rows)
     print(text)
@@ -152,8 +183,9 @@ def main(argv=None):
     fig, ax = plt.subplots(figsize=(8, 4))
     labels = ['%s\n%s\n%d Hz' % (r['scene'], r['tier'], r['rate_hz']) for r in rows]
     ax.bar(range(len(rows)), [r['real_time_factor'] for r in rows], color='tab:blue')
-    ax.scatter(range(len(rows)), [r['target'] for r in rows], color='tab:red', zorder=3,
-               label='target')
+    with_target = [(i, r['target']) for i, r in enumerate(rows) if r['target'] is not None]
+    ax.scatter([i for i, _ in with_target], [t for _, t in with_target], color='tab:red',
+               zorder=3, label='target')
     ax.set_yscale('log')
     ax.set_xticks(range(len(rows)), labels, fontsize=6)
     ax.set_ylabel('real-time factor')

@@ -39,6 +39,13 @@ class Obstacle:
 
 
 
+# A contact point has settled when a solve moved it by less than this arc [m] and turned its
+# normal by less than this angle [rad]. Measured on the wrap scene: a warm-started stream of
+# solves then lags the tightly settled point by up to 0.3 mm (0.7 % of the force, 25 um at the
+# tip); 1e-4 m would not settle within the rounds where the point keeps sliding.
+SETTLE_ARC, SETTLE_ANGLE = 1e-3, 1e-2
+
+
 class PointContact:
     """Point contacts of the backbone (a tube of ``arm_radius``) with ``obstacles``."""
 
@@ -104,10 +111,16 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
     forces = np.zeros(count)
     slopes = [None] * count
     applied = None           # the (arc length, normal) points the forces of ``result`` act at
+    before = ()
     if warm is not None and len(warm.contact_forces) == count:
         forces = np.array(warm.contact_forces, dtype=float)
         slopes = list(warm.contact_slopes)
         applied = [(s_c, np.asarray(n, dtype=float)) for s_c, n in warm.contact_points]
+        before = tuple((s_c, n, f) for (s_c, n), f in zip(applied, forces, strict=True))
+        if len(warm.contact_before) == count:
+            # The racks move smoothly: extrapolate points and forces by their last change,
+            # so that the first solve often meets the contacts already.
+            applied, forces = _extrapolate(warm.contact_before, before)
         result = solve(_loads(applied, forces))
     else:
         result = solve([])
@@ -116,7 +129,8 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
     def done(result):
         points = tuple((s_c, n) for _, s_c, n in contact.deepest(result.s, result.positions))
         return dataclasses.replace(result, contact_forces=tuple(forces.tolist()),
-                                   contact_points=points, contact_slopes=tuple(slopes))
+                                   contact_points=points, contact_slopes=tuple(slopes),
+                                   contact_before=before)
     for _ in range(max_rounds):
         frozen = contact.deepest(result.s, result.positions)
         if all(d <= tol for d, _, _ in frozen) and not np.any(forces):
@@ -124,11 +138,17 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
         low = np.zeros(count)
         high = np.full(count, np.inf)
         previous = [None] * count
-        if np.any(forces) and not _same_points(applied, frozen):
-            # Re-apply the forces at the new points first, so that every depth of this round
-            # belongs to this round's points and the bracket stays consistent.
-            result = solve(_loads([(s_c, n) for _, s_c, n in frozen], forces))
-            solves += 1
+        # Depths measured with the forces at slightly different points (a stream's start, see
+        # _same_points) may step the force but must not enter the bracket or the slope.
+        mixed = False
+        if np.any(forces):
+            if _same_points(applied, frozen):
+                mixed = True
+            else:
+                # Re-apply the forces at the new points first, so that every depth of this
+                # round belongs to this round's points and the bracket stays consistent.
+                result = solve(_loads([(s_c, n) for _, s_c, n in frozen], forces))
+                solves += 1
         applied = [(s_c, n) for _, s_c, n in frozen]
         while solves < max_solves:
             depths = _depths_at(contact, result, frozen)
@@ -137,7 +157,9 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
                 break
             for i, depth in enumerate(depths):
                 f = forces[i]
-                if depth > 0:
+                if mixed:
+                    pass
+                elif depth > 0:
                     low[i] = max(low[i], f)
                 else:
                     high[i] = min(high[i], f)
@@ -150,14 +172,15 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
                 if not low[i] <= new <= high[i]:
                     new = ((low[i] + high[i]) / 2 if np.isfinite(high[i])
                            else 2 * max(low[i], 1e-3))
-                previous[i] = (f, depth)
+                previous[i] = None if mixed else (f, depth)
                 forces[i] = max(0.0, new)
+            mixed = False
             result = solve(_loads(applied, forces))
             solves += 1
         moved = contact.deepest(result.s, result.positions)
-        # Settled: the contact point moved by less than a millimetre of arc, its normal by
-        # less than 10 mrad, since it was frozen.
-        settled = all(abs(a[1] - b[1]) < 1e-3 and np.linalg.norm(a[2] - b[2]) < 1e-2
+        # Settled: the contact point moved by less than SETTLE_ARC, its normal by less than
+        # SETTLE_ANGLE, since it was frozen.
+        settled = all(abs(a[1] - b[1]) < SETTLE_ARC and np.linalg.norm(a[2] - b[2]) < SETTLE_ANGLE
                       for a, b in zip(moved, frozen, strict=True))
         if settled and all(d <= tol for d, _, _ in moved):
             return done(result)
@@ -165,12 +188,29 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
                        % (solves, contact.max_penetration(result.positions)))
 
 
+def _extrapolate(older, newer):
+    """Points and forces one step on from two contact states ((s, normal, force) each).
+
+    A contact whose point jumped (by a millimetre of arc or more) is not extrapolated.
+    """
+    points, forces = [], []
+    for (s0, n0, f0), (s1, n1, f1) in zip(older, newer, strict=True):
+        if abs(s1 - s0) >= 1e-3 or f0 == 0.0:
+            points.append((s1, n1))
+            forces.append(f1)
+            continue
+        normal = 2 * np.asarray(n1) - np.asarray(n0)
+        points.append((2 * s1 - s0, normal / np.linalg.norm(normal)))
+        forces.append(max(0.0, 2 * f1 - f0) if f1 > 0 else 0.0)
+    return points, np.array(forces)
+
+
 def _loads(points, forces):
     """Point loads of the pressing contacts (force > 0) at (arc length, normal) points."""
     return [PointLoad(s_c, f * n) for (s_c, n), f in zip(points, forces, strict=True) if f > 0]
 
 
-def _same_points(applied, frozen, arc=1e-3, angle=1e-2):
+def _same_points(applied, frozen, arc=SETTLE_ARC, angle=SETTLE_ANGLE):
     """Whether the forces already act at the frozen points (within the settling tolerances).
 
     Then no solve is spent re-applying them.

@@ -97,6 +97,7 @@ class StaticsResult:
     contact_forces: tuple = ()              # contact force magnitude per obstacle [N]
     contact_points: tuple = ()              # per obstacle (arc length [m], normal (3,))
     contact_slopes: tuple = ()              # per obstacle d(depth)/d(force) [m/N] or None
+    contact_before: tuple = ()              # the warm start's (arc length, normal, force)
 
     @property
     def tip_position(self):
@@ -460,13 +461,20 @@ class _RigidRacks(_Problem):
 
     def solve_racks(self, p, s, mu, iterations=20):
         # Gauss-Newton on (a, b) for equal-weight least squares of the six held lengths, with
-        # mu held. The analytic Jacobian of the first step is kept for the next ones (a chord
-        # method): (a, b) moves little within one call, and lengths alone cost half as much.
+        # mu held. A chord method: the analytic Jacobian is taken at the first call on a grid
+        # and kept for the later steps and outer iterations on it ((a, b) and mu change
+        # little there), so most steps cost the lengths alone.
         p = p.copy()
         p[0] = self.q[:3].mean()
         scale = np.array([10.0, 10.0, 100.0, 100.0])
-        lengths, jac = self.racks(s, self.profile(p, s, mu), p[0], True)
-        solve = np.linalg.pinv(jac / scale) / scale[:, None]
+        u = self.profile(p, s, mu)
+        chord = getattr(self, '_chord', None)
+        if chord is None or chord[0] is not s:
+            lengths, jac = self.racks(s, u, p[0], True)
+            chord = self._chord = (s, jac, np.linalg.pinv(jac / scale) / scale[:, None])
+        else:
+            lengths = self.racks(s, u, p[0])
+        _, jac, solve = chord
         for _ in range(iterations):
             step = solve @ (self.q - lengths)
             p[1:] += step
