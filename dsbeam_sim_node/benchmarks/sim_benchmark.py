@@ -43,7 +43,13 @@ def motion(geometry, t):
                      0.0, 0.0])
 
 
-def real_time_factor(geometry, scene, rate, seconds):
+def motion_3d(geometry, t):
+    """A slow path that bends out of any one plane (b not parallel to a)."""
+    return np.array([0.22 + 0.03 * np.sin(0.5 * t), 2.0 * np.sin(0.7 * t), 3.0 + np.cos(0.3 * t),
+                     8.0 * np.cos(0.4 * t), -6.0 + 4.0 * np.sin(0.6 * t)])
+
+
+def real_time_factor(geometry, scene, rate, seconds, path=motion):
     """Return simulated seconds per wall second, and the wall time per servo step.
 
     Servos stepped and the arm evaluated at ``rate`` Hz.
@@ -52,10 +58,10 @@ def real_time_factor(geometry, scene, rate, seconds):
     servos = ServoBank(ServoParameters(geometry.rack_max_velocity,
                                        geometry.rack_max_acceleration, 0.01,
                                        geometry.encoder_step), rack_lengths_exact(
-                                           geometry, motion(geometry, 0.0)))
+                                           geometry, path(geometry, 0.0)))
     dt = 1.0 / rate
     steps = int(seconds * rate)
-    targets = [rack_lengths_exact(geometry, motion(geometry, k * dt)) for k in range(steps)]
+    targets = [rack_lengths_exact(geometry, path(geometry, k * dt)) for k in range(steps)]
     start = time.perf_counter()
     for k in range(steps):
         servos.command(targets[k])
@@ -83,6 +89,45 @@ def stream_drift(geometry, seconds, rate=500):
         tip_err = max(tip_err, float(np.linalg.norm(tier.tip_pose(geometry, x)[0]
                                                     - tier.tip_pose(geometry, full)[0])))
     return steps, rack_err, geometry.encoder_step, tip_err, stream.anchors
+
+
+def shortcut_accuracy(geometry, scene_text, seconds):
+    """What the per-step shortcuts cost in accuracy (the figures README.md quotes).
+
+    Returns a dict: the 6-step float Magnus tip against the reference tier over seeded 3D
+    configurations; along the wrap scene's motion at 100 Hz, the warm-started contact stream
+    against cold solves (contact point, force, tip); the 64-step statics grid against 256.
+    """
+    from dsbeam_control.kinematics import shape
+    from dsbeam_control.kinematics.statics import solve_statics
+    from dsbeam_sim_node.arm_model import CONTACT_TOL, STATICS_TOL, shape_steps
+    rng = np.random.default_rng(7)
+    reference = make_tier('reference')
+    tip = 0.0
+    for _ in range(20):
+        length = rng.uniform(geometry.length_min, geometry.length_max)
+        x = np.concatenate([[length], rng.uniform(-1, 1, 2) * 12, rng.uniform(-1, 1, 2) * 30])
+        try:
+            ref = reference.tip_pose(geometry, x)[0]
+        except Exception:       # noqa: BLE001 - a draw past the bend limit: skip it
+            continue
+        tip = max(tip, float(np.linalg.norm(shape.tip_pose_3d(x, shape_steps(x))[0] - ref)))
+    contact = parse_scene(scene_text).contact()
+    warm, lag, force, tip_c, grid = None, 0.0, 0.0, 0.0, 0.0
+    for k in range(int(seconds * 100)):
+        q = rack_lengths_exact(geometry, motion(geometry, k / 100))
+        warm = solve_statics(geometry, racks=q, contact=contact, initial=warm, tol=STATICS_TOL,
+                             contact_tol=CONTACT_TOL)
+        if k % 10 == 0:
+            cold = solve_statics(geometry, racks=q, contact=contact, tol=STATICS_TOL,
+                                 contact_tol=CONTACT_TOL)
+            fine = solve_statics(geometry, racks=q, contact=contact, steps=256)
+            lag = max(lag, abs(warm.contact_points[0][0] - cold.contact_points[0][0]))
+            force = max(force, abs(warm.contact_forces[0] / cold.contact_forces[0] - 1))
+            tip_c = max(tip_c, float(np.linalg.norm(warm.tip_position - cold.tip_position)))
+            grid = max(grid, float(np.linalg.norm(cold.tip_position - fine.tip_position)))
+    return {'tip_error': tip, 'contact_point_lag': lag,
+            'contact_force_rel': force, 'contact_tip': tip_c, 'grid_tip': grid}
 
 
 def accuracy(geometry, scene_text, tiers, samples):
@@ -122,7 +167,9 @@ def main(argv=None):
     # Targets of the issue: free space 10x at 500 Hz, load and contact scenes 1x at 100 Hz (the
     # auto tiers). statics_elastic is the accuracy tier a scene may request: no target; its
     # real-time rate is shown instead.
-    cases = [('free_space', 'auto (kinematic, 3D)', scenes['free_space'], 500, 10.0),
+    cases = [('free_space, 3D motion', 'auto (kinematic, 3D)', scenes['free_space'], 500, 10.0),
+             ('free_space, planar motion', 'auto (kinematic, 3D)', scenes['free_space'], 500,
+              10.0),
              ('free_space, planar', 'auto (kinematic, planar)', planar_free, 500, 10.0),
              ('mid_span_push', 'auto (statics_rigid)', scenes['mid_span_push'], 100, 1.0),
              ('wrap_obstacle', 'auto (statics_rigid, contact)', scenes['wrap_obstacle'], 100,
@@ -132,7 +179,8 @@ def main(argv=None):
     rows = []
     for scene_name, tier, text, rate, target in cases:
         scene = parse_scene(text)
-        rtf, per_step = real_time_factor(g, scene, rate, seconds)
+        rtf, per_step = real_time_factor(g, scene, rate, seconds,
+                                         motion_3d if '3D motion' in scene_name else motion)
         rows.append({'scene': scene_name, 'tier': tier, 'rate_hz': rate,
                      'real_time_factor': rtf, 'target': target,
                      'time_per_step_ms': per_step * 1e3,
@@ -174,6 +222,13 @@ def main(argv=None):
               'least-squares solve at every one of %d steps of the motion at 500 Hz: rack-space '
               'error %.1e m (one encoder count: %.2e m), tip error %.1e m; %d full solves '
               '(anchors).' % drift]
+    cut = shortcut_accuracy(g, scenes['wrap_obstacle'], 0.4 if args.quick else 1.0)
+    lines += ['', 'Per-step shortcuts: the float Magnus tip (steps chosen per configuration) is '
+              'within %(tip_error).1e m of the reference over seeded 3D configurations; on the wrap '
+              'scene the warm-started contact stream differs from cold solves by at most '
+              '%(contact_point_lag).1e m of contact point, %(contact_force_rel).1e of the contact '
+              'force and %(contact_tip).1e m at the tip, while the 64-step statics grid itself '
+              'differs from a 256-step one by %(grid_tip).1e m at the tip.' % cut]
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'sim', text, rows)
     print(text)

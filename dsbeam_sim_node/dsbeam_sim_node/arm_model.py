@@ -9,6 +9,7 @@
 """
 
 import dataclasses
+import math
 
 import numpy as np
 from dsbeam_control.kinematics import KinematicsError, make_tier
@@ -21,10 +22,19 @@ from dsbeam_control.kinematics.tiers import is_planar
 
 BACKBONE_SAMPLES = 21
 _NO_TENSIONS = np.zeros(0)
-# Magnus steps of the 3D shape: 2e-8 m at the tip against the reference at a strong 3D bend
-# (a four-hundredth of an encoder count; the library's 48 steps give 3e-12 m at three times the
-# cost); planar configurations take the exact closed form.
-SHAPE_STEPS = 6
+# Magnus steps of the 3D tip, chosen per configuration: the fourth-order error is measured to
+# follow 0.006 L^4 |b| max|u| / steps^4 (exact for b = 0), so steps = L (1.2e4 |b| max|u|)^(1/4)
+# keeps it near 5e-7 m (a fifteenth of an encoder count), between 2 and 16 steps (the strongest
+# 3D bends reach the cap with 4e-7 m). Planar configurations take the exact closed form.
+SHAPE_MAX_STEPS = 16
+
+
+def shape_steps(x):
+    """Magnus steps for the tip of configuration x (5,) to about 5e-7 m."""
+    length, ax, ay, bx, by = (float(v) for v in x)
+    b = math.hypot(bx, by)
+    u = max(math.hypot(ax, ay), math.hypot(ax + bx * length, ay + by * length))
+    return int(min(SHAPE_MAX_STEPS, max(2, math.ceil(length * (1.2e4 * b * u) ** 0.25))))
 # Statics convergence on the tip [m]: a hundredth of the contact tolerance and ~1/800 of an
 # encoder count (the library's default, 1e-9 m, costs an extra fixed-point iteration per solve).
 STATICS_TOL = 1e-7
@@ -48,7 +58,7 @@ class ArmModel:
         self.last_good = None
         self._statics = None   # last statics solution: the warm start of the next
         self._stream = RackStream(self.geometry)   # the kinematic tier's configuration
-        self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d', steps=SHAPE_STEPS)
+        self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d')
 
     def backbone(self, snapshot):
         """Backbone samples (K, 3) and frames (K, 3, 3) of a snapshot (computed on demand)."""
@@ -63,7 +73,7 @@ class ArmModel:
         check_configuration(self.geometry, x)
         if self.scene.planar or is_planar(x):
             return tip_pose_planar(x)
-        return tip_pose_3d(x, SHAPE_STEPS)
+        return tip_pose_3d(x, shape_steps(x))
 
     def evaluate(self, racks):
         """Return the snapshot for rack positions ``racks`` (6,).

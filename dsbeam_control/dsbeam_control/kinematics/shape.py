@@ -269,30 +269,36 @@ def _tip_pose_3d_floats(x, steps):
     """tip_pose_3d in float arithmetic: R = I + a [w]x + b ([w]x)^2 per Magnus increment."""
     length, ax, ay, bx, by = (float(v) for v in x)
     h = length / steps
-    r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]      # row-major rotation
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
     px = py = pz = 0.0
+    gauss = ((_G1 * h, _W1 * h), (_G2 * h, _W2 * h))
     for k in range(steps):
         s0 = k * h
         # Position increment in the step frame: 2-point Gauss of the z column of E(sigma).
         lx = ly = lz = 0.0
-        for t, wt in ((_G1, _W1), (_G2, _W2)):
-            wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, t * h)
+        for sigma, weight in gauss:
+            wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, sigma)
             a, b, sq = _rodrigues_coefficients(wx, wy, wz)
-            lx += wt * (a * wy + b * wx * wz)
-            ly += wt * (b * wy * wz - a * wx)
-            lz += wt * (1 + b * (wz * wz - sq))
-        lx, ly, lz = lx * h, ly * h, lz * h
-        px += r[0] * lx + r[1] * ly + r[2] * lz
-        py += r[3] * lx + r[4] * ly + r[5] * lz
-        pz += r[6] * lx + r[7] * ly + r[8] * lz
+            lx += weight * (a * wy + b * wx * wz)
+            ly += weight * (b * wy * wz - a * wx)
+            lz += weight * (1 + b * (wz * wz - sq))
+        px += r00 * lx + r01 * ly + r02 * lz
+        py += r10 * lx + r11 * ly + r12 * lz
+        pz += r20 * lx + r21 * ly + r22 * lz
         wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, h)
         a, b, sq = _rodrigues_coefficients(wx, wy, wz)
-        e = (1 + b * (wx * wx - sq), b * wx * wy - a * wz, b * wx * wz + a * wy,
-             b * wx * wy + a * wz, 1 + b * (wy * wy - sq), b * wy * wz - a * wx,
-             b * wx * wz - a * wy, b * wy * wz + a * wx, 1 + b * (wz * wz - sq))
-        r = [r[i] * e[j] + r[i + 1] * e[j + 3] + r[i + 2] * e[j + 6]
-             for i in (0, 3, 6) for j in (0, 1, 2)]
-    return np.array([px, py, pz]), np.array(r).reshape(3, 3)
+        bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
+        e00, e01, e02 = 1 + b * (wx * wx - sq), bxy - a * wz, bxz + a * wy
+        e10, e11, e12 = bxy + a * wz, 1 + b * (wy * wy - sq), byz - a * wx
+        e20, e21, e22 = bxz - a * wy, byz + a * wx, 1 + b * (wz * wz - sq)
+        r00, r01, r02 = (r00 * e00 + r01 * e10 + r02 * e20, r00 * e01 + r01 * e11 + r02 * e21,
+                         r00 * e02 + r01 * e12 + r02 * e22)
+        r10, r11, r12 = (r10 * e00 + r11 * e10 + r12 * e20, r10 * e01 + r11 * e11 + r12 * e21,
+                         r10 * e02 + r11 * e12 + r12 * e22)
+        r20, r21, r22 = (r20 * e00 + r21 * e10 + r22 * e20, r20 * e01 + r21 * e11 + r22 * e21,
+                         r20 * e02 + r21 * e12 + r22 * e22)
+    return np.array([px, py, pz]), np.array([[r00, r01, r02], [r10, r11, r12],
+                                             [r20, r21, r22]])
 
 
 def tip_pose_3d_adaptive(x, rtol=1e-12):
