@@ -223,9 +223,9 @@ def main(argv=None):
               'error %.1e m (one encoder count: %.2e m), tip error %.1e m; %d full solves '
               '(anchors).' % drift]
     cut = shortcut_accuracy(g, scenes['wrap_obstacle'], 0.4 if args.quick else 1.0)
-    lines += ['', 'Per-step shortcuts: the float Magnus tip (steps chosen per configuration) is '
-              'within %(tip_error).1e m of the reference over seeded 3D configurations; on the wrap '
-              'scene the warm-started contact stream differs from cold solves by at most '
+    lines += ['', 'Per-step shortcuts: the float Magnus tip (steps chosen per configuration) '
+              'is within %(tip_error).1e m of the reference over seeded 3D configurations; on the '
+              'wrap scene the warm-started contact stream differs from cold solves by at most '
               '%(contact_point_lag).1e m of contact point, %(contact_force_rel).1e of the contact '
               'force and %(contact_tip).1e m at the tip, while the 64-step statics grid itself '
               'differs from a 256-step one by %(grid_tip).1e m at the tip.' % cut]
