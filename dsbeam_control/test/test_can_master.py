@@ -291,3 +291,17 @@ def test_operations_refuse_while_one_is_in_progress(rig):
     second = rig.drive.disable()
     assert second.done and second.result[1] == -12 and 'enable is in progress' in second.result[2]
     assert rig.finish(first)[0]
+
+
+def test_sdo_timeout_and_abort_name_the_drive_and_object(rig):
+    from dsbeam_control.can.master import SdoTimeoutError
+    from dsbeam_control.can.protocol import SdoAbortError
+    rig.emulation.set_silent(4)
+    with pytest.raises(SdoTimeoutError, match=r'drive 4 did not answer SDO 0x6064:0 within'):
+        rig.master.sdo_read(4, p402.POSITION_ACTUAL)
+    rig.emulation.set_silent(4, False)
+    with pytest.raises(SdoAbortError, match=r'drive 4 refused SDO 0x6064:0: .*read-only'):
+        rig.master.sdo_write(4, p402.POSITION_ACTUAL, 0)
+    with pytest.raises(SdoAbortError, match=r'object does not exist'):
+        rig.master.sdo_read(4, (0x2345, 0, 4, False))
+    assert rig.master.sdo_read(4, p402.MODES_DISPLAY) == p402.MODE_CSP    # still answers
