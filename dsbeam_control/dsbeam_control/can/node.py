@@ -47,9 +47,10 @@ class CanDriverNode(Node):
         self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
         self.status_pub = self.create_publisher(DriveStatus, '/dsbeam/drive_status', 10)
         self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
-        # This node runs on a single-threaded executor (measured here: the multi-threaded one
-        # reached only 130 of 250 cycles/s). The cycle applies the newest command itself; the
-        # services live on DriveServices, spun by a second thread, and wait for the cycle.
+        # This node runs on a single-threaded executor (the multi-threaded one falls short of
+        # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle applies the newest
+        # command itself; the services live on DriveServices, spun by a second thread, and
+        # wait for the cycle.
         self._pending_command = None
         self.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 10)
         self._joint_msg = JointState(name=list(RACK_NAMES))
