@@ -36,7 +36,8 @@ from .pdo import (
 CAN_ERR_TX_TIMEOUT, CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x1, 0x4, 0x40, 0x100
 # A process running the master has receive (and emulation) threads besides its executor; numpy's
 # linalg releases the GIL and getting it back can wait a whole switch interval (5 ms by default,
-# longer than a cycle): measured, a 6x5 SVD took 0.6 ms instead of 30 us. 0.5 ms bounds that.
+# longer than a cycle; the command check's small SVD was seen an order of magnitude slower in
+# the driver than alone). 0.5 ms bounds that wait.
 GIL_SWITCH_INTERVAL = 5e-4
 _RPDO = pdo_struct(RPDOS[0])
 _TPDO_MOTION = pdo_struct(TPDOS[0])
