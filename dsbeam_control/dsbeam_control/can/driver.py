@@ -218,11 +218,11 @@ class CanDrive:
         return self._start('stop', self._stop(), on_done)
 
     def _stop(self):
+        yield from ()       # a generator like the other operations: it runs in the cycle
         result = self.state.stop()
         if result[0]:
             self._hold()
         return result
-        yield  # noqa: unreachable - makes this a generator like the other operations
 
     def _enable(self, timeout):
         if self.state.state == DriveState.FAULT:

@@ -15,6 +15,7 @@ import threading
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.duration import Duration
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -130,12 +131,16 @@ class CanDriverNode(Node):
         rack = RACK_NAMES[self.master.node_ids.index(node_id)]
         msg = DriveEmergency(rack=rack, node_id=node_id, error_code=code,
                              error_register=register, description=co.emcy_name(code))
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # The frame's receive time (monotonic) on the node's clock.
+        age = Duration(seconds=max(0.0, time.monotonic() - stamp))
+        msg.header.stamp = (self.get_clock().now() - age).to_msg()
         msg.header.frame_id = 'dsbeam_base'
         self.emcy_pub.publish(msg)
-        self.get_logger().error('EMCY from %s (node %d): 0x%04X %s' % (
-            rack, node_id, code, msg.description)) if code else self.get_logger().info(
-            'EMCY error reset from %s (node %d)' % (rack, node_id))
+        if code:
+            self.get_logger().error('EMCY from %s (node %d): 0x%04X %s'
+                                    % (rack, node_id, code, msg.description))
+        else:
+            self.get_logger().info('EMCY error reset from %s (node %d)' % (rack, node_id))
 
     def destroy_node(self):
         """Stop the bus threads (and the emulated drives) before the node goes."""
