@@ -82,6 +82,14 @@ def test_cycle_budget_of_the_driver_mapping():
         budget.check_rate(400.0, 0.5)
 
 
+def test_statusword_in_the_cyclic_tpdo_would_break_the_ceiling_at_250_hz():
+    # pdo.py's reason for sending the statusword on change: as a second cyclic TPDO (statusword
+    # + position, 6 bytes; velocity, 4 bytes) the default 250 Hz needs 51 % of 1 Mbit/s.
+    alternative = cycle_budget([6], [6, 4], 6, 1_000_000, 0.05)
+    assert alternative.load(250.0) == pytest.approx(0.509, abs=5e-4)
+    assert driver_budget(1_000_000, 0.05).load(250.0) < 0.5
+
+
 def test_budget_scales_with_bitrate():
     fast, slow = cycle_budget([6], [8], 6, 1e6), cycle_budget([6], [8], 6, 5e5)
     assert slow.load(100) == pytest.approx(2 * fast.load(100))

@@ -45,11 +45,6 @@ class BusBudget:
         """Worst-case bits per cycle (stuffing included)."""
         return sum(frame_bits(n) for n in self.frame_bytes)
 
-    @property
-    def nominal_bits_per_cycle(self):
-        """Bits per cycle without stuffing."""
-        return sum(frame_bits(n, worst_case=False) for n in self.frame_bytes)
-
     def load(self, rate):
         """Worst-case bus load at control rate ``rate`` [Hz], fraction of capacity."""
         return (self.bits_per_cycle * rate + self.background_bits_per_second) / self.bitrate

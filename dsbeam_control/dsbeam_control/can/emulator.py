@@ -82,7 +82,6 @@ class EmulatedDrive:
         self._event_sent = {}                  # TPDO number -> (data, time) last sent on change
         self._next_event_check = 0.0
         self._tpdos = self._rpdos = None       # cached PDO layouts (None: rebuild)
-        self.counters = {'sync': 0, 'rpdo': 0, 'sdo': 0, 'ignored': 0}
         self.reset_communication()
 
     # ---------------------------------------------------------------------------- NMT and SDO
@@ -111,14 +110,12 @@ class EmulatedDrive:
             self.nmt_state = co.PRE_OPERATIONAL
         elif command in (co.NMT_RESET_COMMUNICATION, co.NMT_RESET_NODE):
             self.reset_communication()
-        else:
-            self.counters['ignored'] += 1
+        # Other NMT commands do not concern the drive.
 
     def on_sdo(self, data):
         """Serve one SDO request (expedited only)."""
         if self.nmt_state == co.STOPPED:
             return
-        self.counters['sdo'] += 1
         try:
             kind, index, subindex, raw = co.decode_sdo_request(data)
         except co.FrameError:
@@ -190,19 +187,15 @@ class EmulatedDrive:
                 if not self.od[(0x1400 + k, 1)] & COB_ID_INVALID and objects:
                     self._rpdos[k] = (objects, pdo_struct(objects))
         if self.nmt_state != co.OPERATIONAL or n not in self._rpdos:
-            self.counters['ignored'] += 1
-            return
+            return      # not operational, or not a configured PDO: CiA 301 ignores it
         objects, layout = self._rpdos[n]
         if len(data) != layout.size:
-            self.counters['ignored'] += 1   # a real drive would send EMCY 0x8210 here
-            return
-        self.counters['rpdo'] += 1
+            return      # a real drive would send EMCY 0x8210 (PDO length) here
         for obj, value in zip(objects, layout.unpack(bytes(data)), strict=True):
             self._pending_rpdo[obj[:2]] = value
 
     def on_sync(self, now):
         """SYNC: apply the received RPDOs, step the motor, send the TPDOs."""
-        self.counters['sync'] += 1
         for key, value in self._pending_rpdo.items():
             self.od[key] = value
         controlword = self._pending_rpdo.get(p402.CONTROLWORD[:2])
@@ -382,7 +375,6 @@ class DriveEmulation:
         positions = positions if positions is not None else [0] * len(node_ids)
         self.drives = {nid: EmulatedDrive(nid, self._send, pos, **drive_args)
                        for nid, pos in zip(node_ids, positions, strict=True)}
-        self.ignored_frames = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name='dsbeam-drive-emulation',
                                         daemon=True)
@@ -411,11 +403,9 @@ class DriveEmulation:
     def _dispatch(self, msg, now):
         cob = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-            self.ignored_frames += 1
             return
         if cob == co.NMT_ID:
             if len(msg.data) != 2:
-                self.ignored_frames += 1
                 return
             command, target = msg.data[0], msg.data[1]
             for nid, drive in self.drives.items():
@@ -435,10 +425,6 @@ class DriveEmulation:
             drive.on_sdo(msg.data)
         elif function in co.RPDO_BASE:
             drive.on_rpdo(co.RPDO_BASE.index(function), msg.data)
-
-    def drive(self, node_id):
-        """The emulated drive with this node id (for fault injection)."""
-        return self.drives[node_id]
 
     def inject_fault(self, node_id, error_code=0x2310):
         """Fault one drive (thread-safe)."""

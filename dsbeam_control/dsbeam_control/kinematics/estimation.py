@@ -31,6 +31,9 @@ from .racks import DEFAULT_NODES, _exact, _first_order, _jacobian_exact, _jacobi
 from .validation import ConfigurationError, KinematicsError, finite_array
 
 _COLUMN_SCALE_LENGTH = 0.1  # [m]: puts L, a, b on comparable scales for the SVD solve
+COLUMN_SCALE = np.array([1.0, 1 / _COLUMN_SCALE_LENGTH, 1 / _COLUMN_SCALE_LENGTH,
+                         1 / _COLUMN_SCALE_LENGTH ** 2, 1 / _COLUMN_SCALE_LENGTH ** 2])
+COLUMN_SCALE.setflags(write=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,10 +95,8 @@ def _inside_formula_domain(geometry, x):
 
 
 def _solve_scaled(jac, rhs):
-    scale = np.array([1.0, 1 / _COLUMN_SCALE_LENGTH, 1 / _COLUMN_SCALE_LENGTH,
-                      1 / _COLUMN_SCALE_LENGTH ** 2, 1 / _COLUMN_SCALE_LENGTH ** 2])
-    step, *_ = np.linalg.lstsq(jac * scale, rhs, rcond=None)
-    return step * scale
+    step, *_ = np.linalg.lstsq(jac * COLUMN_SCALE, rhs, rcond=None)
+    return step * COLUMN_SCALE
 
 
 def consistency_direction(jac):

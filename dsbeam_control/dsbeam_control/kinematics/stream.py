@@ -20,12 +20,9 @@ import math
 
 import numpy as np
 
-from .estimation import _COLUMN_SCALE_LENGTH, configuration_from_racks, consistency_direction
+from .estimation import COLUMN_SCALE, configuration_from_racks, consistency_direction
 from .racks import ExactRacksFloats, _jacobian_exact
 from .validation import finite_array
-
-_SCALE = np.array([1.0, 1 / _COLUMN_SCALE_LENGTH, 1 / _COLUMN_SCALE_LENGTH,
-                   1 / _COLUMN_SCALE_LENGTH ** 2, 1 / _COLUMN_SCALE_LENGTH ** 2])
 
 
 class RackStream:
@@ -58,7 +55,7 @@ class RackStream:
         self._velocity = np.zeros(5)
         self.x = est.x
         self._jac = _jacobian_exact(self.geometry, self.x, self.nodes)
-        self._solve = np.linalg.pinv(self._jac * _SCALE) * _SCALE[:, None]
+        self._solve = np.linalg.pinv(self._jac * COLUMN_SCALE) * COLUMN_SCALE[:, None]
         self._direction = consistency_direction(self._jac)
         self._since = 0
         self.anchors += 1
