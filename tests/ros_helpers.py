@@ -23,6 +23,22 @@ def spin_until(executor, predicate, timeout, step=0.02, on_wait=None):
     return True
 
 
+def wait_for_controller_mode(node, executor, wanted, timeout=10.0):
+    """Spin until the controller's diagnostics report mode ``wanted`` (sent on every change)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    modes = []
+
+    def note(msg):
+        for status in msg.status:
+            if status.name == 'dsbeam controller':
+                modes.extend(kv.value for kv in status.values if kv.key == 'mode')
+    sub = node.create_subscription(DiagnosticArray, '/diagnostics', note, 50)
+    try:
+        return spin_until(executor, lambda: modes and modes[-1] == wanted, timeout)
+    finally:
+        node.destroy_subscription(sub)
+
+
 class ChildProcess:
     """A helper process of the test, started in its own session and stopped by its own id."""
 
@@ -99,11 +115,22 @@ class DriveClient:
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self.command_pub.publish(msg)
 
-    def stream(self, target, seconds, rate=100.0):
-        """Publish the same rack command at ``rate`` for ``seconds``, spinning in between."""
-        end = time.monotonic() + seconds
+    def stream(self, target, seconds, rate=100.0, speed=0.049):
+        """Stream rack commands at ``rate`` for ``seconds``: from the measured racks to
+        ``target`` on a straight line in rack space at ``speed`` [m/s] (the fastest rack), then
+        ``target`` itself, spinning in between.
+
+        A command source does this (the drives take up a stream only where their racks are and
+        refuse a command far ahead of them); ``speed`` is just under the 0.05 m/s rack limit.
+        """
+        target = np.asarray(target, dtype=float)
+        start = self.racks() if self.joints else target
+        span = float(np.max(np.abs(target - start)))
+        t0 = time.monotonic()
+        end = t0 + seconds
         while time.monotonic() < end:
-            self.send(target)
+            fraction = 1.0 if span == 0 else min(1.0, (time.monotonic() - t0) * speed / span)
+            self.send(start + fraction * (target - start))
             self.spin_for(1.0 / rate)
 
     def racks(self):

@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from ros_helpers import HERE, RACKS, DriveClient, spin_until
+from ros_helpers import HERE, RACKS, DriveClient, spin_until, wait_for_controller_mode
 
 REPO = os.path.dirname(HERE)
 DRIVER = os.path.join(REPO, 'ros2_ws', 'install', 'dsbeam_control', 'lib', 'dsbeam_control',
@@ -168,6 +168,7 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
     try:
         assert spin_until(client.executor, lambda: client.joints, 20.0)
         assert client.command('enable').success
+        assert wait_for_controller_mode(client.node, client.executor, 'HOLDING')
         g = ArmGeometry.default()
         request = MoveTo.Request()
         request.goal.type = 0

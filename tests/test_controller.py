@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_helpers import HERE, spin_until
+from ros_helpers import HERE, spin_until, wait_for_controller_mode
 
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
@@ -52,6 +52,16 @@ class Stack:
         from dsbeam_msgs.srv import Command
         return self.call(Command, name, Command.Request())
 
+    def controller_mode(self, wanted, timeout=10.0):
+        """Wait until the controller's diagnostics report ``wanted``."""
+        return wait_for_controller_mode(self.node, self.executor, wanted, timeout)
+
+    def enable(self):
+        """Enable the drives and wait until the controller takes goals (it saw the status)."""
+        response = self.command('/dsbeam/drive/enable')
+        assert response.success, response.message
+        assert self.controller_mode('HOLDING'), 'the controller did not see the drives enabled'
+
     def move(self, tip=None, direction=None, config=None, speed=1.0, duration=0.0):
         from dsbeam_msgs.srv import MoveTo
         request = MoveTo.Request()
@@ -89,7 +99,7 @@ class Stack:
 @pytest.fixture
 def stack(ros_context):
     s = Stack(ros_context)
-    assert s.command('/dsbeam/drive/enable').success
+    s.enable()
     yield s
     assert s.children.alive(), 'a node died during the test'
     s.close()
@@ -222,7 +232,7 @@ def test_lost_feedback_holds_and_reports(ros_context):
     from diagnostic_msgs.msg import DiagnosticArray
     s = Stack(ros_context, controller_params=['feedback_timeout:=0.1'])
     try:
-        assert s.command('/dsbeam/drive/enable').success
+        s.enable()
         assert s.move(config=[0.3, 0, 0, 0, 0]).success
         s.spin_for(0.3)
         sim = s.children.children[0]
@@ -249,7 +259,7 @@ def test_lost_feedback_holds_and_reports(ros_context):
 def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
     s = Stack(ros_context, controller_params=['rate:=%.1f' % rate])
     try:
-        assert s.command('/dsbeam/drive/enable').success
+        s.enable()
         target = [0.25, 0.0, 3.0, 0.0, 0.0]
         response = s.move(config=target)
         assert response.success, response.message
@@ -309,7 +319,7 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
     from dsbeam_msgs.msg import TaskGoal
     s = Stack(ros_context, controller_params=['target_timeout:=0.5'])
     try:
-        assert s.command('/dsbeam/drive/enable').success
+        s.enable()
         pub = s.node.create_publisher(TaskGoal, '/controller/target', 10)
         goal = TaskGoal(type=0)
         goal.configuration.length = 0.24
@@ -348,7 +358,7 @@ def test_tracking_error_aborts_with_a_reason(ros_context):
     # A tolerance below the servo lag: the first motion must abort and brake to a hold.
     s = Stack(ros_context, controller_params=['tracking_tolerance:=1e-06'])
     try:
-        assert s.command('/dsbeam/drive/enable').success
+        s.enable()
         assert s.move(config=[0.3, 0, 0, 0, 0]).success
         s.spin_for(1.5)
         diags = []

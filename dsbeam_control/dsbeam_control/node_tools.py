@@ -1,10 +1,23 @@
-"""Helpers shared by the stack's nodes: parameter descriptors and the Jazzy main pattern."""
+"""Helpers shared by the stack's nodes: parameters, guarded callbacks and the Jazzy main pattern."""
 
+import functools
+import signal
 import threading
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
+
+# dsbeam_msgs/ErrorCode.INTERNAL (kept here as a number: node_tools imports no message package).
+INTERNAL_ERROR = -99
 
 
 def float_range(low, high, description, read_only=False):
@@ -12,6 +25,109 @@ def float_range(low, high, description, read_only=False):
     return ParameterDescriptor(description=description, read_only=read_only,
                                floating_point_range=[FloatingPointRange(from_value=low,
                                                                         to_value=high)])
+
+
+class StartupError(SystemExit):
+    """A start-up value the node cannot run with: one line naming it and what is allowed."""
+
+
+class GuardedNode(Node):
+    """A Node whose callbacks never end the process, and whose parameters fail in one line.
+
+    - Every service, subscription and timer callback runs inside a guard: an exception is logged
+      (throttled) and counted in ``callback_errors``; a service then answers ``success=False``,
+      ``error_code=INTERNAL`` with the reason, and the node keeps its last good state.
+    - ``declare_parameter`` accepts an integer for a double parameter (``rate:=500``) and turns
+      a refused start-up value into :class:`StartupError` (one line, exit status 1).
+    """
+
+    def __init__(self, name, **kwargs):
+        super().__init__(name, **kwargs)
+        self.callback_errors = 0
+
+    # ------------------------------------------------------------------------------ parameters
+    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
+        """Declare like rclpy, with the two start-up rules of the class docstring."""
+        override = self._parameter_overrides.get(name)
+        if (isinstance(value, float) and override is not None
+                and override.type_ == Parameter.Type.INTEGER):
+            # ROS 2 reads "500" as an integer; for a double parameter it means 500.0.
+            self._parameter_overrides[name] = Parameter(name, Parameter.Type.DOUBLE,
+                                                        float(override.value))
+        try:
+            return super().declare_parameter(name, value, descriptor, ignore_override)
+        except InvalidParameterTypeException:
+            got = self._parameter_overrides[name].value
+            raise StartupError('%s: parameter %s = %r has the wrong type; expected %s like %r'
+                               % (self.get_name(), name, got,
+                                  _type_name(Parameter.Type.from_parameter_value(value)),
+                                  value)) from None
+        except InvalidParameterValueException as exc:
+            got = self._parameter_overrides.get(name)
+            shown = got.value if got is not None else value
+            reason = str(exc).split('Reason: ', 1)[-1]
+            raise StartupError('%s: parameter %s = %r refused: %s' % (
+                self.get_name(), name, shown, reason)) from None
+        except ParameterException as exc:
+            raise StartupError('%s: parameter %s: %s' % (self.get_name(), name, exc)) from None
+
+    # ------------------------------------------------------------------------------- callbacks
+    def create_service(self, srv_type, srv_name, callback, **kwargs):
+        """Create a service whose callback answers INTERNAL instead of raising."""
+        return super().create_service(srv_type, srv_name,
+                                      self._guard(callback, 'service ' + srv_name, True),
+                                      **kwargs)
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """Create a subscription whose callback drops a message instead of raising."""
+        return super().create_subscription(msg_type, topic,
+                                           self._guard(callback, 'topic ' + topic),
+                                           qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        """Create a timer whose callback logs instead of raising."""
+        name = getattr(callback, '__name__', 'timer')
+        return super().create_timer(timer_period_sec, self._guard(callback, name), *args,
+                                    **kwargs)
+
+    def on_callback_error(self, what, exc):
+        """Bring the node to its safe state after a failed callback; say what that is.
+
+        Override where a failure can leave something half done (the controller brakes).
+        """
+        return 'the node keeps its last good state'
+
+    def _guard(self, callback, what, service=False):
+        logger = self.get_logger()
+
+        @functools.wraps(callback)
+        def guarded(*args):
+            try:
+                return callback(*args)
+            except (KeyboardInterrupt, SystemExit, ExternalShutdownException):
+                raise
+            except Exception as exc:  # noqa: BLE001 - the node's boundary: report, keep state
+                self.callback_errors += 1
+                safe = self.on_callback_error(what, exc)
+                logger.error('%s: %s: %s (%s; %d so far)'
+                             % (what, type(exc).__name__, exc, safe, self.callback_errors),
+                             throttle_duration_sec=1.0)
+                if not service:
+                    return None
+                response = args[1]
+                for field, val in (('success', False), ('error_code', INTERNAL_ERROR),
+                                   ('message', 'internal error (%s: %s); %s'
+                                    % (type(exc).__name__, exc, safe))):
+                    if hasattr(response, field):
+                        setattr(response, field, val)
+                return response
+        return guarded
+
+
+def _type_name(kind):
+    return {Parameter.Type.DOUBLE: 'a double', Parameter.Type.INTEGER: 'an integer',
+            Parameter.Type.STRING: 'a string', Parameter.Type.BOOL: 'a bool'}.get(
+                kind, kind.name.lower() if hasattr(kind, 'name') else str(kind))
 
 
 def _spin_quietly(executor):
@@ -22,12 +138,20 @@ def _spin_quietly(executor):
 
 
 def run_node(factory, args=None, companion=None):
-    """rclpy.init, spin ``factory()`` until Ctrl-C or shutdown, destroy it, try_shutdown.
+    """rclpy.init, spin ``factory()`` until SIGINT/SIGTERM or shutdown, destroy it, try_shutdown.
+
+    SIGINT and SIGTERM shut the context down from a Python signal handler instead of raising
+    KeyboardInterrupt wherever the main thread is: raised inside rclpy's message conversion,
+    KeyboardInterrupt surfaces as a RuntimeError traceback.
 
     ``companion(node)``, if given, builds a second node spun by its own executor on a daemon
     thread (services that wait for the main node's timer).
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+    def shutdown(signum, frame):
+        rclpy.try_shutdown()
+    previous = {s: signal.signal(s, shutdown) for s in (signal.SIGINT, signal.SIGTERM)}
     node = side = None
     try:
         node = factory()
@@ -45,3 +169,5 @@ def run_node(factory, args=None, companion=None):
             if n is not None:
                 n.destroy_node()
         rclpy.try_shutdown()
+        for s, handler in previous.items():
+            signal.signal(s, handler)

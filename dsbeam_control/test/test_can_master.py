@@ -272,7 +272,9 @@ def test_watchdog_holds_when_commands_stop(rig, geometry):
 def test_homing_sets_the_straight_arm_counts(rig, geometry):
     enabled(rig)
     away = rack_lengths_exact(geometry, [0.25, 1.5, 0.0, 0.0, 0.0])
-    stream(rig, ramp(rig.q_start, away, 150))
+    # Within the rack velocity limit (50 mm in 2 s): a faster stream runs ahead of the racks
+    # by more than max_command_jump and is refused.
+    stream(rig, ramp(rig.q_start, away, 500))
     result = rig.finish(rig.drive.home(0.2))
     assert result[0] is False and 'holding' in result[2]       # moving (ENABLED): refused
     rig.run(0.3)

@@ -67,7 +67,7 @@ def test_nan_and_unreachable_targets():
     assert 'non-zero' in out[2]['error']
     out = kin('config', ['{"racks": [0.2, 0.2, 0.2]}', '{"racks": [1, 1, 1, 1, 1, 1]}'])
     assert 'list of 6 numbers' in out[0]['error']
-    assert 'outside the arm' in out[1]['error']
+    assert 'outside the range any rack' in out[1]['error']
 
 
 def test_tiers_and_geometry_options(tmp_path):

@@ -9,6 +9,8 @@ from dsbeam_control.drive.commands import (
 )
 from dsbeam_control.drive.state import DriveState, DriveStateMachine
 from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
+from dsbeam_control.kinematics.estimation import consistency_direction
+from dsbeam_control.kinematics.racks import rack_jacobian
 
 
 def test_valid_command_is_reordered_by_name(geometry):
@@ -44,7 +46,8 @@ def test_stream_validator_decides_like_the_one_off_check(geometry, rng):
     # Warm-started from the last accepted command, the check accepts and refuses the same
     # commands as the cold one, including after a refusal and across large jumps.
     from kin_helpers import random_configurations
-    validate = RackCommandValidator(geometry)
+    # Inconsistency is allowed here up to 5 cm: this test is about the limit decisions.
+    validate = RackCommandValidator(geometry, max_inconsistency=0.05)
     xs = random_configurations(geometry, rng, 80, bend=1.0)
     refused = 0
     for k, x in enumerate(xs):
@@ -52,7 +55,7 @@ def test_stream_validator_decides_like_the_one_off_check(geometry, rng):
         # leave the limits (bend, length) and must be refused.
         q = rack_lengths_exact(geometry, x) + (rng.normal(0, 3e-3, 6) if k % 2 else 0.0)
         try:
-            cold = validate_rack_command(geometry, RACK_NAMES, q)[0]
+            cold = validate_rack_command(geometry, RACK_NAMES, q, max_inconsistency=0.05)[0]
         except CommandError as exc:
             with pytest.raises(CommandError, match='outside the arm'):
                 validate(RACK_NAMES, q)
@@ -61,6 +64,44 @@ def test_stream_validator_decides_like_the_one_off_check(geometry, rng):
             continue
         np.testing.assert_array_equal(validate(RACK_NAMES, q)[0], cold)
     assert 0 < refused < len(xs) // 2
+
+
+def test_inconsistent_and_absurd_commands_are_refused_for_what_they_are(geometry, rng):
+    # A rack set off every consistent one by more than max_inconsistency is no command; one
+    # within it (the rack strategy's micrometres, quantisation) is taken. The solve never
+    # settles on its warm start: an absurd command after good ones is refused, not "valid".
+    validate = RackCommandValidator(geometry)
+    q = rack_lengths_exact(geometry, [0.2, 1.0, 0.0, 0.0, 0.0])
+    validate(RACK_NAMES, q)
+    n = consistency_direction(rack_jacobian(geometry, [0.2, 1.0, 0.0, 0.0, 0.0]))
+    validate(RACK_NAMES, q + 0.5e-3 * n)
+    with pytest.raises(CommandError, match='from every consistent rack set'):
+        validate(RACK_NAMES, q + 3e-3 * n)
+    for bad in (1e300, -1e300, 1e3, 0.6):
+        for i in range(6):
+            wild = q.copy()
+            wild[i] = bad
+            with pytest.raises(CommandError, match='rack %d position .* outside the range' % i):
+                validate(RACK_NAMES, wild)
+    for i in range(6):
+        near = q.copy()
+        near[i] += 0.03     # in range, but no shape has it
+        with pytest.raises(CommandError, match='consistent rack set|outside the arm'):
+            validate(RACK_NAMES, near)
+    assert np.array_equal(validate(RACK_NAMES, q)[0], q)
+
+
+def test_jump_guards_of_the_drive_state_machine():
+    sm = DriveStateMachine(watchdog_timeout=0.1, resume_tolerance=1e-3, max_command_jump=0.02)
+    assert sm.enable()[0]
+    ok, code, reason = sm.accept_command(0.0, offset=8.5e-3)   # a stale set-point on resume
+    assert not ok and code == -2 and 'to resume' in reason and sm.state == DriveState.HOLDING
+    assert sm.accept_command(0.0, offset=4e-6)[0] and sm.state == DriveState.ENABLED
+    ok, code, reason = sm.accept_command(0.01, offset=0.05)    # far from the racks: refused
+    assert not ok and 'to follow' in reason and sm.state == DriveState.ENABLED
+    assert sm.accept_command(0.02, offset=0.01)[0]
+    assert not sm.accept_command(0.03, offset=float('nan'))[0]
+    assert sm.refused_jumps == 3
 
 
 def test_state_machine_and_watchdog():

@@ -11,6 +11,7 @@ from dsbeam_control.kinematics import (
     rack_lengths_exact,
     rack_lengths_first_order,
 )
+from dsbeam_control.kinematics.configuration import configuration_problem
 from dsbeam_control.kinematics.estimation import consistency_direction
 from dsbeam_control.kinematics.racks import rack_jacobian
 from kin_helpers import random_configurations
@@ -77,18 +78,43 @@ def test_consistency_direction_is_mostly_the_convergent_sum(geometry):
     assert n[3] > 0 > n[0]
 
 
-def test_encoder_sensitivity_worsens_as_the_arm_retracts(geometry):
+def test_encoder_sensitivity_is_the_same_at_every_length(geometry):
+    # Invariant 1 of the paper: the tip angle is U = int u ds, read by the parallel racks alone
+    # (l_p - L = P_perp . U), so one count tilts the tip by the same angle at any length. Least
+    # squares spreads the count over the three racks: |dU| = (2/3) step / rho. Convergent racks
+    # read V, not U: they do not tilt the tip (rounding aside).
     tier = make_tier('exact_3d')
-    worst = []
+    expected = 2 * geometry.encoder_step / (3 * geometry.rack_circumradius)
+    per_length = []
     for length in (0.35, 0.2, 0.05):
         x = np.array([length, 0, 0, 0, 0])
         pos, ang = encoder_sensitivity(geometry, x, tier.tip_jacobian(geometry, x))
         assert pos.shape == ang.shape == (6,) and np.all(np.isfinite(pos)) and np.all(pos > 0)
-        worst.append(ang.max())
-    # V is seen through the slope |d'|: one count tilts the mean angle by ~ step / (|d'| L).
-    slope = np.linalg.norm(geometry.convergent_slopes[0])
-    assert worst[0] < worst[1] < worst[2]
-    assert 0.1 < worst[2] / (geometry.encoder_step / (slope * 0.05)) < 10
+        np.testing.assert_allclose(ang[:3], expected, rtol=1e-6)
+        assert np.all(ang[3:] < 1e-9 * expected)
+        per_length.append(pos)
+    np.testing.assert_allclose(per_length[0], per_length[1], rtol=1e-6)
+    np.testing.assert_allclose(per_length[0], per_length[2], rtol=1e-6)
+
+
+def test_rack_bounds_contain_every_valid_configuration(geometry):
+    rng = np.random.default_rng(7)
+    span = geometry.rack_length_range()
+    low, high = geometry.rack_position_bounds()
+    kmax = geometry.max_curvature
+    count = 0
+    for _ in range(1000):
+        length = rng.uniform(geometry.length_min, geometry.length_max)
+        a = rng.uniform(-kmax, kmax, 2)
+        b = rng.uniform(-2 * kmax / length, 2 * kmax / length, 2)
+        x = np.array([length, *a, *b])
+        if configuration_problem(geometry, x):
+            continue
+        count += 1
+        q = rack_lengths_exact(geometry, x)
+        assert np.all(q >= span[:, 0] - 1e-12) and np.all(q <= span[:, 1] + 1e-12)
+    assert count > 100
+    assert low < span[:, 0].min() and high > span[:, 1].max()
 
 
 def test_refusals(geometry):
@@ -96,8 +122,17 @@ def test_refusals(geometry):
         configuration_from_racks(geometry, [0.2] * 5)
     with pytest.raises(KinematicsError, match='finite'):
         configuration_from_racks(geometry, [0.2] * 5 + [float('nan')])
-    with pytest.raises(ConfigurationError, match='must be positive'):
+    with pytest.raises(ConfigurationError, match='outside the range any rack'):
         configuration_from_racks(geometry, [-0.2] * 6)
+    # Finite but absurd racks are refused before any solve (no overflow, no LAPACK loop), and
+    # so are racks just past what any configuration reaches.
+    low, high = geometry.rack_position_bounds()
+    for bad in (1e300, -1e300, 1e30, high * 1.001, low * 0.999, 5e-324):
+        for i in range(6):
+            racks = np.full(6, 0.2)
+            racks[i] = bad
+            with pytest.raises(ConfigurationError, match='rack %d position' % i):
+                configuration_from_racks(geometry, racks)
     with pytest.raises(ConfigurationError, match='outside the arm.*exposed length'):
         configuration_from_racks(geometry, [0.5] * 6)
     with pytest.raises(ConfigurationError, match='outside the arm.*bend too strong'):

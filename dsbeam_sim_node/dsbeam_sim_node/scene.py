@@ -27,6 +27,7 @@ import dataclasses
 import numpy as np
 import yaml
 from dsbeam_control.kinematics.contact import Obstacle, PointContact
+from dsbeam_control.safe_input import InputError, finite_number, load_yaml, number_list, read_text
 
 TIERS = ('kinematic', 'statics_rigid', 'statics_elastic')
 _TOP_KEYS = {'name', 'planar', 'gravity', 'loads', 'obstacles', 'contact_stiffness',
@@ -120,13 +121,11 @@ def _node_for(root, path):
 def parse_scene(text, source='scene'):
     """Parse and validate scene YAML text; raise SceneError naming the line and the reason."""
     try:
+        # Bounded first (size, depth, values, text keys); then composed again for line numbers.
+        data = load_yaml(text, source)
         root = yaml.compose(text)
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = 'line %d' % (mark.line + 1) if mark else 'somewhere'
-        raise SceneError('%s, %s: not valid YAML (%s)' % (source, where,
-                                                          getattr(exc, 'problem', exc))) from None
+    except InputError as exc:
+        raise SceneError(str(exc)) from None
     if data is None:
         return Scene()
 
@@ -141,29 +140,32 @@ def parse_scene(text, source='scene'):
             _TOP_KEYS))))
 
     def number(path, value, low=-np.inf, high=np.inf):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(
-                value):
-            fail(path, '%s must be a finite number, got %r' % (path[-1], value))
+        try:
+            value = finite_number(value, str(path[-1]))
+        except InputError as exc:
+            fail(path, str(exc))
         if not low <= value <= high:
             fail(path, '%s = %r is outside [%g, %g]' % (path[-1], value, low, high))
         return float(value)
 
     def vector(path, value, unit=False):
-        if (not isinstance(value, list) or len(value) != 3
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-                or not np.all(np.isfinite(value))):
-            fail(path, '%s must be a list of 3 finite numbers, got %r' % (path[-1], value))
-        v = np.array(value, dtype=float)
+        try:
+            v = np.array(number_list(value, 3, str(path[-1])), dtype=float)
+        except InputError as exc:
+            fail(path, str(exc))
         if unit:
-            n = np.linalg.norm(v)
-            if n < 1e-12:
+            peak = np.max(np.abs(v))   # scaled first: the norm of 1e300s overflows
+            if not peak > 0 or np.linalg.norm(v / peak) * peak < 1e-12:
                 fail(path, '%s must be a non-zero vector' % path[-1])
-            v = v / n
+            v = v / peak
+            v = v / np.linalg.norm(v)
         return v
 
     kwargs = {}
     if 'name' in data:
-        kwargs['name'] = str(data['name'])
+        if not isinstance(data['name'], str) or len(data['name']) > 200:
+            fail(['name'], 'name must be text of at most 200 characters')
+        kwargs['name'] = data['name']
     if 'planar' in data:
         if not isinstance(data['planar'], bool):
             fail(['planar'], 'planar must be true or false, got %r' % data['planar'])
@@ -198,7 +200,7 @@ def parse_scene(text, source='scene'):
     parsed_obstacles = []
     for i, ob in enumerate(obstacles):
         kind = ob.get('type') if isinstance(ob, dict) else None
-        if kind not in _OBSTACLE_KEYS:
+        if not isinstance(kind, str) or kind not in _OBSTACLE_KEYS:
             fail(['obstacles', i], 'obstacle %d needs type sphere, cylinder or plane' % i)
         if set(ob) != _OBSTACLE_KEYS[kind]:
             fail(['obstacles', i], 'a %s obstacle has exactly the keys %s' % (
@@ -223,11 +225,11 @@ def parse_scene(text, source='scene'):
     if 'arm_radius' in data:
         kwargs['arm_radius'] = number(['arm_radius'], data['arm_radius'], 0.0, 0.1)
     if 'racks' in data:
-        if data['racks'] not in ('rigid', 'elastic'):
+        if not isinstance(data['racks'], str) or data['racks'] not in ('rigid', 'elastic'):
             fail(['racks'], 'racks must be rigid or elastic, got %r' % data['racks'])
         kwargs['racks'] = data['racks']
     if 'tier' in data:
-        if data['tier'] not in ('auto',) + TIERS:
+        if not isinstance(data['tier'], str) or data['tier'] not in ('auto',) + TIERS:
             fail(['tier'], 'tier must be auto or one of %s, got %r' % (', '.join(TIERS),
                                                                         data['tier']))
         kwargs['tier_request'] = data['tier']
@@ -235,10 +237,12 @@ def parse_scene(text, source='scene'):
 
 
 def load_scene_file(path):
-    """Read and parse a scene file; SceneError for an unreadable file too."""
+    """Read and parse a scene file; SceneError for an unreadable file too.
+
+    Only a regular UTF-8 file of at most 1 MiB is read (safe_input.read_text).
+    """
     try:
-        with open(path) as stream:
-            text = stream.read()
-    except OSError as exc:
-        raise SceneError('cannot read scene file %s: %s' % (path, exc)) from None
+        text = read_text(path, 'scene file')
+    except InputError as exc:
+        raise SceneError(str(exc)) from None
     return parse_scene(text, source=path)

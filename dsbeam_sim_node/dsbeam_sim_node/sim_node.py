@@ -14,8 +14,14 @@ and ``~/load_scene`` (dsbeam_msgs/LoadScene).
 
 import time
 
-from dsbeam_control.drive.commands import CommandError, RackCommandValidator
-from dsbeam_control.drive.state import DriveStateMachine
+import numpy as np
+from dsbeam_control.drive.commands import MAX_INCONSISTENCY, CommandError, RackCommandValidator
+from dsbeam_control.drive.state import (
+    MAX_COMMAND_JUMP,
+    OUT_OF_LIMITS,
+    RESUME_TOLERANCE,
+    DriveStateMachine,
+)
 from dsbeam_control.kinematics import (
     RACK_NAMES,
     ArmGeometry,
@@ -23,11 +29,10 @@ from dsbeam_control.kinematics import (
     KinematicsError,
     rack_lengths_exact,
 )
-from dsbeam_control.node_tools import float_range, run_node
+from dsbeam_control.node_tools import GuardedNode, float_range, run_node
 from dsbeam_control.ros_msgs import arm_state_msg, path_msg
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -40,11 +45,13 @@ from .scene import Scene, SceneError, load_scene_file, parse_scene
 from .servo import ServoBank, ServoParameters
 
 
-class SimNode(Node):
+class SimNode(GuardedNode):
     """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
 
     def __init__(self):
+        self.drive = None      # built once the parameters are read
         super().__init__('sim_node')
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.declare_parameter('geometry_file', '', ParameterDescriptor(
             description='arm geometry YAML; empty: the embedded default arm', read_only=True))
         def fixed(low, high, description):
@@ -56,6 +63,12 @@ class SimNode(Node):
         self.declare_parameter('visual_rate', 10.0, fixed(0.1, 60.0, 'path/markers rate [Hz]'))
         self.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
                                                                     'command timeout [s]'))
+        self.declare_parameter('resume_tolerance', RESUME_TOLERANCE, fixed(
+            1e-6, 0.1, 'a holding drive resumes only on a command this close to its racks [m]'))
+        self.declare_parameter('max_command_jump', MAX_COMMAND_JUMP, fixed(
+            1e-4, 0.5, 'refuse a command further than this from the racks [m]'))
+        self.declare_parameter('max_inconsistency', MAX_INCONSISTENCY, fixed(
+            1e-7, 0.05, 'refuse a rack set further than this from every consistent one [m]'))
         self.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0, 'starting L, straight [m]'))
         self.declare_parameter('servo_lag', 0.01, fixed(0.0, 1.0, 'servo time constant [s]'))
         self.declare_parameter('servo_backlash', 0.0, fixed(0.0, 1e-3, 'rack backlash [m]'))
@@ -67,7 +80,6 @@ class SimNode(Node):
         self.declare_parameter('scene_file', '', ParameterDescriptor(
             description='scene YAML at start-up; empty: free space (later: ~/load_scene)',
             read_only=True))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
 
         try:
             path = self.get_parameter('geometry_file').value
@@ -92,8 +104,11 @@ class SimNode(Node):
             backlash=self.get_parameter('servo_backlash').value,
             noise=self.get_parameter('servo_noise').value,
             seed=self.get_parameter('servo_seed').value), start)
-        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value)
-        self.validate = RackCommandValidator(self.geometry)
+        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value,
+                                       self.get_parameter('resume_tolerance').value,
+                                       self.get_parameter('max_command_jump').value)
+        self.validate = RackCommandValidator(self.geometry,
+                                             self.get_parameter('max_inconsistency').value)
         self._pending_command = None
         self.refused_commands = 0
         self.snapshot = self.model.evaluate(start)
@@ -124,7 +139,7 @@ class SimNode(Node):
         # Only watchdog_timeout may change at run time (the others are read-only); ranges are
         # checked by the descriptors before this runs.
         for p in params:
-            if p.name == 'watchdog_timeout' and hasattr(self, 'drive'):
+            if p.name == 'watchdog_timeout' and self.drive is not None:
                 self.drive.watchdog_timeout = p.value
         return SetParametersResult(successful=True)
 
@@ -147,9 +162,15 @@ class SimNode(Node):
                                       % (self.refused_commands, exc),
                                       throttle_duration_sec=1.0)
             return
-        ok, _, _ = self.drive.accept_command(self._now())
+        offset = float(np.max(np.abs(positions - self.servos.rack)))
+        ok, code, reason = self.drive.accept_command(self._now(), offset)
         if ok:
             self.servos.command(positions, velocities)
+        elif code == OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored
+            self.refused_commands += 1
+            self.get_logger().warning('rack command refused (%d so far): %s'
+                                      % (self.refused_commands, reason),
+                                      throttle_duration_sec=1.0)
 
     def _step(self):
         msg, self._pending_command = self._pending_command, None

@@ -7,6 +7,8 @@ import pytest
 from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
 from dsbeam_sim_node.arm_model import ArmModel
 from dsbeam_sim_node.scene import SceneError, load_scene_file, parse_scene
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 SCENES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'scenes')
 GEOMETRY = ArmGeometry.default()
@@ -89,3 +91,52 @@ def test_malformed_scenes_name_the_line_and_reason(text, line, reason):
 def test_unreadable_scene_file(tmp_path):
     with pytest.raises(SceneError, match='cannot read scene file'):
         load_scene_file(str(tmp_path / 'missing.yaml'))
+
+
+# ------------------------------------------------------------------ hostile scenes (issue 10)
+@pytest.mark.parametrize('text, reason', [
+    ('{1: 2, name: x}\n', 'keys must be text'),
+    ('contact_stiffness: %s\n' % ('9' * 400), 'out of range'),
+    ('obstacles: [{type: [sphere], center: [0, 0, 0], radius: 0.1}]\n', 'needs type'),
+    ('loads: ' + '[' * 5000 + ']' * 5000 + '\n', 'nested too deeply'),
+    ('name: [1, 2]\n', 'name must be text'),
+    ('racks: [rigid]\n', 'racks must be rigid or elastic'),
+    ('tier: {a: 1}\n', 'tier must be auto'),
+    ('loads: [{s: 0.1, force: [1e400, 0, 0]}]\n', 'finite'),
+    ('obstacles: [{type: plane, point: [0, 0, 0], normal: [1e300, 1e300, 1e300]}]\n', None),
+    ('a: &x [1]\n' + ''.join('%s: &%s [*%s, *%s, *%s, *%s, *%s, *%s, *%s, *%s]\n' % (
+        c, c, p, p, p, p, p, p, p, p) for p, c in zip('xbcdefgh', 'bcdefghi', strict=True)),
+     'values'),
+])
+def test_hostile_scene_texts_are_refused_with_the_reason(text, reason):
+    if reason is None:     # a huge but good normal is a direction
+        scene = parse_scene(text)
+        np.testing.assert_allclose(np.linalg.norm(scene.obstacles[0].vector), 1.0, rtol=1e-12)
+        return
+    with pytest.raises(SceneError, match=reason):
+        parse_scene(text)
+
+
+def test_scene_files_that_must_not_be_read(tmp_path):
+    big = tmp_path / 'big.yaml'
+    big.write_text('name: x\n' + '# padding\n' * 1_100_000)
+    binary = tmp_path / 'bin.yaml'
+    binary.write_bytes(b'name: \xff\xfe\n')
+    for path, reason in (('/dev/zero', 'not a regular file'), (str(big), 'at most'),
+                         (str(binary), 'not UTF-8'), (str(tmp_path), 'regular file|directory'),
+                         (str(tmp_path / 'none.yaml'), 'No such file')):
+        with pytest.raises(SceneError, match=reason):
+            load_scene_file(path)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(text=st.text(max_size=200) | st.recursive(
+    st.one_of(st.none(), st.booleans(), st.floats(), st.integers(), st.text(max_size=5)),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.sampled_from(
+        ['name', 'loads', 'obstacles', 'type', 'center', 'radius', 's', 'force', 'racks',
+         'tier', 'gravity', 'vector', 'planar']), c, max_size=4), max_leaves=20).map(str))
+def test_any_text_is_a_scene_or_a_scene_error(text):
+    try:
+        parse_scene(text)
+    except SceneError as exc:
+        assert str(exc)

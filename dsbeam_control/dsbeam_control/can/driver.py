@@ -14,13 +14,21 @@ a timeout; the cycle never waits on a service.
 import numpy as np
 
 from ..drive.commands import CommandError, RackCommandValidator
-from ..drive.state import FAULT_CODE, NOT_ENABLED, SUCCESS, TIMEOUT, DriveState, DriveStateMachine
+from ..drive.state import (
+    FAULT_CODE,
+    NOT_ENABLED,
+    OUT_OF_LIMITS,
+    SUCCESS,
+    TIMEOUT,
+    DriveState,
+    DriveStateMachine,
+)
 from ..kinematics import RACK_NAMES, KinematicsError, rack_lengths_exact
 from . import cia402 as p402
 from .master import CanStartupError
 from .protocol import SdoAbortError
 
-OUT_OF_LIMITS, BUSY = -2, -12     # dsbeam_msgs/ErrorCode values
+BUSY = -12     # dsbeam_msgs/ErrorCode value
 _ENABLED_STATES = (p402.PowerState.OPERATION_ENABLED,)
 _FAULT_STATES = (p402.PowerState.FAULT, p402.PowerState.FAULT_REACTION_ACTIVE)
 
@@ -162,9 +170,12 @@ class CanDrive:
         except (CommandError, ValueError) as exc:
             self.refused_commands += 1
             raise CommandError(str(exc)) from None
-        ok, code, reason = self.state.accept_command(now)
+        offset = float(np.max(np.abs(q - self.scaling.to_metres(self.master.position))))
+        ok, code, reason = self.state.accept_command(now, offset)
         if ok:
             self.commanded[:] = counts
+        elif code == OUT_OF_LIMITS:
+            self.refused_commands += 1
         return ok, code, reason
 
     def _check_limits(self, q):

@@ -16,7 +16,6 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
@@ -24,19 +23,20 @@ from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
-from ..node_tools import float_range, run_node
+from ..node_tools import GuardedNode, float_range, run_node
 from . import protocol as co
 from .master import GIL_SWITCH_INTERVAL
 from .settings import DriverSettings, SettingsError, declare_parameters
 
 
-class CanDriverNode(Node):
+class CanDriverNode(GuardedNode):
     """Thin ROS glue around CanMaster (protocol) and CanDrive (policy)."""
 
     def __init__(self):
+        self.drive = None      # built once the parameters are read
         super().__init__('can_driver')
-        declare_parameters(self, float_range, ParameterDescriptor)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        declare_parameters(self, float_range, ParameterDescriptor)
         try:
             path = self.get_parameter('geometry_file').value
             self.geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
@@ -71,7 +71,7 @@ class CanDriverNode(Node):
         # Only watchdog_timeout changes at run time (the rest are read-only; ranges are checked
         # by the descriptors before this runs).
         for p in params:
-            if p.name == 'watchdog_timeout' and hasattr(self, 'drive'):
+            if p.name == 'watchdog_timeout' and self.drive is not None:
                 self.drive.state.watchdog_timeout = p.value
         return SetParametersResult(successful=True)
 
@@ -97,11 +97,13 @@ class CanDriverNode(Node):
 
     def _apply_command(self, msg):
         try:
-            self.drive.command(time.monotonic(), msg.name, msg.position, msg.velocity,
-                               msg.acceleration)
+            ok, code, reason = self.drive.command(time.monotonic(), msg.name, msg.position,
+                                                  msg.velocity, msg.acceleration)
         except CommandError as exc:
+            ok, code, reason = False, ErrorCode.OUT_OF_LIMITS, str(exc)
+        if not ok and code == ErrorCode.OUT_OF_LIMITS:
             self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.drive.refused_commands, exc),
+                                      % (self.drive.refused_commands, reason),
                                       throttle_duration_sec=1.0)
 
     def _publish_status(self):
@@ -151,7 +153,7 @@ class CanDriverNode(Node):
         return super().destroy_node()
 
 
-class DriveServices(Node):
+class DriveServices(GuardedNode):
     """The drive services of can_driver, on their own node and thread.
 
     Each service starts a drive operation (carried out by the driver's cycle) and waits for its

@@ -80,15 +80,8 @@ def declare_parameters(node, float_range, descriptor):
 
 
 def default_limits(geometry):
-    """Software limits (6, 2) [m] that contain every rack length the arm can reach.
-
-    |u x d| <= bend_limit, so w lies in [1 - bend_limit, 1 + bend_limit] and each rack length
-    l_j = int sqrt(w^2 + |d_j'|^2) in [L_min (1 - bend_limit), L_max sqrt((1 + bl)^2 + e_j^2)].
-    """
-    e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
-    low = np.full(6, geometry.length_min * (1 - geometry.bend_limit))
-    high = geometry.length_max * np.sqrt((1 + geometry.bend_limit) ** 2 + e2)
-    return np.stack([low, high], axis=1)
+    """Software limits (6, 2) [m]: every rack length the arm can reach (ArmGeometry)."""
+    return geometry.rack_length_range()
 
 
 def driver_budget(bitrate, heartbeat_period):

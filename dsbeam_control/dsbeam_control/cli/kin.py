@@ -12,7 +12,9 @@ Operations (SI units, frame dsbeam_base, rack order p0, p1, p2, c0, c1, c2):
               {"tip": {"position", "rotation"}, "samples": [[x, y, z], ..], "tensions": [6],
                "tier": "statics_<racks_model>"}
 
-A bad line gets {"error": "<reason>"} and processing goes on with the next line.
+A bad line gets {"error": "<reason>"} and processing goes on with the next line: every line
+gets exactly one answer, whatever it holds (lines over 1 MiB, nesting deeper than 32 levels and
+numbers outside float range are refused as such).
 """
 
 import json
@@ -22,7 +24,9 @@ import numpy as np
 
 from ..kinematics import Configuration, KinematicsError, configuration_from_racks, solve_ik
 from ..kinematics.statics import RACKS_MODELS, solve_statics
+from ..safe_input import InputError, check_tree, finite_number
 
+MAX_LINE = 1 << 20   # [characters] one request line
 OPERATIONS = ('racks', 'config', 'tip', 'ik', 'statics')
 
 
@@ -41,16 +45,21 @@ def _numbers(name, value, count=None):
     if isinstance(value, (bool, str)) or value is None:
         raise RequestError('"%s" must be %s, got %s' % (
             name, 'a number' if count is None else 'a list of %d numbers' % count,
-            json.dumps(value)))
-    if count is None:
-        if not isinstance(value, (int, float)):
-            raise RequestError('"%s" must be a number, got %s' % (name, json.dumps(value)))
-        return float(value)
-    if (not isinstance(value, list) or len(value) != count
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-        raise RequestError('"%s" must be a list of %d numbers, got %s'
-                           % (name, count, json.dumps(value)))
-    return [float(v) for v in value]
+            _shown(value)))
+    try:
+        if count is None:
+            return finite_number(value, '"%s"' % name)
+        if not isinstance(value, list) or len(value) != count:
+            raise RequestError('"%s" must be a list of %d numbers, got %s'
+                               % (name, count, _shown(value)))
+        return [finite_number(v, '"%s"[%d]' % (name, i)) for i, v in enumerate(value)]
+    except InputError as exc:
+        raise RequestError(str(exc)) from None
+
+
+def _shown(value):
+    text = json.dumps(value)
+    return text if len(text) <= 80 else text[:80] + '...'
 
 
 def _configuration(obj):
@@ -106,21 +115,27 @@ def _statics(obj, geometry):
         raise RequestError('"loads" must be a list of {"s": s, "force": [fx, fy, fz]}')
     if 'racks' in obj:
         source = {'racks': _numbers('racks', obj['racks'], 6)}
+        nominal = float(np.mean(source['racks'][:3]))     # L is the parallel racks' mean
     else:
         source = {'configuration': _configuration(obj)}
+        nominal = float(source['configuration'][0])
     result = solve_statics(geometry, loads=loads, racks_model=model, **source)
     out = {'tip': {'position': result.tip_position.tolist(),
                    'rotation': result.tip_rotation.tolist()},
            'tensions': result.tensions.tolist(), 'tier': 'statics_' + model}
     sample_s = obj.get('sample_s')
     if sample_s is not None:
-        if not isinstance(sample_s, list) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) for v in sample_s):
+        if not isinstance(sample_s, list):
             raise RequestError('"sample_s" must be a list of arc lengths in m')
-        length = result.s[-1]
-        if any(not 0 <= v <= length for v in sample_s):
-            raise RequestError('"sample_s" values must lie in [0, L = %.6g] m' % length)
-        out['samples'] = result.sample(sample_s).tolist()
+        values = [_numbers('sample_s[%d]' % i, v) for i, v in enumerate(sample_s)]
+        # Both ends are inclusive. L is the length the caller gave (or the parallel racks'
+        # mean); elastic racks strain and the solved grid may end a little short of it (below
+        # a micrometre): s = L is the tip all the same.
+        grid_end = float(result.s[-1])
+        length = max(grid_end, nominal) * (1 + 1e-12)
+        if any(not 0 <= v <= length for v in values):
+            raise RequestError('"sample_s" values must lie in [0, L = %.9g] m' % nominal)
+        out['samples'] = result.sample(np.minimum(values, grid_end)).tolist()
     else:
         out['samples'] = result.positions.tolist()
     return out
@@ -139,16 +154,28 @@ def _finite_json(value):
 
 def answer_line(operation, line, geometry, tier):
     """Answer one input line with one output JSON text (an ``error`` object on a bad line)."""
+    if len(line) > MAX_LINE:
+        return json.dumps({'error': 'line of %d characters; at most %d allowed'
+                                    % (len(line), MAX_LINE)})
     try:
         obj = json.loads(line)
+        check_tree(obj, 'the request')
     except json.JSONDecodeError as exc:
         return json.dumps({'error': 'not valid JSON: %s' % exc})
+    except InputError as exc:
+        return json.dumps({'error': str(exc)})
+    except RecursionError:
+        return json.dumps({'error': 'the request is nested too deeply'})
+    except ValueError as exc:   # e.g. an integer of more than 4300 digits
+        return json.dumps({'error': 'not usable JSON: %s' % exc})
     try:
         out = _finite_json(handle(operation, obj, geometry, tier))
     except (RequestError, KinematicsError) as exc:
         return json.dumps({'error': str(exc)})
     except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
         return json.dumps({'error': 'numerical failure: %s' % exc})
+    except Exception as exc:  # noqa: BLE001 - every line gets an answer, the rest goes on
+        return json.dumps({'error': 'internal error (%s: %s)' % (type(exc).__name__, exc)})
     return json.dumps(out, allow_nan=False)
 
 

@@ -29,6 +29,8 @@ def _ros_parsers(sub):
     def add(name, help_text):
         p = sub.add_parser(name, help=help_text)
         p.add_argument('--timeout', type=float, default=10.0, help='seconds (default 10)')
+        p.add_argument('--geometry', metavar='FILE',
+                       help='arm geometry YAML of the running stack (default: embedded arm)')
         return p
     m = add('move', 'move to a configuration or tip target and wait (JSON result)')
     m.add_argument('--length', type=float, metavar='L')
@@ -37,7 +39,11 @@ def _ros_parsers(sub):
     m.add_argument('--tip', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
     m.add_argument('--direction', type=float, nargs=3, metavar=('DX', 'DY', 'DZ'))
     m.add_argument('--speed', type=float, default=1.0, help='speed scaling in (0, 1]')
-    m.add_argument('--tolerance', type=float, default=1e-4, help='tip tolerance [m]')
+    m.add_argument('--duration', type=float, default=0.0,
+                   help='motion time [s]; 0: as fast as the scaled limits allow')
+    m.add_argument('--tolerance-counts', type=float, default=3.0, metavar='N',
+                   help='reached when every rack is within N encoder counts of its target '
+                   '(default 3; the tip error is reported beside it)')
     f = add('follow', 'follow a task-space trajectory from a YAML file')
     f.add_argument('file')
     for name in ('stop', 'home', 'state', 'enable', 'disable', 'recover'):
@@ -53,8 +59,13 @@ def _ros_parsers(sub):
                    help='with --can: emulated CiA 402 drives on the virtual bus')
 
 
-def _ros_command(args):
+def _ros_command(args, geometry):
     from . import ros_commands as rc
+    problem = rc.check_arguments(args)
+    if problem:
+        print('dsbeam %s: %s' % (args.command, problem), file=sys.stderr)
+        return 2
+    args.arm = geometry
     commands = {'move': rc.move, 'follow': rc.follow, 'state': rc.state,
                 'scene': rc.scene_load}
     for name in ('stop', 'home', 'enable', 'disable', 'recover'):
@@ -87,7 +98,7 @@ def main(argv=None):
         return bringup(args)
     if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
                         'recover', 'scene'):
-        return _ros_command(args)
+        return _ros_command(args, geometry)
     if args.command == 'report':
         from ..report import kinematics_report
         print(kinematics_report(geometry, make_tier(args.tier)))

@@ -10,7 +10,9 @@ import math
 import time
 
 import numpy as np
-import yaml
+
+from ..kinematics import RACK_NAMES
+from .files import InputFileError, read_trajectory
 
 TIMEOUT_CODE = -6
 
@@ -123,13 +125,46 @@ def _arm_state(client, timeout):
     return client.latest(ArmState, '/controller/arm_state', timeout)
 
 
+MAX_TIMEOUT = 86400.0  # [s] the longest wait any command accepts
+
+
+def check_arguments(args):
+    """Why the command line's numbers cannot be used, or '' (every wait must end)."""
+    if not (math.isfinite(args.timeout) and 0 < args.timeout <= MAX_TIMEOUT):
+        return '--timeout must be in (0, %g] s, got %r' % (MAX_TIMEOUT, args.timeout)
+    if args.command == 'move':
+        if not (math.isfinite(args.tolerance_counts) and 0 < args.tolerance_counts <= 1e6):
+            return '--tolerance-counts must be in (0, 1e6], got %r' % args.tolerance_counts
+        if not math.isfinite(args.duration) or args.duration < 0:
+            return '--duration must be a finite number >= 0, got %r' % args.duration
+    return ''
+
+
+def _racks_now(client, timeout):
+    from sensor_msgs.msg import JointState
+    msg = client.latest(JointState, '/joint_states', timeout)
+    if msg is None:
+        return None
+    try:
+        order = [list(msg.name).index(n) for n in RACK_NAMES]
+        return np.array(msg.position, dtype=float)[order]
+    except (ValueError, IndexError):
+        return None
+
+
 def move(args, client):
-    """Move to a goal and wait until it is reached (or the timeout)."""
+    """Move to a goal and wait until every rack is within the tolerance of its target.
+
+    "Reached" is decided where the arm is measured: the racks, within ``--tolerance-counts``
+    encoder counts. The tip error (controller estimate against the planned tip pose) is
+    reported beside it; from quantised encoders it cannot resolve better than ~0.1 mm.
+    """
     from dsbeam_msgs.srv import MoveTo
     try:
         goal = _goal_from_args(args)
     except ValueError as exc:
         return _fail(str(exc), -1)
+    goal.duration = float(args.duration)
     response, error = client.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal),
                                   args.timeout)
     if response is None:
@@ -138,30 +173,41 @@ def move(args, client):
     if not response.success:
         return out
     target = np.array([response.target.length, *response.target.a, *response.target.b])
-    deadline = time.monotonic() + max(args.timeout, response.planned_duration + 2.0)
-    from ..kinematics import ArmGeometry, make_tier
-    geometry = ArmGeometry.default()
-    target_tip = make_tier('exact_3d').tip_pose(geometry, target)[0]
-    if args.tip is not None:
-        target_tip = np.array(args.tip)
+    rack_target = np.array(response.rack_target)
+    p = response.target_tip_pose.position
+    target_tip = np.array([p.x, p.y, p.z])
+    tolerance = args.tolerance_counts * args.arm.encoder_step
+    deadline = time.monotonic() + args.timeout + response.planned_duration
     client.spin_until(lambda: False, response.planned_duration)
-    tip_error = None
+    rack_error = None
     while time.monotonic() < deadline:
-        state = _arm_state(client, 1.0)
-        if state is not None:
-            p = state.tip_pose.position
-            tip_error = float(np.linalg.norm(np.array([p.x, p.y, p.z]) - target_tip))
-            if tip_error < args.tolerance:
+        racks = _racks_now(client, 1.0)
+        if racks is not None:
+            rack_error = float(np.max(np.abs(racks - rack_target)))
+            if rack_error <= tolerance:
                 break
-    out.update({'planned_duration': response.planned_duration, 'tip_error': tip_error,
+    state = _arm_state(client, 1.0)
+    tip_error = None
+    if state is not None:
+        q = state.tip_pose.position
+        tip_error = float(np.linalg.norm(np.array([q.x, q.y, q.z]) - target_tip))
+    out.update({'planned_duration': response.planned_duration,
+                'rack_error': rack_error, 'rack_error_counts': (
+                    None if rack_error is None else rack_error / args.arm.encoder_step),
+                'tolerance_counts': args.tolerance_counts, 'tip_error': tip_error,
+                'target_tip': target_tip.tolist(),
                 'target': {'length': target[0], 'a': target[1:3].tolist(),
                            'b': target[3:5].tolist()}})
-    if tip_error is None or tip_error >= args.tolerance:
+    if rack_error is None or rack_error > tolerance:
         out.update(success=False, error_code=TIMEOUT_CODE,
-                   message='goal not reached within %g s (tip error %s m)' % (
-                       args.timeout, tip_error))
+                   message='goal not reached within %g s after the planned %.3g s: racks %s '
+                   'counts from the target (tolerance %g counts)' % (
+                       args.timeout, response.planned_duration,
+                       'unknown' if rack_error is None else '%.3g' % (
+                           rack_error / args.arm.encoder_step), args.tolerance_counts))
     else:
-        out['message'] = 'goal reached'
+        out['message'] = 'goal reached: racks within %.3g counts of the target' % (
+            rack_error / args.arm.encoder_step)
     return out
 
 
@@ -201,50 +247,60 @@ def scene_load(args, client):
     return out
 
 
-def follow(args, client):
-    """Send a follow_trajectory goal from a YAML file; print the result."""
-    from rclpy.action import ActionClient
-
+def _trajectory_goal(path):
     from dsbeam_msgs.action import FollowTaskTrajectory
     from dsbeam_msgs.msg import TaskGoal, TrajectoryWaypoint
 
     from ..ros_msgs import duration_msg
+    trajectory = read_trajectory(path)
+    goal = FollowTaskTrajectory.Goal()
+    goal.speed_scaling = trajectory['speed_scaling']
+    for wp in trajectory['waypoints']:
+        w = TrajectoryWaypoint()
+        w.time_from_start = duration_msg(wp['time'])
+        if 'tip' in wp:
+            w.goal.type = TaskGoal.TYPE_TIP_TARGET
+            p, d = w.goal.tip_target.position, w.goal.tip_target.direction
+            p.x, p.y, p.z = wp['tip']
+            d.x, d.y, d.z = wp['direction']
+        else:
+            w.goal.type = TaskGoal.TYPE_CONFIGURATION
+            w.goal.configuration.length = wp['length']
+            w.goal.configuration.a = wp['a']
+            w.goal.configuration.b = wp['b']
+        goal.waypoints.append(w)
+    return goal, trajectory['waypoints'][-1]['time']
+
+
+def follow(args, client):
+    """Send a follow_trajectory goal from a YAML file; print the result."""
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+
+    from dsbeam_msgs.action import FollowTaskTrajectory
     try:
-        with open(args.file) as stream:
-            data = yaml.safe_load(stream)
-        goal = FollowTaskTrajectory.Goal()
-        goal.speed_scaling = float(data.get('speed_scaling', 1.0))
-        for wp in data['waypoints']:
-            w = TrajectoryWaypoint()
-            w.time_from_start = duration_msg(float(wp['time']))
-            if 'tip' in wp:
-                w.goal.type = TaskGoal.TYPE_TIP_TARGET
-                p, d = w.goal.tip_target.position, w.goal.tip_target.direction
-                p.x, p.y, p.z = (float(v) for v in wp['tip'])
-                d.x, d.y, d.z = (float(v) for v in wp['direction'])
-            else:
-                w.goal.type = TaskGoal.TYPE_CONFIGURATION
-                w.goal.configuration.length = float(wp['length'])
-                w.goal.configuration.a = [float(v) for v in wp['a']]
-                w.goal.configuration.b = [float(v) for v in wp['b']]
-            goal.waypoints.append(w)
-    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError) as exc:
-        return _fail('cannot read trajectory file %s: %s (format: waypoints: [{time, tip, '
-                     'direction} or {time, length, a, b}])' % (args.file, exc), -1)
+        goal, total = _trajectory_goal(args.file)
+    except InputFileError as exc:
+        return _fail(str(exc), -1)
     action = ActionClient(client.node, FollowTaskTrajectory, '/controller/follow_trajectory')
     if not client.spin_until(action.server_is_ready, args.timeout):
         return _fail('follow_trajectory action is not available')
     feedback = []
     sent = action.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
-    if not client.spin_until(sent.done, args.timeout) or not sent.result().accepted:
-        return _fail('goal rejected', -1)
+    if not client.spin_until(sent.done, args.timeout):
+        return _fail('the controller did not answer the goal within %g s' % args.timeout)
+    if not sent.result().accepted:
+        return _fail('goal rejected by the controller', -1)
     result_future = sent.result().get_result_async()
-    total = goal.waypoints[-1].time_from_start.sec + 10.0
-    if not client.spin_until(result_future.done, max(args.timeout, total)):
+    if not client.spin_until(result_future.done, args.timeout + total + 10.0):
         return _fail('no result within the timeout')
-    result = result_future.result().result
-    return {'success': result.error_code == 0, 'error_code': int(result.error_code),
-            'message': result.message, 'tip_error': result.final_tip_error,
+    answer = result_future.result()
+    result = answer.result
+    succeeded = answer.status == GoalStatus.STATUS_SUCCEEDED and result.error_code == 0
+    message = result.message or 'goal ended with status %d and no message' % answer.status
+    return {'success': succeeded, 'error_code': int(result.error_code) if (
+                succeeded or result.error_code) else -99,
+            'message': message, 'tip_error': result.final_tip_error,
             'feedback_messages': len(feedback)}
 
 

@@ -20,6 +20,7 @@ arm's limits (configurations sampled along the planned trajectory) before any mo
 
 import dataclasses
 import enum
+import math
 
 import numpy as np
 import ruckig
@@ -36,8 +37,10 @@ from ..kinematics.estimation import consistency_direction
 from ..kinematics.racks import _exact, _jacobian_exact
 
 # dsbeam_msgs/ErrorCode values (this module imports no ROS).
-SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE = 0, -1, -2, -3
+SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE, NOT_ENABLED, FAULT = 0, -1, -2, -3, -4, -5
 TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
+# dsbeam_msgs/DriveStatus states.
+DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_HOLDING, DRIVE_FAULT = 0, 1, 2, 3
 STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
 TRACKING_GRACE = 0.05   # [s] a tracking error must persist this long to abort
@@ -56,6 +59,19 @@ class Mode(enum.Enum):
     MOVING = 'moving'
     STOPPING = 'stopping'
     FEEDBACK_LOST = 'feedback lost: holding'
+    DRIVES_OFF = 'drives not ready: following the measured racks'
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalBounds:
+    """What a goal may ask for: the longest motion [s] and the slowest speed scaling [1].
+
+    Ruckig plans any finite duration and scaling, but a 9000 s move or a 1e-4 scaling is a typo,
+    not an intent; and far outside these Ruckig itself fails (error codes, not motion).
+    """
+
+    max_duration: float = 600.0
+    min_speed_scaling: float = 0.01
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,9 +99,13 @@ class ControllerCore:
     """Goals in, one rack command per ``step``; see the module docstring."""
 
     def __init__(self, geometry, rate, limits, strategy='task', ik_tier='exact_3d',
-                 tracking_tolerance=2e-3, feedback_timeout=0.1):
+                 tracking_tolerance=2e-3, feedback_timeout=0.25, bounds=GoalBounds(),
+                 drive_status_timeout=1.0):
         if strategy not in STRATEGIES:
             raise ValueError('interpolation must be one of %s, got %r' % (STRATEGIES, strategy))
+        self.bounds = bounds
+        self.drive_status_timeout = drive_status_timeout
+        self._drive = None            # (state, watchdog_tripped, message, time) of the drives
         self.geometry = geometry
         self.dt = 1.0 / rate
         self.limits = limits
@@ -103,6 +123,7 @@ class ControllerCore:
         self.command_velocity = np.zeros(6)
         self.command_acceleration = np.zeros(6)
         self.config = None
+        self.measured = None
         self.goal = None
         self.abort_reason = ''
         self._measured_time = None
@@ -119,6 +140,34 @@ class ControllerCore:
             # Start (or resume) from the measurement, at rest.
             self._set_state(self.measured, np.zeros(6), np.zeros(6))
             self.mode, self.message = Mode.HOLDING, 'holding at the measured racks'
+            problem = self.drive_problem(now)
+            if problem is not None:
+                self.mode, self.message = Mode.DRIVES_OFF, problem[1]
+
+    # ----------------------------------------------------------------------------- the drives
+    def on_drive_status(self, state, watchdog_tripped, message, now):
+        """Take a DriveStatus (state as DRIVE_*, watchdog flag, reason) received at ``now``."""
+        self._drive = (int(state), bool(watchdog_tripped), str(message), now)
+
+    def drive_problem(self, now):
+        """Why the drives cannot follow a motion now, as (error_code, message), or None."""
+        if self._drive is None:
+            return NOT_ENABLED, ('no drive status yet on drive_status: start sim_node or '
+                                 'can_driver, then call enable')
+        state, tripped, message, stamp = self._drive
+        if now - stamp > self.drive_status_timeout:
+            return NOT_ENABLED, ('no drive status for %.3g s (the driver is gone?): holding; '
+                                 'restart it, then call enable' % (now - stamp))
+        if state == DRIVE_FAULT:
+            return FAULT, 'the drives are in fault (%s): call recover, then enable' % message
+        if state == DRIVE_DISABLED:
+            return NOT_ENABLED, 'the drives are disabled (%s): call enable first' % message
+        if tripped:
+            return NOT_ENABLED, ('the drives\' watchdog tripped (%s): re-anchoring at the '
+                                 'measured racks, send the goal again' % message)
+        if state not in (DRIVE_ENABLED, DRIVE_HOLDING):
+            return NOT_ENABLED, 'unknown drive state %d (%s)' % (state, message)
+        return None
 
     def _set_state(self, q, v, a):
         self.command_position = np.array(q, dtype=float)
@@ -134,11 +183,39 @@ class ControllerCore:
             self.config = None
 
     # ------------------------------------------------------------------------------------ goals
-    def move_to_configuration(self, x, speed_scaling=1.0, duration=0.0):
-        """Plan a move to configuration ``x``; nothing moves unless the whole path is valid."""
+    def refusal(self, now):
+        """Why no goal can start now (an Outcome), or None: feedback first, then the drives."""
         if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
             return Outcome(False, FEEDBACK_LOST, 'no rack feedback (%s): not moving'
                            % self.message)
+        problem = self.drive_problem(now)
+        if problem is not None:
+            return Outcome(False, problem[0], 'goal refused: %s' % problem[1])
+        if self.mode == Mode.DRIVES_OFF:
+            self._reanchor()
+        return None
+
+    def check_timing(self, speed_scaling, duration):
+        """Validate a goal's speed scaling and duration; return the scaling or an Outcome."""
+        scaling = _check_scaling(speed_scaling, self.bounds.min_speed_scaling)
+        if isinstance(scaling, Outcome):
+            return scaling
+        if not (isinstance(duration, (int, float)) and math.isfinite(duration)
+                and 0 <= duration <= self.bounds.max_duration):
+            return Outcome(False, INVALID_INPUT, 'duration must be in [0, %g] s (0: as fast as '
+                           'the limits allow; max_duration bounds it), got %r'
+                           % (self.bounds.max_duration, duration))
+        return scaling
+
+    def move_to_configuration(self, x, speed_scaling=1.0, duration=0.0, now=None):
+        """Plan a move to configuration ``x``; nothing moves unless the whole path is valid.
+
+        ``now`` [s] (the feedback clock) is when the drives' status is judged; None: the time
+        of the last feedback.
+        """
+        refused = self.refusal(self._measured_time if now is None else now)
+        if refused is not None:
+            return refused
         try:
             x = as_config_vector(x)
             check_configuration(self.geometry, x)
@@ -146,16 +223,20 @@ class ControllerCore:
             return Outcome(False, OUT_OF_LIMITS, 'goal refused: %s' % exc)
         except KinematicsError as exc:
             return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
-        scaling = _check_scaling(speed_scaling)
+        scaling = self.check_timing(speed_scaling, duration)
         if isinstance(scaling, Outcome):
             return scaling
-        if not (np.isfinite(duration) and duration >= 0):
-            return Outcome(False, INVALID_INPUT, 'duration must be >= 0 s, got %r' % duration)
         target = rack_lengths_exact(self.geometry, x)
-        return self._plan(x, target, scaling, duration)
+        return self._plan(x, target, scaling, float(duration))
 
-    def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0):
+    def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0, now=None):
         """Inverse kinematics (warm start from the current configuration), then plan."""
+        refused = self.refusal(self._measured_time if now is None else now)
+        if refused is not None:
+            return refused
+        scaling = self.check_timing(speed_scaling, duration)
+        if isinstance(scaling, Outcome):
+            return scaling
         try:
             result = solve_ik(self.geometry, position, direction, tier=self.ik_tier,
                               seed=self.config, position_tol=1e-7, direction_tol=1e-7)
@@ -164,7 +245,7 @@ class ControllerCore:
         if not result.converged:
             return Outcome(False, UNREACHABLE, 'tip target unreachable: %s' % result.message,
                            target=result.x)
-        return self.move_to_configuration(result.x, speed_scaling, duration)
+        return self.move_to_configuration(result.x, speed_scaling, duration, now)
 
     def _plan(self, x, target, scaling, duration):
         inp = self._inp
@@ -179,7 +260,11 @@ class ControllerCore:
         inp.max_jerk = [lim.jerk * scaling * mj] * 6
         inp.minimum_duration = duration if duration > 0 else None
         trajectory = ruckig.Trajectory(6)
-        result = self._otg.calculate(inp, trajectory)
+        try:
+            result = self._otg.calculate(inp, trajectory)
+        except (ValueError, RuntimeError) as exc:
+            # Ruckig reports some input errors as codes its Python enum does not know.
+            return Outcome(False, INVALID_INPUT, 'no trajectory to the goal (Ruckig: %s)' % exc)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             return Outcome(False, INVALID_INPUT, 'no trajectory to the goal (Ruckig %s)'
                            % result.name)
@@ -212,6 +297,8 @@ class ControllerCore:
         """Brake to rest within the jerk limit, then hold."""
         if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
             return Outcome(False, FEEDBACK_LOST, 'no rack feedback: already holding')
+        if self.mode == Mode.DRIVES_OFF:
+            return Outcome(True, SUCCESS, 'the drives are not ready: holding at the measured racks')
         if self.mode == Mode.HOLDING:
             return Outcome(True, SUCCESS, 'already holding')
         self._brake('stopped by request')
@@ -243,6 +330,12 @@ class ControllerCore:
             self.goal = None
             self.command_velocity[:] = 0.0
             self.command_acceleration[:] = 0.0
+        if self.mode != Mode.FEEDBACK_LOST:
+            problem = self.drive_problem(now)
+            if problem is not None:
+                return self._follow_measured(problem[1])
+            if self.mode == Mode.DRIVES_OFF:
+                self._reanchor()
         if self.mode in (Mode.HOLDING, Mode.FEEDBACK_LOST):
             return self.command_position, self.command_velocity, self.command_acceleration
         error = np.max(np.abs(self.measured - self.command_position))
@@ -255,7 +348,10 @@ class ControllerCore:
             self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m for %.3g s:'
                                  ' aborted' % (error, self.tracking_tolerance, TRACKING_GRACE))
             self._brake(self.abort_reason)
-        result = self._otg.update(self._inp, self._out)
+        try:
+            result = self._otg.update(self._inp, self._out)
+        except (ValueError, RuntimeError):
+            result = ruckig.Result.Error   # a code the Python enum does not know
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
             self._brake('Ruckig failed during the motion (%s): braking' % result.name)
             return self.command_position, self.command_velocity, self.command_acceleration
@@ -273,6 +369,22 @@ class ControllerCore:
             self.goal = None
             self.command_velocity = np.zeros(6)
             self.command_acceleration = np.zeros(6)
+        return self.command_position, self.command_velocity, self.command_acceleration
+
+    def _reanchor(self):
+        """The drives are ready again: start from where the racks are, at rest."""
+        self._set_state(self.measured, np.zeros(6), np.zeros(6))
+        self.mode, self.message = Mode.HOLDING, 'drives ready: holding at the measured racks'
+
+    def _follow_measured(self, reason):
+        """While the drives cannot follow: abort any goal, command the measured racks."""
+        if self.mode in (Mode.MOVING, Mode.STOPPING):
+            self.abort_reason = 'motion aborted: %s' % reason
+        self.goal = None
+        self.mode, self.message = Mode.DRIVES_OFF, reason
+        self.command_position = self.measured.copy()
+        self.command_velocity = np.zeros(6)
+        self.command_acceleration = np.zeros(6)
         return self.command_position, self.command_velocity, self.command_acceleration
 
     def _consistent(self, q, v, a):
@@ -298,9 +410,12 @@ class ControllerCore:
         return _exact(self.geometry, x), v - n * (n @ v), a - n * (n @ a)
 
 
-def _check_scaling(speed_scaling):
+def _check_scaling(speed_scaling, minimum):
+    if isinstance(speed_scaling, bool) or not isinstance(speed_scaling, (int, float)):
+        return Outcome(False, INVALID_INPUT, 'speed scaling must be a number, got %r'
+                       % (speed_scaling,))
     scaling = 1.0 if speed_scaling == 0 else float(speed_scaling)
-    if not (np.isfinite(scaling) and 0 < scaling <= 1):
-        return Outcome(False, INVALID_INPUT, 'speed scaling must be in (0, 1] (0 means 1), '
-                       'got %r' % speed_scaling)
+    if not (math.isfinite(scaling) and minimum <= scaling <= 1):
+        return Outcome(False, INVALID_INPUT, 'speed scaling must be in [%g, 1] (0 means 1; '
+                       'min_speed_scaling bounds it), got %r' % (minimum, speed_scaling))
     return scaling

@@ -6,6 +6,9 @@ limits); then each segment is a timed move (Ruckig with a minimum duration) from
 previous one left, with feedback while it runs.
 """
 
+import math
+import time
+
 import numpy as np
 import ruckig
 from rclpy.task import Future
@@ -16,16 +19,37 @@ from dsbeam_msgs.msg import ErrorCode, TaskGoal
 from ..kinematics import KinematicsError, rack_lengths_exact, solve_ik
 from ..kinematics.configuration import check_configuration
 from ..ros_msgs import configuration_msg, configuration_vector, seconds
-from .core import Mode
+from .core import Mode, Outcome
 
 _POLL = 0.02  # [s] feedback and completion checks
+# The waypoint check (inverse kinematics for each) runs in the control loop's thread: it hands
+# the thread back to the executor after this long, so the command stream never stalls.
+_CHECK_SLICE = 0.004  # [s]
+_MAX_TOLERANCE = 10.0  # [s] and [m]: far above any meaningful goal tolerance
 
 
-def _waypoint_configurations(node, waypoints):
+def _pause(node):
+    """A Future that a one-shot timer completes: lets the executor run the control cycle."""
+    future = Future()
+    timer = None
+
+    def fire():
+        node.destroy_timer(timer)
+        if not future.done():
+            future.set_result(True)
+    timer = node.create_timer(0.0005, fire)
+    return future
+
+
+async def _waypoint_configurations(node, waypoints):
     """Configurations of the waypoints (IK chained from the current configuration)."""
     seed = node.core.config
     out = []
+    slice_start = time.monotonic()
     for k, wp in enumerate(waypoints):
+        if time.monotonic() - slice_start > _CHECK_SLICE:
+            await _pause(node)
+            slice_start = time.monotonic()
         goal = wp.goal
         if goal.type == TaskGoal.TYPE_CONFIGURATION:
             x = configuration_vector(goal.configuration)
@@ -59,7 +83,12 @@ def _segment_minimum_times(node, configurations, scaling):
         inp.max_acceleration = [lim.acceleration * scaling] * 6
         inp.max_jerk = [lim.jerk * scaling] * 6
         trajectory = ruckig.Trajectory(6)
-        otg.calculate(inp, trajectory)
+        try:
+            result = otg.calculate(inp, trajectory)
+        except (ValueError, RuntimeError):
+            result = ruckig.Result.Error
+        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+            raise KinematicsError('no rack trajectory to waypoint %d (Ruckig)' % len(times))
         times.append(trajectory.duration)
         start = target
     return times
@@ -84,34 +113,69 @@ def _wait(node, done, on_tick, timeout):
     return future
 
 
+def _tolerance(name, value, default):
+    if not (math.isfinite(value) and 0 <= value <= _MAX_TOLERANCE):
+        return Outcome(False, ErrorCode.INVALID_INPUT, '%s must be in [0, %g] (0: the default '
+                       '%g), got %r' % (name, _MAX_TOLERANCE, default, value))
+    return value or default
+
+
+def check_goal(node, goal, now):
+    """Cheap checks of a FollowTaskTrajectory goal before any inverse kinematics.
+
+    Returns (times, speed scaling, time tolerance, tip tolerance) or the refusal Outcome.
+    """
+    refused = node.core.refusal(now)
+    if refused is not None:
+        return refused
+    count = len(goal.waypoints)
+    if not 1 <= count <= node.max_waypoints:
+        return Outcome(False, ErrorCode.INVALID_INPUT, 'a trajectory needs 1 to %d waypoints '
+                       '(max_waypoints), got %d' % (node.max_waypoints, count))
+    scaling = node.core.check_timing(goal.speed_scaling, 0.0)
+    if isinstance(scaling, Outcome):
+        return scaling
+    slack = _tolerance('goal_time_tolerance', goal.goal_time_tolerance, 0.5)
+    tip_tolerance = _tolerance('goal_tip_tolerance', goal.goal_tip_tolerance, 1e-3)
+    for value in (slack, tip_tolerance):
+        if isinstance(value, Outcome):
+            return value
+    times = [seconds(wp.time_from_start) for wp in goal.waypoints]
+    limit = node.core.bounds.max_duration
+    if any(not math.isfinite(t) for t in times) or any(
+            b <= a for a, b in zip([0.0] + times[:-1], times, strict=True)) or times[-1] > limit:
+        shown = times if count <= 8 else times[:4] + ['...'] + times[-2:]
+        return Outcome(False, ErrorCode.INVALID_INPUT, 'waypoint times must increase strictly '
+                       'from 0 and end by %g s (max_duration), got %s' % (limit, shown))
+    return times, scaling, slack, tip_tolerance
+
+
 async def follow_trajectory(node, goal_handle):
     """Execute one FollowTaskTrajectory goal; return its Result."""
     goal = goal_handle.request
     result = FollowTaskTrajectory.Result()
-    times = [seconds(wp.time_from_start) for wp in goal.waypoints]
-    scaling = goal.speed_scaling or 1.0
-    slack = goal.goal_time_tolerance or 0.5
-    tip_tolerance = goal.goal_tip_tolerance or 1e-3
 
     def fail(code, message):
         goal_handle.abort()
         result.error_code, result.message = code, message
         return result
-    if not 0 < scaling <= 1:
-        return fail(ErrorCode.INVALID_INPUT, 'speed_scaling must be in (0, 1], got %g' % scaling)
-    if any(not np.isfinite(t) for t in times) or any(
-            b <= a for a, b in zip([0.0] + times[:-1], times, strict=True)):
-        return fail(ErrorCode.INVALID_INPUT, 'waypoint times must increase strictly from 0, '
-                    'got %s' % times)
-    if node.core.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
-        return fail(ErrorCode.FEEDBACK_LOST, 'no rack feedback: not moving')
+    checked = check_goal(node, goal, time.monotonic())
+    if isinstance(checked, Outcome):
+        return fail(checked.error_code, checked.message)
+    times, scaling, slack, tip_tolerance = checked
     try:
-        configurations = _waypoint_configurations(node, goal.waypoints)
+        configurations = await _waypoint_configurations(node, goal.waypoints)
     except KinematicsError as exc:
         return fail(ErrorCode.UNREACHABLE if 'unreachable' in str(exc) else
                     ErrorCode.OUT_OF_LIMITS, 'trajectory refused: %s' % exc)
+    refused = node.core.refusal(time.monotonic())   # the drives may have changed meanwhile
+    if refused is not None:
+        return fail(refused.error_code, refused.message)
     slots = np.diff([0.0] + times)
-    needed = _segment_minimum_times(node, configurations, scaling)
+    try:
+        needed = _segment_minimum_times(node, configurations, scaling)
+    except KinematicsError as exc:
+        return fail(ErrorCode.INVALID_INPUT, 'trajectory refused: %s' % exc)
     for k, (slot, need) in enumerate(zip(slots, needed, strict=True)):
         if need > slot + slack:
             return fail(ErrorCode.OUT_OF_LIMITS, 'waypoint %d needs %.3g s at the rack limits '
@@ -123,7 +187,8 @@ async def follow_trajectory(node, goal_handle):
     clock = node.get_clock()
     start = clock.now()
     for k, x in enumerate(configurations):
-        outcome = node.core.move_to_configuration(x, scaling, max(slots[k], needed[k]))
+        outcome = node.core.move_to_configuration(x, scaling, max(slots[k], needed[k]),
+                                                  time.monotonic())
         if not outcome.success:
             return fail(outcome.error_code, 'waypoint %d: %s' % (k, outcome.message))
 
@@ -134,7 +199,7 @@ async def follow_trajectory(node, goal_handle):
             feedback.progress = float(min(1.0, elapsed / total))
             feedback.desired = configuration_msg(node.core.config if node.core.config is not None
                                                  else x)
-            snapshot = getattr(node, 'latest_snapshot', None)
+            snapshot = node.latest_snapshot
             if snapshot is not None and node.core.config is not None:
                 feedback.actual = configuration_msg(snapshot.x)
                 planned = tier.tip_pose(node.geometry, node.core.config)[0]
@@ -156,7 +221,7 @@ async def follow_trajectory(node, goal_handle):
     # Settle: the servos lag the command a little; then measure the final tip error.
     await _wait(node, lambda: False, lambda: None, 0.2)
     target_p, target_r = tier.tip_pose(node.geometry, configurations[-1])
-    snapshot = getattr(node, 'latest_snapshot', None)
+    snapshot = node.latest_snapshot
     if snapshot is not None:
         result.final_tip_error = float(np.linalg.norm(snapshot.tip_position - target_p))
         cos = float(np.clip(snapshot.tip_rotation[:, 2] @ target_r[:, 2], -1, 1))

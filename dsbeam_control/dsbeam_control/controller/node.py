@@ -12,13 +12,12 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from dsbeam_msgs.action import FollowTaskTrajectory
-from dsbeam_msgs.msg import ArmState, ErrorCode, RackCommand, TaskGoal
+from dsbeam_msgs.msg import ArmState, DriveStatus, ErrorCode, RackCommand, TaskGoal
 from dsbeam_msgs.srv import Command, ForwardKinematics, InverseKinematics, MoveTo
 
 from ..kinematics import (
@@ -32,17 +31,22 @@ from ..kinematics import (
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
-from ..node_tools import float_range, run_node
+from ..node_tools import GuardedNode, float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
-from .core import INVALID_INPUT, STRATEGIES, ControllerCore, Limits, Mode, Outcome
+from .core import INVALID_INPUT, STRATEGIES, ControllerCore, GoalBounds, Limits, Mode, Outcome
+from .follow import follow_trajectory
 from .timing import CycleStats
 
 
-class ControllerNode(Node):
+class ControllerNode(GuardedNode):
     """ROS glue around :class:`ControllerCore`."""
 
     def __init__(self):
+        self.core = None             # built once the parameters are read
+        self.latest_snapshot = None  # the newest estimate from /joint_states
         super().__init__('controller')
+        # Registered first so that start-up values go through it too (one line on a bad one).
+        self.add_on_set_parameters_callback(self._on_set_parameters)
         self.declare_parameter('geometry_file', '', ParameterDescriptor(
             description='arm geometry YAML; empty: the embedded default', read_only=True))
         path = self.get_parameter('geometry_file').value
@@ -70,13 +74,27 @@ class ControllerNode(Node):
             description='model tier for inverse kinematics: ' + ', '.join(TIER_NAMES)))
         self.declare_parameter('interpolation', 'task', ParameterDescriptor(
             description='task (consistent rack sets every cycle) or rack (straight line)'))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.declare_parameter('max_duration', 600.0, float_range(
+            1.0, 86400.0, 'longest goal duration or trajectory time accepted [s]',
+            read_only=True))
+        self.declare_parameter('min_speed_scaling', 0.01, float_range(
+            1e-3, 1.0, 'slowest goal speed scaling accepted [1]', read_only=True))
+        self.declare_parameter('drive_status_timeout', 1.0, float_range(
+            0.1, 10.0, 'refuse goals when drive_status is older [s]'))
+        self.declare_parameter('max_waypoints', 1000, ParameterDescriptor(
+            description='most waypoints a follow_trajectory goal may have', read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=100000)]))
 
         rate = self.get_parameter('rate').value
         self.core = ControllerCore(
             geometry, rate, self._limits(), self.get_parameter('interpolation').value,
             self.get_parameter('ik_tier').value, self.get_parameter('tracking_tolerance').value,
-            self.get_parameter('feedback_timeout').value)
+            self.get_parameter('feedback_timeout').value,
+            GoalBounds(self.get_parameter('max_duration').value,
+                       self.get_parameter('min_speed_scaling').value),
+            self.get_parameter('drive_status_timeout').value)
+        self.max_waypoints = self.get_parameter('max_waypoints').value
+        self._diagnosed_mode = None
         self.stats = CycleStats(1.0 / rate)
         self.state_tier = make_tier('exact_3d')
         self._command = RackCommand(name=list(RACK_NAMES))
@@ -90,6 +108,7 @@ class ControllerNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10)
         self.create_subscription(TaskGoal, '~/target', self._on_target, 10)
+        self.create_subscription(DriveStatus, '/dsbeam/drive_status', self._on_drive_status, 10)
         self.create_service(MoveTo, '~/move_to', self._on_move_to)
         self.create_service(Command, '~/stop', self._on_stop)
         self.create_service(Command, '~/home', self._on_home)
@@ -101,6 +120,14 @@ class ControllerNode(Node):
         self.create_timer(1.0 / rate, self._cycle)
         self.create_timer(0.02, self._publish_state)
         self.create_timer(1.0, self._publish_diagnostics)
+
+    def on_callback_error(self, what, exc):
+        """A failed callback may have started a motion it did not report: brake and hold."""
+        if self.core is not None and self.core.mode in (Mode.MOVING, Mode.STOPPING):
+            self._streamed = None
+            self.core.stop()
+            return 'braking to a hold'
+        return 'holding, last good state kept'
 
     # ------------------------------------------------------------------------------ parameters
     def _limits(self):
@@ -116,7 +143,7 @@ class ControllerNode(Node):
             if p.name == 'interpolation' and p.value not in STRATEGIES:
                 return SetParametersResult(successful=False, reason='interpolation must be one '
                                            'of %s, got %r' % (', '.join(STRATEGIES), p.value))
-        if hasattr(self, 'core'):
+        if self.core is not None:
             for p in params:
                 if p.name == 'ik_tier':
                     self.core.ik_tier = p.value
@@ -126,6 +153,8 @@ class ControllerNode(Node):
                     self.core.tracking_tolerance = p.value
                 elif p.name == 'feedback_timeout':
                     self.core.feedback_timeout = p.value
+                elif p.name == 'drive_status_timeout':
+                    self.core.drive_status_timeout = p.value
                 elif p.name == 'target_timeout':
                     self._target_timeout = p.value
                 elif p.name in ('max_velocity', 'max_acceleration', 'max_jerk'):
@@ -148,6 +177,9 @@ class ControllerNode(Node):
         if np.all(np.isfinite(racks)):
             self.core.on_feedback(racks, time.monotonic())
 
+    def _on_drive_status(self, msg):
+        self.core.on_drive_status(msg.state, msg.watchdog_tripped, msg.message, time.monotonic())
+
     def _cycle(self):
         self.stats.tick(time.monotonic())
         now = time.monotonic()
@@ -156,6 +188,8 @@ class ControllerNode(Node):
             if self.core.mode == Mode.MOVING:
                 self.core.stop()
         command = self.core.step(now)
+        if self.core.mode != self._diagnosed_mode:
+            self._publish_diagnostics()   # every mode change at once, not only at 1 Hz
         if command is None:
             return
         q, v, a = command
@@ -171,13 +205,17 @@ class ControllerNode(Node):
         return response
 
     def _plan_goal(self, goal):
+        now = time.monotonic()
         if goal.type == TaskGoal.TYPE_CONFIGURATION:
-            return self.core.move_to_configuration(configuration_vector(goal.configuration),
-                                                   goal.speed_scaling, goal.duration)
+            try:
+                x = configuration_vector(goal.configuration)
+            except KinematicsError as exc:
+                return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
+            return self.core.move_to_configuration(x, goal.speed_scaling, goal.duration, now)
         if goal.type == TaskGoal.TYPE_TIP_TARGET:
             p, d = goal.tip_target.position, goal.tip_target.direction
             return self.core.move_to_tip([p.x, p.y, p.z], [d.x, d.y, d.z], goal.speed_scaling,
-                                         goal.duration)
+                                         goal.duration, now)
         return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d (tip '
                        'target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
                                             TaskGoal.TYPE_TIP_TARGET, goal.type))
@@ -195,6 +233,8 @@ class ControllerNode(Node):
             response.target = configuration_msg(outcome.target)
             response.rack_target = outcome.rack_target.tolist()
             response.planned_duration = outcome.duration
+            response.target_tip_pose = pose_msg(*self.state_tier.tip_pose(self.geometry,
+                                                                          outcome.target))
         return response
 
     def _on_target(self, msg):
@@ -211,7 +251,7 @@ class ControllerNode(Node):
 
     def _on_home(self, request, response):
         home = [self.get_parameter('home_length').value, 0.0, 0.0, 0.0, 0.0]
-        outcome = self.core.move_to_configuration(home)
+        outcome = self.core.move_to_configuration(home, now=time.monotonic())
         if outcome.success:
             self._streamed = None
         return self._outcome_to(response, outcome)
@@ -262,15 +302,23 @@ class ControllerNode(Node):
 
     # --------------------------------------------------------------------------------- action
     def _accept_follow(self, goal):
-        if not goal.waypoints:
-            return GoalResponse.REJECT
+        # Every goal is accepted and checked in the execute callback, so that a refusal comes
+        # back with its error code and reason (a rejection carries neither).
         return GoalResponse.ACCEPT
 
     async def _execute_follow(self, goal_handle):
-        from .follow import follow_trajectory
         self._action = goal_handle
         try:
             return await follow_trajectory(self, goal_handle)
+        except Exception as exc:  # noqa: BLE001 - the node's boundary: abort, report, hold
+            self.callback_errors += 1
+            self.get_logger().error('follow_trajectory: %s: %s' % (type(exc).__name__, exc))
+            self.core.stop()
+            if goal_handle.is_active:
+                goal_handle.abort()
+            return FollowTaskTrajectory.Result(
+                error_code=ErrorCode.INTERNAL,
+                message='internal error (%s: %s): holding' % (type(exc).__name__, exc))
         finally:
             self._action = None
 
@@ -295,11 +343,13 @@ class ControllerNode(Node):
     def _publish_diagnostics(self):
         summary = self.stats.summary()
         status = DiagnosticStatus(name='dsbeam controller', hardware_id='dsbeam')
-        status.level = DiagnosticStatus.OK if self.core.mode != Mode.FEEDBACK_LOST else (
-            DiagnosticStatus.WARN)
+        status.level = DiagnosticStatus.OK if self.core.mode not in (
+            Mode.FEEDBACK_LOST, Mode.DRIVES_OFF) else DiagnosticStatus.WARN
         status.message = self.core.message
         status.values = [KeyValue(key=k, value='%.6g' % v) for k, v in summary.items()]
         status.values.append(KeyValue(key='mode', value=self.core.mode.name))
+        status.values.append(KeyValue(key='callback_errors', value=str(self.callback_errors)))
+        self._diagnosed_mode = self.core.mode
         goal = self.core.goal
         status.values.append(KeyValue(key='goal', value='none' if goal is None else
                                       ' '.join('%.5g' % v for v in goal[0])))

@@ -10,6 +10,10 @@ import numpy as np
 from ..kinematics import RACK_NAMES, KinematicsError, configuration_from_racks
 
 _VELOCITY_SLACK = 1.05  # commands may exceed the velocity limit by rounding, not more
+# [m] how far a command may lie from every consistent rack set (the sixth condition). The
+# controller's straight-line rack strategy breaks it by about 1 um; a command a millimetre off
+# strains rigid racks by what no shape can take up, and is a bad command, not a path.
+MAX_INCONSISTENCY = 1e-3
 
 
 class CommandError(ValueError):
@@ -17,7 +21,7 @@ class CommandError(ValueError):
 
 
 def validate_rack_command(geometry, names, position, velocity=(), acceleration=(),
-                          initial=None):
+                          initial=None, max_inconsistency=MAX_INCONSISTENCY):
     """Check a rack command; return (positions (6,), velocities (6,), configuration (5,)).
 
     Positions and velocities are in rack order; the configuration is the rack-space estimate
@@ -32,14 +36,19 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
         One entry per name (velocity and acceleration may be empty: zero).
     initial : ndarray (5,), optional
         A nearby configuration (the last accepted command's) to start the limit check from.
+    max_inconsistency : float
+        Largest distance [m] of any rack from the nearest consistent rack set.
 
     Raises
     ------
     CommandError
         For unknown or missing names, mismatched lengths, non-finite values, a velocity above
-        the rack limit, or rack positions outside the arm (L range, bend limit).
+        the rack limit, rack positions outside the arm (L range, bend limit), or a rack set
+        further than ``max_inconsistency`` from every consistent one.
     """
     names = list(names)
+    if any(not isinstance(n, str) for n in names):
+        raise CommandError('rack command names must be strings, got %r' % (names[:8],))
     if sorted(names) != sorted(RACK_NAMES) or len(names) != 6:
         raise CommandError('rack command names must be exactly %s (any order), got %s'
                            % (', '.join(RACK_NAMES), names))
@@ -62,16 +71,24 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
         raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s'
                            % (np.max(np.abs(arrays['velocity'])), vmax))
     return arrays['position'], arrays['velocity'], _check_configuration(
-        geometry, arrays['position'], initial)
+        geometry, arrays['position'], initial, max_inconsistency)
 
 
-def _check_configuration(geometry, q, initial):
+def _check_configuration(geometry, q, initial, max_inconsistency):
     try:
         # 1e-7 m, a seventieth of an encoder count, decides the limits well enough; from a warm
         # start it takes two Gauss-Newton steps.
-        return configuration_from_racks(geometry, q, nodes=8, tol=1e-7, initial=initial).x
+        est = configuration_from_racks(geometry, q, nodes=8, tol=1e-7, initial=initial)
     except KinematicsError as exc:
         raise CommandError('rack positions refused: %s' % exc) from None
+    # The limits hold for the configuration found, so it must be the command's own: a solve
+    # that could not move from its warm start leaves a large residual, and is refused here.
+    off = float(np.max(np.abs(est.residual_vector)))
+    if not off <= max_inconsistency:
+        raise CommandError('rack positions refused: %.4g m from every consistent rack set (at '
+                           'most %.4g m allowed): no shape of the arm has these racks'
+                           % (off, max_inconsistency))
+    return est.x
 
 
 class RackCommandValidator:
@@ -81,13 +98,15 @@ class RackCommandValidator:
     a refused command leaves the warm start as it was.
     """
 
-    def __init__(self, geometry):
+    def __init__(self, geometry, max_inconsistency=MAX_INCONSISTENCY):
         self.geometry = geometry
+        self.max_inconsistency = max_inconsistency
         self._last = None
 
     def __call__(self, names, position, velocity=(), acceleration=()):
         """Check one command of the stream (see validate_rack_command)."""
         positions, velocities, x = validate_rack_command(
-            self.geometry, names, position, velocity, acceleration, self._last)
+            self.geometry, names, position, velocity, acceleration, self._last,
+            self.max_inconsistency)
         self._last = x
         return positions, velocities

@@ -8,7 +8,13 @@ Each transition returns (success, error_code, message) for the service response.
 import enum
 
 # Values of dsbeam_msgs/ErrorCode and DriveStatus, kept here so this module needs no ROS.
-SUCCESS, NOT_ENABLED, FAULT_CODE, TIMEOUT = 0, -4, -5, -6
+SUCCESS, OUT_OF_LIMITS, NOT_ENABLED, FAULT_CODE, TIMEOUT = 0, -2, -4, -5, -6
+# [m] Defaults of the two jump guards (parameters resume_tolerance and max_command_jump of the
+# drivers): a holding drive takes up a command stream only where its racks are (the controller
+# re-anchors at /joint_states, within an encoder count); a following drive refuses a command
+# further from its racks than any tracking lag (a second or broken command source).
+RESUME_TOLERANCE = 1e-3
+MAX_COMMAND_JUMP = 0.02
 
 
 class DriveState(enum.IntEnum):
@@ -23,10 +29,14 @@ class DriveState(enum.IntEnum):
 class DriveStateMachine:
     """Enable, disable, stop, recover, faults and the command watchdog."""
 
-    def __init__(self, watchdog_timeout):
+    def __init__(self, watchdog_timeout, resume_tolerance=RESUME_TOLERANCE,
+                 max_command_jump=MAX_COMMAND_JUMP):
         self.state = DriveState.DISABLED
         self.message = 'disabled: call enable'
         self.watchdog_timeout = watchdog_timeout
+        self.resume_tolerance = resume_tolerance
+        self.max_command_jump = max_command_jump
+        self.refused_jumps = 0
         self.watchdog_tripped = False
         self.last_command_time = None
 
@@ -68,12 +78,23 @@ class DriveStateMachine:
         """Enter FAULT: the caller holds every rack."""
         self._set(DriveState.FAULT, reason)
 
-    def accept_command(self, now):
-        """Whether a valid command may move the racks now; (ok, error_code, reason)."""
+    def accept_command(self, now, offset=0.0):
+        """Whether a valid command may move the racks now; (ok, error_code, reason).
+
+        ``offset`` [m] is the command's largest distance from the racks' present positions.
+        """
         if self.state == DriveState.FAULT:
             return False, FAULT_CODE, 'in fault: command ignored'
         if self.state == DriveState.DISABLED:
             return False, NOT_ENABLED, 'disabled: command ignored'
+        limit = (self.resume_tolerance if self.state == DriveState.HOLDING
+                 else self.max_command_jump)
+        if not offset <= limit:
+            self.refused_jumps += 1
+            what = 'resume' if self.state == DriveState.HOLDING else 'follow'
+            return False, OUT_OF_LIMITS, (
+                'command %.4g m from the racks refused: to %s, a command must lie within %.4g m '
+                'of them (re-anchor at joint_states)' % (offset, what, limit))
         self.last_command_time = now
         if self.state == DriveState.HOLDING:
             self.watchdog_tripped = False

@@ -95,6 +95,10 @@ def _inside_formula_domain(geometry, x):
 
 
 def _solve_scaled(jac, rhs):
+    if not (np.all(np.isfinite(jac)) and np.all(np.isfinite(rhs))):
+        # LAPACK may loop without end on non-finite input: refuse before calling it.
+        raise KinematicsError('the rack solve met a non-finite value (the input is outside '
+                              'the model\'s range)')
     step, *_ = np.linalg.lstsq(jac * COLUMN_SCALE, rhs, rcond=None)
     return step * COLUMN_SCALE
 
@@ -125,6 +129,14 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
         Warm start (e.g. the previous estimate of a stream); default: the closed first-order
         inverse.
 
+    Raises
+    ------
+    ConfigurationError
+        A rack outside :meth:`ArmGeometry.rack_position_bounds`, L <= 0, or (with
+        ``validate``) an estimate outside the arm's limits.
+    KinematicsError
+        Non-finite or wrongly shaped input, an unknown method.
+
     Returns
     -------
     RackEstimate
@@ -133,6 +145,12 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     if method not in ESTIMATION_METHODS:
         raise KinematicsError('method must be one of %s, got %r'
                               % (', '.join(ESTIMATION_METHODS), method))
+    low, high = geometry.rack_position_bounds()
+    outside = np.flatnonzero((q < low) | (q > high))
+    if outside.size:
+        i = int(outside[0])
+        raise ConfigurationError('rack %d position %.6g m is outside the range any rack of this '
+                                 'arm can take, [%.6g, %.6g] m' % (i, q[i], low, high))
     if q[:3].mean() <= 0:
         raise ConfigurationError('racks give an exposed length L = mean(parallel racks) = %.6g m;'
                                  ' it must be positive' % q[:3].mean())

@@ -35,6 +35,11 @@ _RANGES = {
 }
 
 
+# [m] beyond the racks' reachable range before a rack position is implausible (see
+# ArmGeometry.rack_position_bounds): far above encoder quantisation, noise and rack strain.
+RACK_BOUND_MARGIN = 0.01
+
+
 @dataclasses.dataclass(frozen=True)
 class ArmGeometry:
     """Parameters of one six-rack arm (SI units); see model.md section 10 for the default.
@@ -197,6 +202,28 @@ class ArmGeometry:
         """Body offsets d_j(0) of all six racks at the guide (s = 0), shape (..., 6, 2) [m]."""
         conv = self.convergent_offsets_at_guide(length)
         return np.concatenate([np.broadcast_to(self._parallel, conv.shape), conv], axis=-2)
+
+    def rack_length_range(self):
+        """Range (6, 2) [m] of each rack's length over every valid configuration.
+
+        |u x d| <= rho |u| <= bend_limit (every rack hole lies within rho of the backbone), so
+        w = 1 + u x d lies in [1 - bend_limit, 1 + bend_limit] and each rack length
+        l_j = int sqrt(w^2 + |d_j'|^2) ds in [L_min (1 - bl), L_max sqrt((1 + bl)^2 + |d_j'|^2)].
+        """
+        e2 = np.sum(self._slopes6 ** 2, axis=1)
+        low = np.full(6, self.length_min * (1 - self.bend_limit))
+        high = self.length_max * np.sqrt((1 + self.bend_limit) ** 2 + e2)
+        return np.stack([low, high], axis=1)
+
+    def rack_position_bounds(self):
+        """Plausible rack positions [low, high] [m]: :meth:`rack_length_range` widened.
+
+        The margin ``RACK_BOUND_MARGIN`` is far above quantisation, noise and rack strain: this
+        keeps absurd values (1e300) out of the solvers; the limit check is the configuration
+        estimate's.
+        """
+        span = self.rack_length_range()
+        return span[:, 0].min() - RACK_BOUND_MARGIN, span[:, 1].max() + RACK_BOUND_MARGIN
 
     def rack_slopes(self):
         """Slopes d'_j of all six racks along s, shape (6, 2) (zero for parallel racks) [1]."""

@@ -113,10 +113,13 @@ def validate_target(position, direction):
     """Return the target position (3,) [m] and unit direction (3,), or raise KinematicsError."""
     p = finite_array('target position', position, (3,))
     d = finite_array('target direction', direction, (3,))
-    norm = np.linalg.norm(d)
-    if norm < 1e-12:
+    # Scale by the largest component first: the norm of (1e300, 1e300, 1e300) overflows to inf
+    # and of (1e-200, 0, 0) underflows to 0, though both are good directions.
+    peak = np.max(np.abs(d))
+    if peak == 0.0:
         raise KinematicsError('target direction must be a non-zero vector, got %s' % d)
-    return p, d / norm
+    d = d / peak
+    return p, d / np.linalg.norm(d)
 
 
 def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, position_tol=1e-9,
