@@ -115,22 +115,53 @@ class DriveClient:
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self.command_pub.publish(msg)
 
-    def stream(self, target, seconds, rate=100.0, speed=0.049):
-        """Stream rack commands at ``rate`` for ``seconds``: from the measured racks to
-        ``target`` on a straight line in rack space at ``speed`` [m/s] (the fastest rack), then
-        ``target`` itself, spinning in between.
-
-        A command source does this (the drives take up a stream only where their racks are and
-        refuse a command far ahead of them); ``speed`` is just under the 0.05 m/s rack limit.
-        """
-        target = np.asarray(target, dtype=float)
-        start = self.racks() if self.joints else target
-        span = float(np.max(np.abs(target - start)))
-        t0 = time.monotonic()
-        end = t0 + seconds
+    def repeat(self, positions, seconds, rate=100.0):
+        """Publish the same raw rack command at ``rate`` for ``seconds``, spinning in between."""
+        end = time.monotonic() + seconds
         while time.monotonic() < end:
-            fraction = 1.0 if span == 0 else min(1.0, (time.monotonic() - t0) * speed / span)
-            self.send(start + fraction * (target - start))
+            self.send(positions)
+            self.spin_for(1.0 / rate)
+
+    def stream(self, target, seconds, rate=100.0, speed=0.049):
+        """Stream rack commands at ``rate`` for ``seconds``, moving to ``target`` as a source would.
+
+        The path is a straight line in configuration space from the measured racks to the
+        configuration nearest ``target`` (each command an exact, consistent rack set), timed so
+        that no rack exceeds ``speed`` [m/s], just under the 0.05 m/s limit; then ``target``
+        itself. The drives take up a stream only where their racks are and refuse a command far
+        ahead of them, and a straight line in rack space can leave the bend limit.
+        """
+        from dsbeam_control.kinematics import (
+            ArmGeometry,
+            configuration_from_racks,
+            rack_lengths_exact,
+        )
+        g = ArmGeometry.default()
+        target = np.asarray(target, dtype=float)
+        if not self.joints:
+            return self.repeat(target, seconds, rate)
+        command = self.racks()
+        x0 = configuration_from_racks(g, command, validate=False).x
+        x1 = configuration_from_racks(g, target, validate=False).x
+        fraction, last = 0.0, time.monotonic()
+        end = last + seconds
+        while time.monotonic() < end:
+            # Advance along the path while no rack moves faster than ``speed``.
+            now = time.monotonic()
+            allowed, last = speed * (now - last), now
+            low, high = fraction, 1.0
+            for _ in range(30):          # bisection: the furthest point within the budget
+                trial = high if _ == 0 else (low + high) / 2
+                q = rack_lengths_exact(g, x0 + trial * (x1 - x0))
+                if np.max(np.abs(q - command)) <= allowed:
+                    low = trial
+                    if _ == 0:
+                        break
+                else:
+                    high = trial
+            if low > fraction:
+                fraction, command = low, rack_lengths_exact(g, x0 + low * (x1 - x0))
+            self.send(target if fraction >= 1.0 else command)
             self.spin_for(1.0 / rate)
 
     def racks(self):

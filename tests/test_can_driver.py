@@ -125,7 +125,7 @@ def test_out_of_limit_commands_are_refused_and_homing(driver):
     before = client.racks()
     for positions in (np.full(6, 0.6), np.array([np.nan] * 6),
                       np.array([0.2, 0.3, 0.1, 0.2, 0.2, 0.2])):
-        client.stream(positions, 0.2)
+        client.repeat(positions, 0.2)
     np.testing.assert_allclose(client.racks(), before, atol=g.encoder_step)
     away = rack_lengths_exact(g, [0.21, 1.0, 0, 0, 0])
     client.stream(away, 1.0)
@@ -182,6 +182,50 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
         client.spin_for(response.planned_duration + 0.5)    # the service returns at the start
         goal = rack_lengths_exact(g, [0.23, 1.5, -1.0, 2.0, 0.5])
         np.testing.assert_allclose(client.racks(), goal, atol=2 * g.encoder_step)
+        assert stack.alive()
+    finally:
+        client.executor.shutdown()
+        client.node.destroy_node()
+        stack.stop()
+
+
+@pytest.mark.ros
+def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_context):
+    from dsbeam_control.bringup import Stack
+    from dsbeam_control.kinematics import ArmGeometry
+
+    from dsbeam_msgs.srv import MoveTo
+    stack = Stack(sim=False, can=True, emulate=True, quiet=True)
+    client = DriveClient(ros_context)
+    step = ArmGeometry.default().encoder_step
+    try:
+        assert spin_until(client.executor, lambda: client.joints, 20.0)
+        assert client.command('enable').success
+        assert wait_for_controller_mode(client.node, client.executor, 'HOLDING')
+        mover = client.node.create_client(MoveTo, '/controller/move_to')
+
+        def move(length, a):
+            request = MoveTo.Request()
+            request.goal.type = 0
+            request.goal.configuration.length = float(length)
+            request.goal.configuration.a = [float(a), 0.0]
+            request.goal.configuration.b = [0.0, 0.0]
+            return client.call(mover, request, timeout=30.0)
+        assert move(0.3, 2.0).success
+        client.spin_for(0.4)                                 # mid-motion: a drive faults
+        assert _inject(client, 'drive_fault', 'rack_c1', 0x2310).success
+        assert wait_for_controller_mode(client.node, client.executor, 'DRIVES_OFF')
+        response = move(0.2, 0.0)
+        assert not response.success and response.error_code == -5
+        assert 'fault' in response.message and 'recover' in response.message
+        client.spin_for(0.5)
+        stopped = client.racks()
+        assert client.command('recover').success
+        assert client.command('enable').success
+        assert wait_for_controller_mode(client.node, client.executor, 'HOLDING')
+        client.spin_for(1.0)
+        assert np.max(np.abs(client.racks() - stopped)) <= 2 * step    # no jump to the old path
+        assert move(0.25, 0.0).success
         assert stack.alive()
     finally:
         client.executor.shutdown()

@@ -37,7 +37,9 @@ def core_timing(repeats):
     from dsbeam_control.controller.core import ControllerCore, Limits
     from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact, solve_ik
     g = ArmGeometry.default()
+    from dsbeam_control.controller.core import DRIVE_HOLDING
     core = ControllerCore(g, 250.0, Limits(0.05, 0.5, 10.0))
+    core.on_drive_status(DRIVE_HOLDING, False, 'enabled', 0.0)   # goals need enabled drives
     core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
     core.move_to_configuration([0.3, 0.0, 5.0, 2.0, 10.0])
     times = {'ruckig': [], 'projection': []}

@@ -5,6 +5,11 @@ There is no ros2 launch here.
 The children run with the caller's environment (loopback discovery, ROS_DOMAIN_ID), get the
 shared parameter files, and are stopped by their own process ids: SIGINT first, then SIGKILL
 after a grace period. SIGINT and SIGTERM to bringup are forwarded to them.
+
+A child that dies is reported (name, exit status) and the others keep running: the controller
+holds without feedback and the drives hold without commands, which is the safe state; taking
+the rest down with it would only remove the diagnostics. bringup ends when every child has
+ended, or on SIGINT / SIGTERM.
 """
 
 import os
@@ -40,6 +45,8 @@ class Stack:
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
                  driver_params=()):
         self.children = []
+        self.names = []
+        self.reported = set()
         out = subprocess.DEVNULL if quiet else None
         if sim:
             argv = [executable('dsbeam_sim_node', 'sim_node'), '--ros-args', '--params-file',
@@ -48,6 +55,7 @@ class Stack:
                 argv += ['-p', 'scene_file:=%s' % os.path.abspath(scene)]
             self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
                                                   start_new_session=True))
+            self.names.append('sim_node')
         if can:
             argv = [executable('dsbeam_control', 'can_driver'), '--ros-args', '--params-file',
                     share('dsbeam_control', 'config', 'can_driver.yaml')]
@@ -55,16 +63,31 @@ class Stack:
                 argv += ['-p', p]
             self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
                                                   start_new_session=True))
+            self.names.append('can_driver')
         argv = [executable('dsbeam_control', 'controller'), '--ros-args', '--params-file',
                 share('dsbeam_control', 'config', 'controller.yaml')]
         for p in params:
             argv += ['-p', p]
         self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
                                               start_new_session=True))
+        self.names.append('controller')
 
     def alive(self):
         """Whether every child still runs."""
         return all(c.poll() is None for c in self.children)
+
+    def any_alive(self):
+        """Whether at least one child still runs."""
+        return any(c.poll() is None for c in self.children)
+
+    def newly_ended(self):
+        """(name, exit status) of the children that ended since the last call."""
+        out = []
+        for name, child in zip(self.names, self.children, strict=True):
+            if child.poll() is not None and child.pid not in self.reported:
+                self.reported.add(child.pid)
+                out.append((name, child.returncode))
+        return out
 
     def stop(self, grace=5.0):
         """Stop every child by its id: SIGINT, then SIGKILL after ``grace`` seconds."""
@@ -96,13 +119,22 @@ def main(args):
 
     def note(signum, frame):
         events.append(signum)
-    # A signal to bringup, or a child that exits, ends the wait; the children are then stopped.
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD):
+    # A signal to bringup ends the wait; a child that exits is reported and the rest run on.
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGCHLD, signal.SIGALRM):
         signal.signal(signum, note)
+
+    def stop_requested():
+        return any(e in (signal.SIGINT, signal.SIGTERM) for e in events)
     stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate)
     try:
-        while stack.alive() and not any(e != signal.SIGCHLD for e in events):
+        while stack.any_alive() and not stop_requested():
+            for name, status in stack.newly_ended():
+                print('bringup: %s ended (exit status %s); the other nodes keep running and '
+                      'hold (Ctrl-C stops them)' % (name, status), file=sys.stderr, flush=True)
+            events[:] = [e for e in events if e in (signal.SIGINT, signal.SIGTERM)]
+            signal.setitimer(signal.ITIMER_REAL, 1.0)   # a pause that always ends
             signal.pause()
     finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
         stack.stop()
-    return 0 if any(e != signal.SIGCHLD for e in events) else 1
+    return 0 if stop_requested() else 1

@@ -124,6 +124,18 @@ class GuardedNode(Node):
         return guarded
 
 
+def command_sources_warning(node, topic):
+    """'' or a warning for the drive status when more than one node publishes ``topic``.
+
+    Two controllers (or a controller and a test tool) streaming at once fight over the racks;
+    the drives cannot tell whose command is right, so they say so on every status.
+    """
+    count = node.count_publishers(topic)
+    if count <= 1:
+        return ''
+    return ' [warning: %d publishers on %s: more than one command source]' % (count, topic)
+
+
 def _type_name(kind):
     return {Parameter.Type.DOUBLE: 'a double', Parameter.Type.INTEGER: 'an integer',
             Parameter.Type.STRING: 'a string', Parameter.Type.BOOL: 'a bool'}.get(
@@ -140,28 +152,32 @@ def _spin_quietly(executor):
 def run_node(factory, args=None, companion=None):
     """rclpy.init, spin ``factory()`` until SIGINT/SIGTERM or shutdown, destroy it, try_shutdown.
 
-    SIGINT and SIGTERM shut the context down from a Python signal handler instead of raising
-    KeyboardInterrupt wherever the main thread is: raised inside rclpy's message conversion,
-    KeyboardInterrupt surfaces as a RuntimeError traceback.
+    SIGINT and SIGTERM only set a flag, read between executor turns (every 0.1 s at most):
+    rclpy's own handling raises KeyboardInterrupt wherever the main thread is, and inside the
+    message conversion of a take that surfaces as a RuntimeError traceback.
 
     ``companion(node)``, if given, builds a second node spun by its own executor on a daemon
     thread (services that wait for the main node's timer).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
 
-    def shutdown(signum, frame):
-        rclpy.try_shutdown()
-    previous = {s: signal.signal(s, shutdown) for s in (signal.SIGINT, signal.SIGTERM)}
+    def request_stop(signum, frame):
+        stop.set()
+    previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
     node = side = None
     try:
         node = factory()
         if companion is not None:
             side = companion(node)
-            executor = SingleThreadedExecutor()
-            executor.add_node(side)
-            threading.Thread(target=_spin_quietly, args=(executor,), name='companion',
+            side_executor = SingleThreadedExecutor()
+            side_executor.add_node(side)
+            threading.Thread(target=_spin_quietly, args=(side_executor,), name='companion',
                              daemon=True).start()
-        rclpy.spin(node)
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

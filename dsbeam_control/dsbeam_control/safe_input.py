@@ -2,8 +2,9 @@
 
 Every input is bounded before it is parsed: a regular file only (not a directory, a FIFO or
 ``/dev/zero``), at most ``max_bytes``, UTF-8; YAML through the safe loader only (no tags that
-build objects; 1e-3 is a number as in YAML 1.2), at most ``MAX_DEPTH`` levels and ``MAX_NODES`` values (aliases count each time
-they are used, so a "billion laughs" document is refused, not expanded), string keys only.
+build objects; 1e-3 is a number, as in YAML 1.2), at most ``MAX_DEPTH`` levels and
+``MAX_NODES`` values (aliases count each time they are used, so a "billion laughs" document
+is refused, not expanded), string keys only.
 Numbers are finite floats within float range (a 400-digit integer is refused, not an
 OverflowError later). Every refusal is an :class:`InputError` that names the source and why.
 """

@@ -29,7 +29,12 @@ from dsbeam_control.kinematics import (
     KinematicsError,
     rack_lengths_exact,
 )
-from dsbeam_control.node_tools import GuardedNode, float_range, run_node
+from dsbeam_control.node_tools import (
+    GuardedNode,
+    command_sources_warning,
+    float_range,
+    run_node,
+)
 from dsbeam_control.ros_msgs import arm_state_msg, path_msg
 from nav_msgs.msg import Path
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -217,7 +222,7 @@ class SimNode(GuardedNode):
         msg.rack_error_code = [0] * 6
         msg.watchdog_tripped = self.drive.watchdog_tripped
         msg.bus_load = 0.0
-        msg.message = self.drive.message
+        msg.message = self.drive.message + command_sources_warning(self, '/dsbeam/rack_command')
         self.status_pub.publish(msg)
         self._last_status = (self.drive.state, self.drive.watchdog_tripped)
 

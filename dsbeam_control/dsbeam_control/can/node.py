@@ -23,7 +23,7 @@ from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
-from ..node_tools import GuardedNode, float_range, run_node
+from ..node_tools import GuardedNode, command_sources_warning, float_range, run_node
 from . import protocol as co
 from .master import GIL_SWITCH_INTERVAL
 from .settings import DriverSettings, SettingsError, declare_parameters
@@ -125,7 +125,7 @@ class CanDriverNode(GuardedNode):
         msg.rack_error_code = [int(c) for c in self.master.error_code]
         msg.watchdog_tripped = state.watchdog_tripped
         msg.bus_load = float(self.bus_load)
-        msg.message = state.message
+        msg.message = state.message + command_sources_warning(self, '/dsbeam/rack_command')
         self.status_pub.publish(msg)
         self._last_status = (state.state, state.watchdog_tripped)
 

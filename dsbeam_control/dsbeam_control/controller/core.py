@@ -253,11 +253,10 @@ class ControllerCore:
         inp.target_position = target.tolist()
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
-        lim = self.limits
-        mv, ma, mj = TASK_MARGINS if self.strategy == 'task' else (1.0, 1.0, 1.0)
-        inp.max_velocity = [lim.velocity * scaling * mv] * 6
-        inp.max_acceleration = [lim.acceleration * scaling * ma] * 6
-        inp.max_jerk = [lim.jerk * scaling * mj] * 6
+        velocity, acceleration, jerk = self.planning_limits(scaling)
+        inp.max_velocity = [velocity] * 6
+        inp.max_acceleration = [acceleration] * 6
+        inp.max_jerk = [jerk] * 6
         inp.minimum_duration = duration if duration > 0 else None
         trajectory = ruckig.Trajectory(6)
         try:
@@ -281,6 +280,18 @@ class ControllerCore:
         self.mode, self.message = Mode.MOVING, 'moving to the goal'
         return Outcome(True, SUCCESS, 'moving: %.3g s planned' % trajectory.duration, x, target,
                        trajectory.duration)
+
+    def planning_limits(self, scaling):
+        """Rack (velocity, acceleration, jerk) limits a motion is planned with at ``scaling``.
+
+        The rack limits times the speed scaling, inside the task strategy's margins: every plan
+        (goals, trajectory segments and their pre-checks) uses these, so a pre-check never
+        passes what the plan then refuses.
+        """
+        mv, ma, mj = TASK_MARGINS if self.strategy == 'task' else (1.0, 1.0, 1.0)
+        lim = self.limits
+        return lim.velocity * scaling * mv, lim.acceleration * scaling * ma, (
+            lim.jerk * scaling * mj)
 
     def _path_problem(self, trajectory):
         """Why the planned rack path leaves the arm's limits, or ''."""

@@ -70,8 +70,8 @@ async def _waypoint_configurations(node, waypoints):
 
 
 def _segment_minimum_times(node, configurations, scaling):
-    """Shortest rest-to-rest time of each segment at the scaled rack limits [s]."""
-    lim = node.core.limits
+    """Shortest rest-to-rest time of each segment, planned as the core plans it [s]."""
+    velocity, acceleration, jerk = node.core.planning_limits(scaling)
     otg = ruckig.Ruckig(6)
     times = []
     start = node.core.command_position
@@ -79,9 +79,9 @@ def _segment_minimum_times(node, configurations, scaling):
         target = rack_lengths_exact(node.geometry, x)
         inp = ruckig.InputParameter(6)
         inp.current_position, inp.target_position = start.tolist(), target.tolist()
-        inp.max_velocity = [lim.velocity * scaling] * 6
-        inp.max_acceleration = [lim.acceleration * scaling] * 6
-        inp.max_jerk = [lim.jerk * scaling] * 6
+        inp.max_velocity = [velocity] * 6
+        inp.max_acceleration = [acceleration] * 6
+        inp.max_jerk = [jerk] * 6
         trajectory = ruckig.Trajectory(6)
         try:
             result = otg.calculate(inp, trajectory)

@@ -1,0 +1,32 @@
+"""The soak in two minutes (the 30-minute run is dsbeam_control/benchmarks/soak.py)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from ros_helpers import HERE
+
+SOAK = os.path.join(os.path.dirname(HERE), 'dsbeam_control', 'benchmarks', 'soak.py')
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_two_minute_soak_keeps_every_node_up_and_flat(tmp_path):
+    proc = subprocess.run([sys.executable, SOAK, '--minutes', '2', '--out', str(tmp_path)],
+                          capture_output=True, text=True, timeout=400)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    with open(tmp_path / 'soak.json') as stream:
+        summary = json.load(stream)
+    assert summary['alive'] and summary['no_answer'] == 0
+    assert summary['controller_callback_errors'] == 0
+    assert summary['sent'] >= 15 and summary['refused'] == 0, summary['refusal_reasons']
+    # Every goal followed to its end is reached at the racks (3 counts).
+    assert summary['not_reached'] == 0 and summary['reached'] >= 3
+    # The task strategy sends consistent rack sets only.
+    assert summary['max_consistency_residual_m'] < 1e-6
+    # No leak: growth over two minutes is allocator noise, not per-cycle allocation (250 000
+    # cycles would leave tens of MiB).
+    for name, start in summary['rss_start_mib'].items():
+        assert summary['rss_end_mib'][name] - start < 15.0, (name, summary)
