@@ -190,12 +190,22 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
 
 
 @pytest.mark.ros
-def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_context):
+@pytest.mark.parametrize('fault, rack, code, undo', [
+    ('drive_fault', 'rack_c1', 0x2310, None),
+    ('heartbeat_loss', 'rack_p1', 0, 'restore'),
+    ('bus_off', '', 0, None),
+])
+def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_context, fault, rack,
+                                                                      code, undo):
     from dsbeam_control.bringup import Stack
     from dsbeam_control.kinematics import ArmGeometry
 
     from dsbeam_msgs.srv import MoveTo
-    stack = Stack(sim=False, can=True, emulate=True, quiet=True)
+    # Supervision timeouts above what a loaded 2-core machine delays the emulated drives'
+    # heartbeats by (0.4 s seen): this test is about the controller, not supervision timing.
+    stack = Stack(sim=False, can=True, emulate=True, quiet=True,
+                  driver_params=['heartbeat_timeout:=%s' % ('0.3' if undo else '1.0'),
+                                 'feedback_timeout:=0.5'])
     client = DriveClient(ros_context)
     step = ArmGeometry.default().encoder_step
     try:
@@ -212,14 +222,17 @@ def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_contex
             request.goal.configuration.b = [0.0, 0.0]
             return client.call(mover, request, timeout=30.0)
         assert move(0.3, 2.0).success
-        client.spin_for(0.4)                                 # mid-motion: a drive faults
-        assert _inject(client, 'drive_fault', 'rack_c1', 0x2310).success
+        client.spin_for(0.4)                                 # mid-motion: the fault
+        assert _inject(client, fault, rack, code).success
         assert wait_for_controller_mode(client.node, client.executor, 'DRIVES_OFF')
         response = move(0.2, 0.0)
         assert not response.success and response.error_code == -5
         assert 'fault' in response.message and 'recover' in response.message
         client.spin_for(0.5)
         stopped = client.racks()
+        if undo:
+            assert _inject(client, undo, rack).success
+            client.spin_for(0.2)
         assert client.command('recover').success
         assert client.command('enable').success
         assert wait_for_controller_mode(client.node, client.executor, 'HOLDING')

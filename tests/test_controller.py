@@ -301,10 +301,15 @@ def test_cli_move_state_stop(stack):
         proc = subprocess.run([dsbeam, *argv], capture_output=True, text=True, timeout=60)
         return proc.returncode, json.loads(proc.stdout.strip().splitlines()[-1])
     code, out = cli('move', '--tip', '0.03', '0', '0.22', '--direction', '0.3', '0', '1')
-    assert code == 0 and out['success'] and out['tip_error'] < 1e-4, out
+    # Reached is decided at the racks (3 counts by default); the tip error beside it is the
+    # controller's estimate from quantised encoders: one count on one rack moves the tip by
+    # about 0.1 mm here, so 1 mm bounds three counts on every rack.
+    assert code == 0 and out['success'] and out['rack_error_counts'] <= 3, out
+    assert out['tip_error'] < 1e-3 and 'goal reached' in out['message'], out
+    np.testing.assert_allclose(out['target_tip'], [0.03, 0, 0.22], atol=1e-6)
     code, out = cli('state')
     assert code == 0 and {'length', 'a', 'b', 'tip', 'residual', 'tier'} <= set(out)
-    assert np.linalg.norm(np.array(out['tip']['position']) - [0.03, 0, 0.22]) < 1e-4
+    assert np.linalg.norm(np.array(out['tip']['position']) - [0.03, 0, 0.22]) < 1e-3
     code, out = cli('move', '--length', '0.9', '--a', '0', '0', '--b', '0', '0')
     assert code == 1 and not out['success'] and 'outside' in out['message']
     code, out = cli('stop')

@@ -246,6 +246,34 @@ def test_hostile_rack_commands_from_a_second_publisher(ros_context):
 
 
 @pytest.mark.ros
+def test_hostile_scenes_are_refused_and_the_running_scene_stays(ros_context, tmp_path):
+    from dsbeam_msgs.srv import LoadScene
+    s = Stack(ros_context)
+    try:
+        deep = tmp_path / 'deep.yaml'
+        deep.write_text('loads: ' + '[' * 5000 + ']' * 5000)
+        binary = tmp_path / 'binary.yaml'
+        binary.write_bytes(b'name: \xff\xfe')
+        cases = [{'scene_file': '/dev/zero'}, {'scene_file': str(tmp_path)},
+                 {'scene_file': str(deep)}, {'scene_file': str(binary)},
+                 {'scene_yaml': '{1: 2, name: x}'}, {'scene_yaml': 'contact_stiffness: ' +
+                                                     '9' * 400},
+                 {'scene_yaml': 'obstacles: [{type: [sphere], center: [0, 0, 0], radius: 1}]'},
+                 {'scene_yaml': 'name: x\n' + '#' * (2 << 20)}]
+        for fields in cases:
+            response = s.call(LoadScene, '/sim_node/load_scene', LoadScene.Request(**fields))
+            assert not response.success and response.error_code == -11, response.message
+            assert 'the running scene "free space" stays' in response.message
+        assert s.children.alive()
+        response = s.call(LoadScene, '/sim_node/load_scene',
+                          LoadScene.Request(scene_yaml='name: ok\nloads: [{s: 0.1, force: '
+                                            '[0.1, 0, 0]}]'))
+        assert response.success and response.tier == 'statics_rigid'
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
 def test_a_fresh_simulators_first_command_may_be_absurd(child_process):
     from dsbeam_control.bringup import executable
     sim = child_process([executable('dsbeam_sim_node', 'sim_node')])
@@ -417,6 +445,51 @@ def test_sigint_under_a_command_flood_ends_cleanly(ros_context):
             os.killpg(sim.pid, signal.SIGKILL)
             sim.wait(timeout=10)
         node.destroy_node()
+
+
+def _cli(*argv, timeout=60):
+    import json
+    import shutil
+    start = time.monotonic()
+    proc = subprocess.run([shutil.which('dsbeam'), *argv], capture_output=True, text=True,
+                          timeout=timeout)
+    out = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else None
+    return proc, out, time.monotonic() - start
+
+
+@pytest.mark.ros
+def test_cli_refuses_at_once_and_reads_files_strictly(ros_context, tmp_path):
+    s = Stack(ros_context)
+    try:
+        assert s.controller_mode('DRIVES_OFF')
+        proc, out, elapsed = _cli('move', '--length', '0.25', '--a', '0', '0', '--b', '0', '0',
+                                  '--timeout', '30')
+        assert proc.returncode == 1 and out['error_code'] == -4 and 'enable' in out['message']
+        assert elapsed < 25.0          # refused, not timed out (30 s)
+        for text, reason in (('', 'must be a mapping'), ('- 1\n', 'must be a mapping'),
+                             ('waypoints: [{time: .inf, length: 0.2, a: [0, 0], b: [0, 0]}]',
+                              'finite'),
+                             ('waypoints: [{time: 1, length: 0.2, a: [0, 0, 5], b: [0, 0]}]',
+                              'list of 2 finite numbers')):
+            path = tmp_path / 'trajectory.yaml'
+            path.write_text(text)
+            proc, out, _ = _cli('follow', str(path))
+            assert proc.returncode == 1 and 'Traceback' not in proc.stderr, proc.stderr
+            assert out['error_code'] == -1 and reason in out['message'], out
+        path.write_text('waypoints: [{time: 9000.0, length: 0.2, a: [0, 0], b: [0, 0]}]')
+        proc, out, _ = _cli('follow', str(path))
+        assert proc.returncode == 1 and out['error_code'] == -1, out
+        assert 'max_duration' in out['message']
+        for argv, reason in ((['move', '--length', '0.2', '--a', '0', '0', '--b', '0', '0',
+                               '--timeout', 'nan'], '--timeout'),
+                             (['move', '--length', '0.2', '--a', '0', '0', '--b', '0', '0',
+                               '--tolerance-counts', '-1'], '--tolerance-counts'),
+                             (['state', '--timeout', '1e300'], '--timeout')):
+            proc, _, _ = _cli(*argv)
+            assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
+        assert s.children.alive()
+    finally:
+        s.close()
 
 
 def _children(pid):

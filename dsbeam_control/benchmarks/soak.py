@@ -240,8 +240,10 @@ def main(argv=None):
     summary, rows = soak(args.minutes, args.rate, args.seed)
     text = report(summary, rows)
     print(text)
-    from dsbeam_control.benchmarking import write_results
+    from dsbeam_control.benchmarking import update_readme_section, write_results
     write_results(args.out, 'soak', text, rows or [{'window': -1}])
+    if os.path.abspath(args.out) == RESULTS:      # a full run: README quotes it
+        update_readme_section('soak', text)
     import json
     with open(os.path.join(args.out, 'soak.json'), 'w') as stream:
         json.dump(summary, stream, indent=1, default=float)

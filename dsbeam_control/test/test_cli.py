@@ -58,6 +58,13 @@ def test_bad_lines_get_specific_errors_and_order_is_kept():
     assert 'bend too strong' in errors[6]
 
 
+def test_the_console_script_answers_hostile_lines_and_goes_on():
+    lines = ['[' * 3000 + ']' * 3000, '{"racks": [%s]}' % ('9' * 5000),
+             '{"racks": [1e300, 0.2, 0.2, 0.2, 0.2, 0.2]}', json.dumps({'racks': [0.2] * 6})]
+    out = kin('config', lines)
+    assert len(out) == 4 and all('error' in o for o in out[:3]) and 'length' in out[3]
+
+
 def test_nan_and_unreachable_targets():
     out = kin('ik', ['{"position": [0, 0, 0.5], "direction": [0, 0, 1]}',
                      '{"position": [0, 0, NaN], "direction": [0, 0, 1]}',

@@ -34,6 +34,7 @@ from ..kinematics import (
 )
 from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
 from ..kinematics.estimation import consistency_direction
+from ..kinematics.ik import validate_target
 from ..kinematics.racks import _exact, _jacobian_exact
 
 # dsbeam_msgs/ErrorCode values (this module imports no ROS).
@@ -211,11 +212,9 @@ class ControllerCore:
         """Plan a move to configuration ``x``; nothing moves unless the whole path is valid.
 
         ``now`` [s] (the feedback clock) is when the drives' status is judged; None: the time
-        of the last feedback.
+        of the last feedback. What is wrong with the goal itself is said first, then whether the
+        arm can move now.
         """
-        refused = self.refusal(self._measured_time if now is None else now)
-        if refused is not None:
-            return refused
         try:
             x = as_config_vector(x)
             check_configuration(self.geometry, x)
@@ -226,17 +225,24 @@ class ControllerCore:
         scaling = self.check_timing(speed_scaling, duration)
         if isinstance(scaling, Outcome):
             return scaling
+        refused = self.refusal(self._measured_time if now is None else now)
+        if refused is not None:
+            return refused
         target = rack_lengths_exact(self.geometry, x)
         return self._plan(x, target, scaling, float(duration))
 
     def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0, now=None):
         """Inverse kinematics (warm start from the current configuration), then plan."""
-        refused = self.refusal(self._measured_time if now is None else now)
-        if refused is not None:
-            return refused
+        try:
+            validate_target(position, direction)
+        except KinematicsError as exc:
+            return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
         scaling = self.check_timing(speed_scaling, duration)
         if isinstance(scaling, Outcome):
             return scaling
+        refused = self.refusal(self._measured_time if now is None else now)
+        if refused is not None:
+            return refused
         try:
             result = solve_ik(self.geometry, position, direction, tier=self.ik_tier,
                               seed=self.config, position_tol=1e-7, direction_tol=1e-7)

@@ -125,9 +125,6 @@ def check_goal(node, goal, now):
 
     Returns (times, speed scaling, time tolerance, tip tolerance) or the refusal Outcome.
     """
-    refused = node.core.refusal(now)
-    if refused is not None:
-        return refused
     count = len(goal.waypoints)
     if not 1 <= count <= node.max_waypoints:
         return Outcome(False, ErrorCode.INVALID_INPUT, 'a trajectory needs 1 to %d waypoints '
@@ -147,6 +144,9 @@ def check_goal(node, goal, now):
         shown = times if count <= 8 else times[:4] + ['...'] + times[-2:]
         return Outcome(False, ErrorCode.INVALID_INPUT, 'waypoint times must increase strictly '
                        'from 0 and end by %g s (max_duration), got %s' % (limit, shown))
+    refused = node.core.refusal(now)
+    if refused is not None:
+        return refused
     return times, scaling, slack, tip_tolerance
 
 

@@ -1,0 +1,121 @@
+"""The ROS-free controller core: drive gating, re-anchoring, bounded goals, Ruckig failures."""
+
+import os
+
+import numpy as np
+import pytest
+from dsbeam_control.controller.core import (
+    DRIVE_DISABLED,
+    DRIVE_ENABLED,
+    DRIVE_FAULT,
+    DRIVE_HOLDING,
+    ControllerCore,
+    GoalBounds,
+    Limits,
+    Mode,
+)
+from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+G = ArmGeometry.default()
+START = rack_lengths_exact(G, [0.2, 0, 0, 0, 0])
+
+
+def core(drive=DRIVE_HOLDING, tripped=False):
+    c = ControllerCore(G, 250.0, Limits(0.05, 0.5, 10.0))
+    if drive is not None:
+        c.on_drive_status(drive, tripped, 'status', 0.0)
+    c.on_feedback(START, 0.0)
+    return c
+
+
+def run(c, seconds, t0=0.0, racks=None):
+    """Step the core, feeding back its own command (an ideal drive) unless ``racks``."""
+    t, out = t0, []
+    while t < t0 + seconds:
+        t += c.dt
+        c.on_drive_status(*c._drive[:3], t) if c._drive else None
+        command = c.step(t)
+        c.on_feedback(command[0] if racks is None else racks, t)
+        out.append(command[0].copy())
+    return t, np.array(out)
+
+
+@pytest.mark.parametrize('state, tripped, code, words', [
+    (None, False, -4, 'no drive status yet'),
+    (DRIVE_DISABLED, False, -4, 'call enable'),
+    (DRIVE_FAULT, False, -5, 'call recover'),
+    (DRIVE_HOLDING, True, -4, 'watchdog'),
+])
+def test_goals_are_refused_at_once_when_the_drives_cannot_follow(state, tripped, code, words):
+    c = core(state, tripped)
+    for outcome in (c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0),
+                    c.move_to_tip([0.0, 0.0, 0.3], [0, 0, 1], now=0.0)):
+        assert not outcome.success and outcome.error_code == code and words in outcome.message
+    assert c.mode == Mode.DRIVES_OFF and c.goal is None
+
+
+def test_stale_drive_status_refuses_and_a_fresh_one_allows():
+    c = core(DRIVE_ENABLED)
+    assert not c.move_to_configuration([0.3, 0, 0, 0, 0], now=5.0).success   # 5 s old
+    c.on_drive_status(DRIVE_ENABLED, False, '', 5.0)
+    assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=5.0).success
+
+
+def test_while_not_ready_the_command_follows_the_measurement_and_resumes_there():
+    c = core(DRIVE_ENABLED)
+    assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0).success
+    t, _ = run(c, 0.5)
+    c.on_drive_status(DRIVE_DISABLED, False, 'disabled', t)
+    moved = rack_lengths_exact(G, [0.24, 0, 0, 0, 0])     # the racks were moved meanwhile
+    t, commands = run(c, 0.2, t, racks=moved)
+    assert c.mode == Mode.DRIVES_OFF and 'aborted' in c.abort_reason
+    np.testing.assert_array_equal(commands[-1], moved)     # no stale set-point
+    c.on_drive_status(DRIVE_HOLDING, False, 'enabled', t)
+    q, v, _ = c.step(t + c.dt)
+    np.testing.assert_array_equal(q, moved)
+    assert c.mode == Mode.HOLDING and not np.any(v)
+
+
+@pytest.mark.parametrize('kwargs, words', [
+    ({'duration': 9000.0}, 'duration must be in'),
+    ({'duration': -1.0}, 'duration must be in'),
+    ({'duration': float('nan')}, 'duration must be in'),
+    ({'speed_scaling': 1e-4}, 'speed scaling must be in'),
+    ({'speed_scaling': 2.0}, 'speed scaling must be in'),
+    ({'speed_scaling': float('inf')}, 'speed scaling must be in'),
+])
+def test_absurd_timings_are_bounded_by_stated_parameters(kwargs, words):
+    c = core()
+    outcome = c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0, **kwargs)
+    assert not outcome.success and outcome.error_code == -1 and words in outcome.message
+    assert c.mode == Mode.HOLDING
+    wider = ControllerCore(G, 250.0, Limits(0.05, 0.5, 10.0), bounds=GoalBounds(10000.0, 1e-4))
+    wider.on_drive_status(DRIVE_HOLDING, False, '', 0.0)
+    wider.on_feedback(START, 0.0)
+    outcome = wider.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0, **kwargs)
+    if kwargs in ({'duration': 9000.0}, {'speed_scaling': 1e-4}):
+        # Past the default bounds, real Ruckig fails (error -101, a code its Python enum does
+        # not know): an answer, not an exception, and nothing moves.
+        assert not outcome.success and 'Ruckig' in outcome.message, outcome
+        assert wider.mode == Mode.HOLDING
+
+
+@settings(max_examples=int(os.environ.get('DSBEAM_FUZZ_EXAMPLES', '150')), deadline=None,
+          derandomize=True)
+@given(duration=st.floats(allow_nan=True, allow_infinity=True),
+       scaling=st.floats(allow_nan=True, allow_infinity=True))
+def test_any_timing_is_answered_never_raised(duration, scaling):
+    c = core()
+    outcome = c.move_to_configuration([0.3, 0, 0, 0, 0], scaling, duration, now=0.0)
+    assert outcome.success or outcome.message
+    if outcome.success:
+        assert 0 < outcome.duration <= c.bounds.max_duration * (1 + 1e-9)
+
+
+def test_follow_segments_use_the_cores_planning_limits():
+    c = core()
+    assert c.planning_limits(1.0) == pytest.approx((0.05 * 0.97, 0.5 * 0.9, 10.0 * 0.7))
+    c.strategy = 'rack'
+    assert c.planning_limits(0.5) == pytest.approx((0.025, 0.25, 5.0))
