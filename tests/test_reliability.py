@@ -40,8 +40,8 @@ def _move(s, goal, timeout=15.0):
     return s.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal), timeout)
 
 
-def _follow(s, waypoints, timeout=30.0, **fields):
-    """Send a follow goal of (goal, time) pairs; return the result."""
+def _send_follow(s, waypoints, feedback=None, timeout=30.0, **fields):
+    """Send a follow goal of (goal, time) pairs; return its accepted goal handle."""
     from dsbeam_control.ros_msgs import duration_msg
     from rclpy.action import ActionClient
 
@@ -52,9 +52,14 @@ def _follow(s, waypoints, timeout=30.0, **fields):
         goal.waypoints.append(TrajectoryWaypoint(goal=g, time_from_start=duration_msg(t)))
     client = ActionClient(s.node, FollowTaskTrajectory, '/controller/follow_trajectory')
     assert spin_until(s.executor, client.server_is_ready, 10.0)
-    sent = client.send_goal_async(goal)
+    sent = client.send_goal_async(goal, feedback_callback=feedback)
     assert spin_until(s.executor, sent.done, timeout) and sent.result().accepted
-    future = sent.result().get_result_async()
+    return sent.result()
+
+
+def _follow(s, waypoints, timeout=30.0, **fields):
+    """Send a follow goal of (goal, time) pairs; return the result."""
+    future = _send_follow(s, waypoints, None, timeout, **fields).get_result_async()
     assert spin_until(s.executor, future.done, timeout)
     return future.result().result
 
@@ -180,25 +185,13 @@ def test_a_long_trajectory_check_does_not_stall_the_command_stream(ros_context):
         # the thread back to the control loop, so the drives' watchdog never trips meanwhile.
         waypoints = [(_goal(tip=[0.002 * np.sin(k / 50), 0.0, 0.2], direction=[0, 0, 1]),
                       0.5 * (k + 1)) for k in range(1000)]
-        s.commands.clear()
-        from dsbeam_control.ros_msgs import duration_msg
-        from rclpy.action import ActionClient
-
-        from dsbeam_msgs.action import FollowTaskTrajectory
-        from dsbeam_msgs.msg import TrajectoryWaypoint
-        goal = FollowTaskTrajectory.Goal()
-        for g, t in waypoints:
-            goal.waypoints.append(TrajectoryWaypoint(goal=g, time_from_start=duration_msg(t)))
-        client = ActionClient(s.node, FollowTaskTrajectory, '/controller/follow_trajectory')
-        assert spin_until(s.executor, client.server_is_ready, 10.0)
         feedback = []
-        sent = client.send_goal_async(goal, feedback_callback=feedback.append)
-        assert spin_until(s.executor, sent.done, 30.0) and sent.result().accepted
-        result = sent.result().get_result_async()
+        handle = _send_follow(s, waypoints, feedback.append)
+        result = handle.get_result_async()
         assert spin_until(s.executor, lambda: feedback or result.done(), 120.0), 'no end'
         assert not result.done(), result.result().result.message   # checked, then moving
         assert not any(m.watchdog_tripped for m in status)
-        cancel = sent.result().cancel_goal_async()
+        cancel = handle.cancel_goal_async()
         assert spin_until(s.executor, cancel.done, 10.0)
         assert s.children.alive()
     finally:

@@ -208,6 +208,14 @@ class ControllerCore:
                            % (self.bounds.max_duration, duration))
         return scaling
 
+    def _timing_then_drives(self, speed_scaling, duration, now):
+        """The goal's speed scaling, or the Outcome refusing its timing or the drives' state."""
+        scaling = self.check_timing(speed_scaling, duration)
+        if isinstance(scaling, Outcome):
+            return scaling
+        refused = self.refusal(self._measured_time if now is None else now)
+        return scaling if refused is None else refused
+
     def move_to_configuration(self, x, speed_scaling=1.0, duration=0.0, now=None):
         """Plan a move to configuration ``x``; nothing moves unless the whole path is valid.
 
@@ -222,12 +230,9 @@ class ControllerCore:
             return Outcome(False, OUT_OF_LIMITS, 'goal refused: %s' % exc)
         except KinematicsError as exc:
             return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
-        scaling = self.check_timing(speed_scaling, duration)
+        scaling = self._timing_then_drives(speed_scaling, duration, now)
         if isinstance(scaling, Outcome):
             return scaling
-        refused = self.refusal(self._measured_time if now is None else now)
-        if refused is not None:
-            return refused
         target = rack_lengths_exact(self.geometry, x)
         return self._plan(x, target, scaling, float(duration))
 
@@ -237,11 +242,8 @@ class ControllerCore:
             validate_target(position, direction)
         except KinematicsError as exc:
             return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
-        scaling = self.check_timing(speed_scaling, duration)
-        if isinstance(scaling, Outcome):
-            return scaling
-        refused = self.refusal(self._measured_time if now is None else now)
-        if refused is not None:
+        refused = self._timing_then_drives(speed_scaling, duration, now)
+        if isinstance(refused, Outcome):
             return refused
         try:
             result = solve_ik(self.geometry, position, direction, tier=self.ik_tier,
