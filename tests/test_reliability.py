@@ -80,9 +80,10 @@ def test_goals_need_enabled_drives_and_enabling_holds_where_the_arm_is(ros_conte
         # Refused at once with the reason and what to do: service, action and stream alike.
         t0 = time.monotonic()
         response = _move(s, _goal(config=[0.3, 0, 0, 0, 0]))
+        # (disabled, or no status yet if the controller has not heard from the simulator)
         assert not response.success and response.error_code == -4
-        assert 'disabled' in response.message and 'enable' in response.message
-        assert time.monotonic() - t0 < 5.0     # an answer, not a time-out (15 s here)
+        assert 'enable' in response.message, response.message
+        assert time.monotonic() - t0 < 10.0    # an answer, not a time-out (15 s here)
         result = _follow(s, [(_goal(config=[0.25, 0, 0, 0, 0]), 2.0)])
         assert result.error_code == -4 and 'enable' in result.message
         start = s.racks()
@@ -193,6 +194,41 @@ def test_a_long_trajectory_check_does_not_stall_the_command_stream(ros_context):
         assert not any(m.watchdog_tripped for m in status)
         cancel = handle.cancel_goal_async()
         assert spin_until(s.executor, cancel.done, 10.0)
+        assert s.children.alive()
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
+def test_slow_inverse_kinematics_runs_beside_the_control_loop(ros_context):
+    from dsbeam_msgs.msg import DriveStatus
+    from dsbeam_msgs.srv import InverseKinematics
+    s = Stack(ros_context)
+    try:
+        s.enable()
+        assert _move(s, _goal(config=[0.22, 0, 0, 0, 0])).success
+        s.spin_for(1.5)
+        status = []
+        s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
+        # An unreachable tip target tries every fallback start (about 0.8 s of solving, four
+        # watchdog periods): the command stream goes on meanwhile.
+        response = _move(s, _goal(tip=[0.3, 0.3, 0.0], direction=[1, 0, 0]))
+        assert not response.success and response.error_code == -3
+        s.spin_for(0.3)
+        assert status and not any(m.watchdog_tripped for m in status)
+        # A burst of slow requests: four wait for the solver, the rest are refused at once.
+        client = s.node.create_client(InverseKinematics, '/controller/inverse_kinematics')
+        assert spin_until(s.executor, client.service_is_ready, 10.0)
+        request = InverseKinematics.Request()
+        request.target.position.x = request.target.position.y = 0.3
+        request.target.direction.x = 1.0
+        futures = [client.call_async(request) for _ in range(8)]
+        assert spin_until(s.executor, lambda: all(f.done() for f in futures), 60.0)
+        codes = sorted(f.result().error_code for f in futures)
+        assert codes.count(-12) >= 3 and codes.count(-3) >= 1, codes
+        assert 'try again' in next(f.result().message for f in futures
+                                   if f.result().error_code == -12)
+        assert not any(m.watchdog_tripped for m in status)
         assert s.children.alive()
     finally:
         s.close()

@@ -1,6 +1,7 @@
 """Helpers shared by the stack's nodes: parameters, guarded callbacks and the Jazzy main pattern."""
 
 import functools
+import inspect
 import signal
 import threading
 
@@ -98,7 +99,32 @@ class GuardedNode(Node):
         return 'the node keeps its last good state'
 
     def _guard(self, callback, what, service=False):
-        logger = self.get_logger()
+        def fail(exc, args):
+            self.callback_errors += 1
+            safe = self.on_callback_error(what, exc)
+            self.get_logger().error('%s: %s: %s (%s; %d so far)'
+                                    % (what, type(exc).__name__, exc, safe,
+                                       self.callback_errors), throttle_duration_sec=1.0)
+            if not service:
+                return None
+            response = args[1]
+            for field, val in (('success', False), ('error_code', INTERNAL_ERROR),
+                               ('message', 'internal error (%s: %s); %s'
+                                % (type(exc).__name__, exc, safe))):
+                if hasattr(response, field):
+                    setattr(response, field, val)
+            return response
+
+        if inspect.iscoroutinefunction(callback):
+            @functools.wraps(callback)
+            async def guarded_async(*args):
+                try:
+                    return await callback(*args)
+                except (KeyboardInterrupt, SystemExit, ExternalShutdownException):
+                    raise
+                except Exception as exc:  # noqa: BLE001 - the node's boundary
+                    return fail(exc, args)
+            return guarded_async
 
         @functools.wraps(callback)
         def guarded(*args):
@@ -107,20 +133,7 @@ class GuardedNode(Node):
             except (KeyboardInterrupt, SystemExit, ExternalShutdownException):
                 raise
             except Exception as exc:  # noqa: BLE001 - the node's boundary: report, keep state
-                self.callback_errors += 1
-                safe = self.on_callback_error(what, exc)
-                logger.error('%s: %s: %s (%s; %d so far)'
-                             % (what, type(exc).__name__, exc, safe, self.callback_errors),
-                             throttle_duration_sec=1.0)
-                if not service:
-                    return None
-                response = args[1]
-                for field, val in (('success', False), ('error_code', INTERNAL_ERROR),
-                                   ('message', 'internal error (%s: %s); %s'
-                                    % (type(exc).__name__, exc, safe))):
-                    if hasattr(response, field):
-                        setattr(response, field, val)
-                return response
+                return fail(exc, args)
         return guarded
 
 

@@ -237,19 +237,34 @@ class ControllerCore:
         return self._plan(x, target, scaling, float(duration))
 
     def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0, now=None):
-        """Inverse kinematics (warm start from the current configuration), then plan."""
+        """Inverse kinematics (warm start from the current configuration), then plan.
+
+        The three steps are public so that a node can run the middle one, the slow one, away
+        from its control loop: :meth:`check_tip_goal`, :meth:`solve_tip`, :meth:`plan_tip`.
+        """
+        refused = self.check_tip_goal(position, direction, speed_scaling, duration, now)
+        if refused is not None:
+            return refused
+        return self.plan_tip(self.solve_tip(position, direction, self.config),
+                             speed_scaling, duration, now)
+
+    def check_tip_goal(self, position, direction, speed_scaling, duration, now):
+        """The cheap checks of a tip goal: the refusing Outcome, or None."""
         try:
             validate_target(position, direction)
         except KinematicsError as exc:
             return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
         refused = self._timing_then_drives(speed_scaling, duration, now)
-        if isinstance(refused, Outcome):
-            return refused
-        try:
-            result = solve_ik(self.geometry, position, direction, tier=self.ik_tier,
-                              seed=self.config, position_tol=1e-7, direction_tol=1e-7)
-        except KinematicsError as exc:
-            return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
+        return refused if isinstance(refused, Outcome) else None
+
+    def solve_tip(self, position, direction, seed):
+        """Inverse kinematics of a tip goal from ``seed`` (see :func:`solve_tip_goal`)."""
+        return solve_tip_goal(self.geometry, self.ik_tier, position, direction, seed)
+
+    def plan_tip(self, result, speed_scaling, duration, now):
+        """Plan the move to a solved tip goal (the IKResult or Outcome of :meth:`solve_tip`)."""
+        if isinstance(result, Outcome):
+            return result
         if not result.converged:
             return Outcome(False, UNREACHABLE, 'tip target unreachable: %s' % result.message,
                            target=result.x)
@@ -427,6 +442,19 @@ class ControllerCore:
             return q, v, a
         self.config = x
         return _exact(self.geometry, x), v - n * (n @ v), a - n * (n @ a)
+
+
+def solve_tip_goal(geometry, tier, position, direction, seed):
+    """Inverse kinematics of a tip goal: an IKResult, or the refusing Outcome.
+
+    A module-level function of picklable arguments: the controller node runs it in its worker
+    process (controller/offload.py).
+    """
+    try:
+        return solve_ik(geometry, position, direction, tier=tier, seed=seed, position_tol=1e-7,
+                        direction_tol=1e-7)
+    except KinematicsError as exc:
+        return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
 
 
 def _check_scaling(speed_scaling, minimum):

@@ -16,10 +16,10 @@ from rclpy.task import Future
 from dsbeam_msgs.action import FollowTaskTrajectory
 from dsbeam_msgs.msg import ErrorCode, TaskGoal
 
-from ..kinematics import KinematicsError, rack_lengths_exact, solve_ik
+from ..kinematics import KinematicsError, rack_lengths_exact
 from ..kinematics.configuration import check_configuration
 from ..ros_msgs import configuration_msg, configuration_vector, seconds
-from .core import Mode, Outcome
+from .core import Mode, Outcome, solve_tip_goal
 
 _POLL = 0.02  # [s] feedback and completion checks
 # The waypoint check (inverse kinematics for each) runs in the control loop's thread: it hands
@@ -42,7 +42,11 @@ def _pause(node):
 
 
 async def _waypoint_configurations(node, waypoints):
-    """Configurations of the waypoints (IK chained from the current configuration)."""
+    """Configurations of the waypoints (IK chained from the current configuration).
+
+    Inverse kinematics runs in the controller's worker process; configuration waypoints are
+    checked here, handing the thread back to the control loop every ``_CHECK_SLICE``.
+    """
     seed = node.core.config
     out = []
     slice_start = time.monotonic()
@@ -56,12 +60,15 @@ async def _waypoint_configurations(node, waypoints):
             check_configuration(node.geometry, x)
         elif goal.type == TaskGoal.TYPE_TIP_TARGET:
             p, d = goal.tip_target.position, goal.tip_target.direction
-            result = solve_ik(node.geometry, [p.x, p.y, p.z], [d.x, d.y, d.z],
-                              tier=node.core.ik_tier, seed=seed, position_tol=1e-7,
-                              direction_tol=1e-7)
+            result = await node.solve_on_worker(solve_tip_goal, node.geometry,
+                                                node.core.ik_tier, [p.x, p.y, p.z],
+                                                [d.x, d.y, d.z], seed)
+            if isinstance(result, Outcome):
+                raise KinematicsError('waypoint %d: %s' % (k, result.message))
             if not result.converged:
                 raise KinematicsError('waypoint %d is unreachable: %s' % (k, result.message))
             x = result.x
+            slice_start = time.monotonic()
         else:
             raise KinematicsError('waypoint %d has goal type %d; use 0 or 1' % (k, goal.type))
         out.append(x)

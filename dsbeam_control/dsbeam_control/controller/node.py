@@ -14,6 +14,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
 from sensor_msgs.msg import JointState
 
 from dsbeam_msgs.action import FollowTaskTrajectory
@@ -27,14 +28,24 @@ from ..kinematics import (
     KinematicsError,
     configuration_from_racks,
     make_tier,
-    solve_ik,
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
 from ..node_tools import GuardedNode, float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
-from .core import INVALID_INPUT, STRATEGIES, ControllerCore, GoalBounds, Limits, Mode, Outcome
+from .core import (
+    INVALID_INPUT,
+    STRATEGIES,
+    ControllerCore,
+    GoalBounds,
+    Limits,
+    Mode,
+    Outcome,
+    solve_tip_goal,
+)
 from .follow import follow_trajectory
+from .offload import Offload
+from .queries import forward_kinematics, inverse_kinematics
 from .timing import CycleStats
 
 
@@ -95,6 +106,9 @@ class ControllerNode(GuardedNode):
             self.get_parameter('drive_status_timeout').value)
         self.max_waypoints = self.get_parameter('max_waypoints').value
         self._diagnosed_mode = None
+        self._offload = Offload()
+        self._goal_serial = 0            # goals requested so far (the newest wins)
+        self._target_busy, self._target_next = False, None
         self.stats = CycleStats(1.0 / rate)
         self.state_tier = make_tier('exact_3d')
         self._command = RackCommand(name=list(RACK_NAMES))
@@ -107,13 +121,19 @@ class ControllerNode(GuardedNode):
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10)
-        self.create_subscription(TaskGoal, '~/target', self._on_target, 10)
+        # The callbacks that await the solver process share a reentrant group: in the default
+        # (mutually exclusive) group an awaiting callback would hold the control timer off.
+        solving = ReentrantCallbackGroup()
+        self.create_subscription(TaskGoal, '~/target', self._on_target, 10,
+                                 callback_group=solving)
         self.create_subscription(DriveStatus, '/dsbeam/drive_status', self._on_drive_status, 10)
-        self.create_service(MoveTo, '~/move_to', self._on_move_to)
+        self.create_service(MoveTo, '~/move_to', self._on_move_to, callback_group=solving)
         self.create_service(Command, '~/stop', self._on_stop)
         self.create_service(Command, '~/home', self._on_home)
-        self.create_service(ForwardKinematics, '~/forward_kinematics', self._on_fk)
-        self.create_service(InverseKinematics, '~/inverse_kinematics', self._on_ik)
+        self.create_service(ForwardKinematics, '~/forward_kinematics', self._on_fk,
+                            callback_group=solving)
+        self.create_service(InverseKinematics, '~/inverse_kinematics', self._on_ik,
+                            callback_group=solving)
         ActionServer(self, FollowTaskTrajectory, '~/follow_trajectory', self._execute_follow,
                      goal_callback=self._accept_follow,
                      cancel_callback=lambda _: CancelResponse.ACCEPT)
@@ -204,28 +224,54 @@ class ControllerNode(GuardedNode):
             outcome.success, outcome.error_code, outcome.message)
         return response
 
-    def _plan_goal(self, goal):
+    async def _plan_goal(self, goal):
+        """Plan a TaskGoal; inverse kinematics runs on the worker, planning here.
+
+        The newest goal wins: one whose inverse kinematics finishes after a newer goal was
+        requested is dropped as PREEMPTED, never planned over the newer one.
+        """
         now = time.monotonic()
+        self._goal_serial += 1
+        serial = self._goal_serial
         if goal.type == TaskGoal.TYPE_CONFIGURATION:
             try:
                 x = configuration_vector(goal.configuration)
             except KinematicsError as exc:
                 return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
             return self.core.move_to_configuration(x, goal.speed_scaling, goal.duration, now)
-        if goal.type == TaskGoal.TYPE_TIP_TARGET:
-            p, d = goal.tip_target.position, goal.tip_target.direction
-            return self.core.move_to_tip([p.x, p.y, p.z], [d.x, d.y, d.z], goal.speed_scaling,
-                                         goal.duration, now)
-        return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d (tip '
-                       'target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
-                                            TaskGoal.TYPE_TIP_TARGET, goal.type))
+        if goal.type != TaskGoal.TYPE_TIP_TARGET:
+            return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d '
+                           '(tip target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
+                                                     TaskGoal.TYPE_TIP_TARGET, goal.type))
+        p, d = goal.tip_target.position, goal.tip_target.direction
+        position, direction = [p.x, p.y, p.z], [d.x, d.y, d.z]
+        refused = self.core.check_tip_goal(position, direction, goal.speed_scaling,
+                                           goal.duration, now)
+        if refused is not None:
+            return refused
+        result = await self.solve_on_worker(solve_tip_goal, self.geometry, self.core.ik_tier,
+                                            position, direction, self.core.config)
+        if isinstance(result, Outcome):
+            return result
+        if serial != self._goal_serial:
+            return Outcome(False, ErrorCode.PREEMPTED, 'a newer goal arrived while this one '
+                           'was being solved: dropped')
+        return self.core.plan_tip(result, goal.speed_scaling, goal.duration, time.monotonic())
 
-    def _on_move_to(self, request, response):
+    async def solve_on_worker(self, fn, *args):
+        """``fn(*args)`` in the worker process; a BUSY Outcome when too many wait already."""
+        future = self._offload.submit(fn, *args)
+        if future is None:
+            return Outcome(False, ErrorCode.BUSY, 'the solver has %d requests waiting: try '
+                           'again' % self._offload.max_pending)
+        return await future
+
+    async def _on_move_to(self, request, response):
         if self._action is not None:
             response.success, response.error_code = False, ErrorCode.BUSY
             response.message = 'a follow_trajectory goal is running: cancel it first'
             return response
-        outcome = self._plan_goal(request.goal)
+        outcome = await self._plan_goal(request.goal)
         if outcome.success:
             self._streamed = None   # a requested goal ends the stream (no stale-stream stop)
         self._outcome_to(response, outcome)
@@ -237,13 +283,24 @@ class ControllerNode(GuardedNode):
                                                                           outcome.target))
         return response
 
-    def _on_target(self, msg):
-        outcome = self._plan_goal(msg)
-        if outcome.success:
-            self._streamed = (msg, time.monotonic())
-        else:
-            self.get_logger().warning('streamed target refused: %s' % outcome.message,
-                                      throttle_duration_sec=1.0)
+    async def _on_target(self, msg):
+        # Latest wins: while one target is being solved, newer ones replace each other and
+        # the newest is solved next; the rest are never solved.
+        if self._target_next is not None or self._target_busy:
+            self._target_next = msg
+            return
+        self._target_busy = True
+        try:
+            while msg is not None:
+                outcome = await self._plan_goal(msg)
+                if outcome.success:
+                    self._streamed = (msg, time.monotonic())
+                elif outcome.error_code != ErrorCode.PREEMPTED:
+                    self.get_logger().warning('streamed target refused: %s' % outcome.message,
+                                              throttle_duration_sec=1.0)
+                msg, self._target_next = self._target_next, None
+        finally:
+            self._target_busy = False
 
     def _on_stop(self, request, response):
         self._streamed = None
@@ -256,20 +313,22 @@ class ControllerNode(GuardedNode):
             self._streamed = None
         return self._outcome_to(response, outcome)
 
-    def _on_fk(self, request, response):
-        try:
-            tier = make_tier(request.tier or 'exact_3d')
-            if request.input == ForwardKinematics.Request.INPUT_RACKS:
-                est = configuration_from_racks(self.geometry, request.rack_position)
-                x, residual = est.x, est.residual
-            else:
-                x, residual = configuration_vector(request.configuration), 0.0
-            racks = tier.rack_lengths(self.geometry, x)
-            p, rot = tier.tip_pose(self.geometry, x)
-        except KinematicsError as exc:
-            response.success, response.error_code, response.message = (
-                False, ErrorCode.INVALID_INPUT, str(exc))
+    async def _on_fk(self, request, response):
+        if request.input not in (ForwardKinematics.Request.INPUT_CONFIGURATION,
+                                 ForwardKinematics.Request.INPUT_RACKS):
+            response.success, response.error_code = False, ErrorCode.INVALID_INPUT
+            response.message = 'input must be %d (configuration) or %d (racks), got %d' % (
+                ForwardKinematics.Request.INPUT_CONFIGURATION,
+                ForwardKinematics.Request.INPUT_RACKS, request.input)
             return response
+        racks = (list(request.rack_position)
+                 if request.input == ForwardKinematics.Request.INPUT_RACKS else None)
+        answer = await self.solve_on_worker(forward_kinematics, self.geometry,
+                                            request.tier or 'exact_3d', racks,
+                                            configuration_vector(request.configuration))
+        if isinstance(answer, Outcome):
+            return self._outcome_to(response, answer)
+        x, residual, racks, p, rot = answer
         response.success, response.error_code, response.message = True, 0, 'ok'
         response.configuration = configuration_msg(x)
         response.rack_position = racks.tolist()
@@ -277,22 +336,20 @@ class ControllerNode(GuardedNode):
         response.tip_pose = pose_msg(p, rot)
         return response
 
-    def _on_ik(self, request, response):
+    async def _on_ik(self, request, response):
         p, d = request.target.position, request.target.direction
-        try:
-            seed = configuration_vector(request.seed) if request.use_seed else self.core.config
-            result = solve_ik(self.geometry, [p.x, p.y, p.z], [d.x, d.y, d.z],
-                              tier=request.tier or self.core.ik_tier, seed=seed)
-        except KinematicsError as exc:
-            response.success, response.error_code, response.message = (
-                False, ErrorCode.INVALID_INPUT, str(exc))
-            return response
+        seed = configuration_vector(request.seed) if request.use_seed else self.core.config
+        answer = await self.solve_on_worker(inverse_kinematics, self.geometry, [p.x, p.y, p.z],
+                                            [d.x, d.y, d.z], request.tier or self.core.ik_tier,
+                                            seed)
+        if isinstance(answer, Outcome):
+            return self._outcome_to(response, answer)
+        result, racks = answer
         response.success = bool(result.converged)
         response.error_code = 0 if result.converged else ErrorCode.UNREACHABLE
         response.message = result.message
         response.configuration = configuration_msg(result.x)
-        response.rack_position = make_tier('exact_3d').rack_lengths(self.geometry,
-                                                                    result.x).tolist()
+        response.rack_position = racks.tolist()
         response.tip_pose = pose_msg(result.position, result.rotation)
         response.converged = bool(result.converged)
         response.position_error = result.position_error
@@ -339,6 +396,11 @@ class ControllerNode(GuardedNode):
             return
         self.latest_snapshot = snapshot
         self.state_pub.publish(arm_state_msg(snapshot, self.get_clock().now().to_msg()))
+
+    def destroy_node(self):
+        """Stop the solver thread before the node goes."""
+        self._offload.close()
+        return super().destroy_node()
 
     def _publish_diagnostics(self):
         summary = self.stats.summary()

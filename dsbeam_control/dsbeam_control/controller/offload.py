@@ -1,0 +1,63 @@
+"""A worker process for the controller's slow computations, answered as rclpy Futures.
+
+Inverse kinematics of an unreachable target tries every fallback start: 0.8 s on the exact_3d
+tier, 18 s on the reference tier. Run in a service callback on the executor's thread, that
+stops the command stream and trips the drives' watchdog; run on a thread of the same process,
+it still starves the control loop through the GIL (measured: a 0.2 s gap in the stream). Here
+it runs in one worker process (spawned at start-up, so the first request does not wait for its
+imports); the callback awaits the Future and the executor keeps cycling meanwhile. At most
+``max_pending`` jobs wait: a flood of requests is refused, not queued. Functions and arguments
+must be picklable (module-level functions, the geometry, arrays).
+"""
+
+import concurrent.futures
+import multiprocessing
+import os
+import threading
+
+from rclpy.task import Future
+
+
+class Offload:
+    """Run functions in one worker process; results come back as rclpy Futures."""
+
+    def __init__(self, max_pending=4):
+        self.max_pending = max_pending
+        self._lock = threading.Lock()
+        self._pending = 0
+        self._pool = None
+        self._start()
+
+    def _start(self):
+        self._pool = concurrent.futures.ProcessPoolExecutor(
+            max_workers=1, mp_context=multiprocessing.get_context('spawn'))
+        self._pool.submit(os.getpid)     # spawn the worker now, not at the first request
+
+    def submit(self, fn, *args):
+        """An rclpy Future of ``fn(*args)``, or None when ``max_pending`` jobs already wait."""
+        with self._lock:
+            if self._pending >= self.max_pending:
+                return None
+            self._pending += 1
+        future = Future()
+
+        def done(job):
+            with self._lock:
+                self._pending -= 1
+            try:
+                future.set_result(job.result())
+            except concurrent.futures.process.BrokenProcessPool as exc:
+                self._start()            # the worker died (killed?): a new one for the next
+                future.set_exception(exc)
+            except Exception as exc:  # noqa: BLE001 - handed to the awaiting callback
+                future.set_exception(exc)
+        try:
+            self._pool.submit(fn, *args).add_done_callback(done)
+        except concurrent.futures.process.BrokenProcessPool:
+            self._start()
+            self._pool.submit(fn, *args).add_done_callback(done)
+        return future
+
+    def close(self):
+        """Stop the worker; jobs not started are dropped."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
