@@ -1,6 +1,7 @@
 """The soak in two minutes (the 30-minute run is dsbeam_control/benchmarks/soak.py)."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -24,8 +25,10 @@ def test_two_minute_soak_keeps_every_node_up_and_flat(tmp_path):
     assert summary['sent'] >= 15 and summary['refused'] == 0, summary['refusal_reasons']
     # Every goal followed to its end is reached at the racks (3 counts).
     assert summary['not_reached'] == 0 and summary['reached'] >= 3
-    # The task strategy sends consistent rack sets only.
-    assert summary['max_consistency_residual_m'] < 1e-6
+    # The task strategy sends consistent rack sets; holding where the racks were measured
+    # (at start-up) carries their quantisation, at most half an encoder count. No drift.
+    step = 2 * math.pi * 0.005 / 4096
+    assert summary['max_consistency_residual_m'] <= 0.5 * step
     # No leak: growth over two minutes is allocator noise, not per-cycle allocation (250 000
     # cycles would leave tens of MiB).
     for name, start in summary['rss_start_mib'].items():

@@ -164,10 +164,16 @@ def soak(minutes, rate, seed=0, quiet=True):
                 continue
             action = rng.choice(['follow', 'follow', 'preempt', 'stop'])
             if action == 'follow':
-                client.spin_for(response.planned_duration + 0.5)
-                error = np.max(np.abs(client.joints - np.array(response.rack_target)))
-                key = 'reached' if error <= 3 * client.geometry.encoder_step else 'not_reached'
-                counts[key] += 1
+                # Reached at the racks within 3 counts. A late control cycle slows the motion
+                # (one trajectory step per tick), so the wait allows twice the plan.
+                target = np.array(response.rack_target)
+                deadline = time.monotonic() + 2.0 * response.planned_duration + 1.0
+                reached = False
+                while not reached and time.monotonic() < deadline:
+                    client.spin_for(0.05)
+                    reached = bool(np.max(np.abs(client.joints - target))
+                                   <= 3 * client.geometry.encoder_step)
+                counts['reached' if reached else 'not_reached'] += 1
             elif action == 'preempt':
                 client.spin_for(rng.uniform(0.05, 0.8) * response.planned_duration)
                 counts['preempted'] += 1
@@ -194,6 +200,9 @@ def soak(minutes, rate, seed=0, quiet=True):
                    'refusal_reasons': reasons, 'rss_start_mib': rss_start,
                    'rss_end_mib': rss_end, 'commands_received': client.commands,
                    'max_consistency_residual_m': float(max(client.residuals, default=0.0)),
+                   'residual_halves_m': [float(max(h, default=0.0)) for h in (
+                       client.residuals[:len(client.residuals) // 2],
+                       client.residuals[len(client.residuals) // 2:])],
                    'controller_callback_errors': int(client.diagnostics[-1].get(
                        'callback_errors', 0)) if client.diagnostics else None}
         return summary, rows
@@ -210,8 +219,10 @@ def report(summary, rows):
              '%(preempted)d, stopped %(stopped)d, refused %(refused)d, unanswered '
              '%(no_answer)d; every node up at the end: %(alive)s.' % summary, '',
              'Largest consistency residual of the command stream (sampled every 50th '
-             'command): %.3g m. Controller callback errors: %s.'
-             % (summary['max_consistency_residual_m'], summary['controller_callback_errors']),
+             'command): %.3g m (first half of the run %.3g m, second half %.3g m). Controller '
+             'callback errors: %s.' % (summary['max_consistency_residual_m'],
+                                       *summary['residual_halves_m'],
+                                       summary['controller_callback_errors']),
              '', '| process | RSS start [MiB] | RSS end [MiB] |', '|---|---|---|']
     for name, value in summary['rss_start_mib'].items():
         lines.append('| %s | %.1f | %.1f |' % (name, value, summary['rss_end_mib'][name]))
