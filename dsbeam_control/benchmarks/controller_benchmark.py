@@ -69,7 +69,7 @@ def core_timing(repeats):
 
 def consistency(strategy, moves, seed=5):
     """Max |consistency residual| of the command stream over seeded moves [m]."""
-    from dsbeam_control.controller.core import ControllerCore, Limits, Mode
+    from dsbeam_control.controller.core import DRIVE_ENABLED, ControllerCore, Limits, Mode
     from dsbeam_control.kinematics import ArmGeometry, configuration_from_racks, rack_lengths_exact
     g = ArmGeometry.default()
     rng = np.random.default_rng(seed)
@@ -77,19 +77,25 @@ def consistency(strategy, moves, seed=5):
     core = ControllerCore(g, 250.0, Limits(0.05, 0.5, 10.0), strategy=strategy)
     core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
     now = 0.0
+    moved = 0
     for _ in range(moves):
         goal = [rng.uniform(0.1, 0.33), *rng.uniform(-12, 12, 2), *rng.uniform(-20, 20, 2)]
-        if not core.move_to_configuration(goal).success:
+        core.on_drive_status(DRIVE_ENABLED, False, 'following', now)   # an ideal drive
+        if not core.move_to_configuration(goal, now=now).success:
             continue
+        moved += 1
         guess = core.config
         while core.mode == Mode.MOVING:
             now += core.dt
+            core.on_drive_status(DRIVE_ENABLED, False, 'following', now)
             core._measured_time = now
             core.measured = core.command_position
             q, _, _ = core.step(now)
             est = configuration_from_racks(g, q, initial=guess, validate=False, tol=1e-12)
             guess = est.x
             worst = max(worst, abs(est.residual))
+    if not moved:
+        raise RuntimeError('consistency: every seeded move was refused')
     return worst
 
 
