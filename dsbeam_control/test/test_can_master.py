@@ -259,6 +259,46 @@ def test_malformed_and_unexpected_frames_are_counted_and_ignored(rig):
     np.testing.assert_allclose(rig.positions(), rig.q_start, atol=rig.scaling.metres_per_count)
 
 
+def test_a_flood_of_random_frames_changes_nothing(rig):
+    # 3000 seeded frames: random identifiers of no drive of ours, and ours with a wrong length
+    # (TPDOs, EMCY, SDO answers), standard and extended, some remote. Nothing may change, nothing
+    # may raise; the drives keep holding where they were.
+    from dsbeam_control.can.pdo import TPDO_BYTES
+    enabled(rig)
+    rng = np.random.default_rng(11)
+    ours = set(rig.master.node_ids)
+    expected = {0x180: TPDO_BYTES[0], 0x280: TPDO_BYTES[1], 0x080: 8, 0x580: 8}
+    sent = 0
+    while sent < 3000:
+        kind = rng.integers(3)
+        if kind == 0:                                   # an identifier of nobody here
+            cob = int(rng.integers(0x800))
+            if cob & 0x7F in ours or cob in (0x000, 0x080):
+                continue
+            rig.emulation.send_raw(cob, bytes(rng.integers(256, size=int(rng.integers(9)))),
+                                   is_extended_id=False)
+        elif kind == 1:                                 # ours, with a wrong length
+            base = [0x180, 0x280, 0x080, 0x580][int(rng.integers(4))]
+            length = int(rng.integers(9))
+            if length == expected[base]:
+                continue
+            node = sorted(ours)[int(rng.integers(len(ours)))]
+            rig.emulation.send_raw(base + node, bytes(rng.integers(256, size=length)),
+                                   is_extended_id=False)
+        else:                                           # extended identifiers
+            rig.emulation.send_raw(int(rng.integers(0x800, 1 << 29)),
+                                   bytes(rng.integers(256, size=int(rng.integers(9)))),
+                                   is_extended_id=True)
+        sent += 1
+        if sent % 100 == 0:
+            rig.run(0.01)
+    rig.run(0.2)
+    counters = rig.master.counters
+    assert counters['malformed'] + counters['unexpected'] >= 2500, counters
+    assert rig.drive.state.state == DriveState.HOLDING
+    np.testing.assert_allclose(rig.positions(), rig.q_start, atol=rig.scaling.metres_per_count)
+
+
 def test_watchdog_holds_when_commands_stop(rig, geometry):
     enabled(rig)
     goal = rack_lengths_exact(geometry, [0.21, 0.0, 0.0, 0.0, 0.0])
