@@ -23,6 +23,24 @@ def spin_until(executor, predicate, timeout, step=0.02, on_wait=None):
     return True
 
 
+def call_service(executor, client, request, timeout, resend=3.0):
+    """Call a service, sending the request again every ``resend`` s until ``timeout``.
+
+    Right after discovery a response can be lost (the server answers before it has matched the
+    client's response reader; seen on a loaded 2-core machine), so an unanswered request is sent
+    again. Only for requests that may run twice (idempotent, or a goal that replaces itself).
+    Returns the response, or None.
+    """
+    deadline = time.monotonic() + timeout
+    if not spin_until(executor, client.service_is_ready, timeout):
+        return None
+    while time.monotonic() < deadline:
+        future = client.call_async(request)
+        if spin_until(executor, future.done, min(resend, deadline - time.monotonic())):
+            return future.result()
+    return None
+
+
 def wait_for_controller_mode(node, executor, wanted, timeout=10.0):
     """Spin until the controller's diagnostics report mode ``wanted`` (sent on every change)."""
     from diagnostic_msgs.msg import DiagnosticArray
@@ -98,10 +116,9 @@ class DriveClient:
 
     def call(self, client, request, timeout=10.0):
         """Call a service and return its response (asserts on timeout)."""
-        assert spin_until(self.executor, client.service_is_ready, timeout), 'service missing'
-        future = client.call_async(request)
-        assert spin_until(self.executor, future.done, timeout), 'no response'
-        return future.result()
+        response = call_service(self.executor, client, request, timeout)
+        assert response is not None, 'no response from %s' % client.srv_name
+        return response
 
     def command(self, name):
         """Call /dsbeam/drive/NAME (dsbeam_msgs/Command)."""

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_helpers import HERE, spin_until, wait_for_controller_mode
+from ros_helpers import HERE, call_service, spin_until, wait_for_controller_mode
 
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
@@ -16,13 +16,16 @@ RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 class Stack:
     """sim_node and controller as child processes, plus the test's client node."""
 
-    def __init__(self, context, controller_params=()):
+    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=0.5',)):
         import rclpy
         from dsbeam_control.bringup import Stack as ChildStack
         from rclpy.executors import SingleThreadedExecutor
 
         from dsbeam_msgs.msg import ArmState, RackCommand
-        self.children = ChildStack(sim=True, params=controller_params, quiet=True)
+        # The simulator's watchdog at 0.5 s, not 0.2: on a loaded 2-core machine the command
+        # stream of a Python controller can pause that long, and these tests are not about it.
+        self.children = ChildStack(sim=True, params=controller_params, quiet=True,
+                                   driver_params=driver_params)
         self.node = rclpy.create_node('controller_tester', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -43,10 +46,9 @@ class Stack:
 
     def call(self, srv_type, name, request, timeout=15.0):
         client = self.node.create_client(srv_type, name)
-        assert spin_until(self.executor, client.service_is_ready, timeout), name + ' missing'
-        future = client.call_async(request)
-        assert spin_until(self.executor, future.done, timeout), name + ' did not answer'
-        return future.result()
+        response = call_service(self.executor, client, request, timeout)
+        assert response is not None, name + ' did not answer'
+        return response
 
     def command(self, name):
         from dsbeam_msgs.srv import Command

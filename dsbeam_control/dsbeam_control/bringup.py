@@ -40,7 +40,11 @@ def share(package, *parts):
 
 
 class Stack:
-    """The child processes of one bringup."""
+    """The child processes of one bringup.
+
+    ``params`` go to the controller, ``driver_params`` to the driver (sim_node or can_driver),
+    each as ``name:=value``.
+    """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
                  driver_params=()):
@@ -53,6 +57,8 @@ class Stack:
                     share('dsbeam_sim_node', 'config', 'sim_node.yaml')]
             if scene:
                 argv += ['-p', 'scene_file:=%s' % os.path.abspath(scene)]
+            for p in driver_params:
+                argv += ['-p', p]
             self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
                                                   start_new_session=True))
             self.names.append('sim_node')

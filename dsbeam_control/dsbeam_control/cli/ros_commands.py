@@ -15,6 +15,7 @@ from ..kinematics import RACK_NAMES
 from .files import InputFileError, read_trajectory
 
 TIMEOUT_CODE = -6
+RESEND_PERIOD = 3.0   # [s] an unanswered service request is sent again after this
 
 
 class RosClient:
@@ -45,16 +46,24 @@ class RosClient:
             self.executor.spin_once(timeout_sec=0.02)
         return True
 
-    def call(self, srv_type, name, request, timeout):
-        """Call a service; return (response or None, error text)."""
+    def call(self, srv_type, name, request, timeout, resend=RESEND_PERIOD):
+        """Call a service; return (response or None, error text).
+
+        An unanswered request is sent again every ``resend`` s until ``timeout``: right after
+        discovery a response can be lost (the server answers before it matched this client's
+        response reader). Every dsbeam service may run twice: the drive and scene services are
+        idempotent and a repeated goal replaces itself.
+        """
         client = self.node.create_client(srv_type, name)
+        deadline = time.monotonic() + timeout
         if not self.spin_until(client.service_is_ready, timeout):
             return None, 'service %s is not available (is the stack up? dsbeam bringup --sim)' % (
                 name)
-        future = client.call_async(request)
-        if not self.spin_until(future.done, timeout):
-            return None, 'service %s did not answer within %g s' % (name, timeout)
-        return future.result(), ''
+        while time.monotonic() < deadline:
+            future = client.call_async(request)
+            if self.spin_until(future.done, min(resend, deadline - time.monotonic())):
+                return future.result(), ''
+        return None, 'service %s did not answer within %g s' % (name, timeout)
 
     def latest(self, msg_type, topic, timeout):
         """The next message on ``topic`` within ``timeout`` seconds, or None."""
