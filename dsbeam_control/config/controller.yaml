@@ -12,3 +12,7 @@ controller:
     home_length: 0.2           # home: straight at this length [m]
     ik_tier: exact_3d
     interpolation: task        # task | rack
+    max_duration: 600.0        # longest goal duration or trajectory time [s]
+    min_speed_scaling: 0.01    # slowest speed scaling accepted [1]
+    drive_status_timeout: 1.0  # refuse goals when drive_status is older [s]
+    max_waypoints: 1000        # most waypoints of a follow_trajectory goal

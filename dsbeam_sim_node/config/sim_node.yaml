@@ -13,3 +13,6 @@ sim_node:
     servo_quantise: true
     servo_seed: 0
     scene_file: ''
+    resume_tolerance: 0.001    # a holding drive resumes only on a command this close [m]
+    max_command_jump: 0.02     # refuse a command further than this from the racks [m]
+    max_inconsistency: 0.001   # refuse a rack set further than this from every consistent one [m]

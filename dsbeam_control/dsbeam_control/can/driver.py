@@ -13,11 +13,13 @@ a timeout; the cycle never waits on a service.
 
 import numpy as np
 
-from ..drive.commands import CommandError, RackCommandValidator
+from ..drive.commands import MAX_INCONSISTENCY, CommandError, RackCommandValidator
 from ..drive.state import (
     FAULT_CODE,
+    MAX_COMMAND_JUMP,
     NOT_ENABLED,
     OUT_OF_LIMITS,
+    RESUME_TOLERANCE,
     SUCCESS,
     TIMEOUT,
     DriveState,
@@ -78,13 +80,18 @@ class CanDrive:
         Software position limits per rack [m].
     watchdog_timeout : float
         Hold when commands stop for this long [s].
+    resume_tolerance, max_command_jump, max_inconsistency : float
+        The jump guards and the consistency bound of every command [m] (drive/state.py,
+        drive/commands.py).
     """
 
-    def __init__(self, master, geometry, scaling, limits, watchdog_timeout):
+    def __init__(self, master, geometry, scaling, limits, watchdog_timeout,
+                 resume_tolerance=RESUME_TOLERANCE, max_command_jump=MAX_COMMAND_JUMP,
+                 max_inconsistency=MAX_INCONSISTENCY):
         self.master, self.geometry, self.scaling = master, geometry, scaling
         self.limits = np.asarray(limits, dtype=float)
-        self.state = DriveStateMachine(watchdog_timeout)
-        self.validate = RackCommandValidator(geometry)
+        self.state = DriveStateMachine(watchdog_timeout, resume_tolerance, max_command_jump)
+        self.validate = RackCommandValidator(geometry, max_inconsistency)
         self.operation = None        # the Operation in progress, if any
         self.now = 0.0               # time of the current cycle [s]
         n = len(master.node_ids)

@@ -10,6 +10,8 @@ import can
 import numpy as np
 from rcl_interfaces.msg import IntegerRange
 
+from ..drive.commands import MAX_INCONSISTENCY
+from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import RACK_NAMES, rack_lengths_exact
 from . import cia402 as p402
 from .bus_budget import cycle_budget
@@ -71,6 +73,12 @@ def declare_parameters(node, float_range, descriptor):
     node.declare_parameter('sdo_timeout', 0.1, fixed(0.001, 5.0, 'per SDO transfer [s]'))
     node.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
                                                                 'command timeout [s]'))
+    node.declare_parameter('resume_tolerance', RESUME_TOLERANCE, fixed(
+        1e-6, 0.1, 'a holding drive resumes only on a command this close to its racks [m]'))
+    node.declare_parameter('max_command_jump', MAX_COMMAND_JUMP, fixed(
+        1e-4, 0.5, 'refuse a command further than this from the racks [m]'))
+    node.declare_parameter('max_inconsistency', MAX_INCONSISTENCY, fixed(
+        1e-7, 0.05, 'refuse a rack set further than this from every consistent one [m]'))
     node.declare_parameter('bus_load_ceiling', 0.5, fixed(0.01, 1.0,
                                                           'largest worst-case bus load [1]'))
     node.declare_parameter('home_length', 0.2, fixed(0.0, 10.0,
@@ -111,6 +119,8 @@ class DriverSettings:
     watchdog_timeout: float
     home_length: float
     initial_length: float
+    # (resume_tolerance, max_command_jump, max_inconsistency) [m]: drive/state.py, commands.py
+    guards: tuple = (RESUME_TOLERANCE, MAX_COMMAND_JUMP, MAX_INCONSISTENCY)
 
     @classmethod
     def from_node(cls, node, geometry):
@@ -122,7 +132,8 @@ class DriverSettings:
             'pinion_radius', 'gear_ratio', 'encoder_resolution', 'rack_sign', 'rack_offset',
             'position_min', 'position_max', 'heartbeat_period', 'heartbeat_timeout',
             'feedback_timeout', 'sdo_timeout', 'watchdog_timeout', 'bus_load_ceiling',
-            'home_length', 'initial_length')})
+            'home_length', 'initial_length', 'resume_tolerance', 'max_command_jump',
+            'max_inconsistency')})
 
     @classmethod
     def build(cls, geometry, p):
@@ -174,7 +185,9 @@ class DriverSettings:
         return cls(geometry, p['interface'], p['channel'], int(p['bitrate']), node_ids,
                    float(p['rate']), p['mode'], bool(p['emulate']), scaling, limits, config,
                    budget, p['bus_load_ceiling'], p['watchdog_timeout'], p['home_length'],
-                   p['initial_length'])
+                   p['initial_length'], (p.get('resume_tolerance', RESUME_TOLERANCE),
+                                         p.get('max_command_jump', MAX_COMMAND_JUMP),
+                                         p.get('max_inconsistency', MAX_INCONSISTENCY)))
 
     def open_bus(self):
         """A new python-can bus on the configured interface and channel."""
@@ -204,7 +217,8 @@ class DriverSettings:
                 emulation.close()
             raise SettingsError('drives did not come up on %s %s: %s'
                                 % (self.interface, self.channel, exc)) from None
-        drive = CanDrive(master, self.geometry, self.scaling, self.limits, self.watchdog_timeout)
+        drive = CanDrive(master, self.geometry, self.scaling, self.limits, self.watchdog_timeout,
+                         *self.guards)
         return emulation, master, drive
 
     def inject(self, emulation, fault, rack, error_code):
