@@ -24,8 +24,12 @@ class Stack:
         from dsbeam_msgs.msg import ArmState, RackCommand
         # The simulator's watchdog at 0.5 s, not 0.2: on a loaded 2-core machine the command
         # stream of a Python controller can pause that long, and these tests are not about it.
-        self.children = ChildStack(sim=True, params=controller_params, quiet=True,
-                                   driver_params=driver_params)
+        # Tracking tolerance 10 mm, not 2 mm: on a loaded machine the simulator's process can
+        # fall behind the stream by more for 50 ms, and the tracking abort has its own test
+        # (which sets its own tolerance; later parameters win).
+        self.children = ChildStack(sim=True, params=['tracking_tolerance:=0.01',
+                                                     *controller_params],
+                                   quiet=True, driver_params=driver_params)
         self.node = rclpy.create_node('controller_tester', context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)

@@ -116,12 +116,13 @@ def random_goal(rng, geometry):
     return [length, *a, 0.0, 0.0], float(rng.uniform(0.3, 1.0))
 
 
-def soak(minutes, rate, seed=0, quiet=True):
+def soak(minutes, rate, seed=0, quiet=True, controller_params=(), driver_params=()):
     """Run the soak; return (summary dict, per-window rows)."""
     import rclpy
     from dsbeam_control.bringup import Stack
     from rclpy.context import Context
-    stack = Stack(sim=True, params=['rate:=%.1f' % rate], quiet=quiet)
+    stack = Stack(sim=True, params=['rate:=%.1f' % rate, *controller_params], quiet=quiet,
+                  driver_params=driver_params)
     context = Context()
     rclpy.init(context=context)
     client = SoakClient(context)
@@ -228,7 +229,7 @@ def report(summary, rows):
         lines.append('| %s | %.1f | %.1f |' % (name, value, summary['rss_end_mib'][name]))
     if rows:
         lines += ['', '| window | t [s] | rate [Hz] | p99 period [ms] | max period [ms] | '
-                  'overruns (cumulative) |', '|---|---|---|---|---|---|']
+                  'overruns in the last 20,000 cycles |', '|---|---|---|---|---|---|']
         for r in rows:
             lines.append('| %(window)d | %(t_s)g | %(achieved_rate_hz).1f | %(period_p99_ms).2f '
                          '| %(period_max_ms).2f | %(overruns)d |' % r)
@@ -247,8 +248,16 @@ def main(argv=None):
     parser.add_argument('--rate', type=float, default=500.0)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--out', default=RESULTS, help='directory for soak.md and soak.csv')
+    parser.add_argument('--controller-param', action='append', default=[], metavar='NAME:=V',
+                        help='a controller parameter (repeatable); default: the shipped ones')
+    parser.add_argument('--driver-param', action='append', default=[], metavar='NAME:=V',
+                        help='a sim_node parameter (repeatable)')
     args = parser.parse_args(argv)
-    summary, rows = soak(args.minutes, args.rate, args.seed)
+    summary, rows = soak(args.minutes, args.rate, args.seed,
+                         controller_params=args.controller_param,
+                         driver_params=args.driver_param)
+    summary['controller_params'], summary['driver_params'] = (args.controller_param,
+                                                              args.driver_param)
     text = report(summary, rows)
     print(text)
     from dsbeam_control.benchmarking import update_readme_section, write_results
