@@ -102,6 +102,31 @@ class SoakClient:
             self.executor.spin_once(timeout_sec=0.01)
         return future.result()
 
+    def follow_to_end(self, response, mark):
+        """Whether a started goal ends with every rack within 3 counts of its target.
+
+        The end is the controller's word, not a wall clock: its mode leaves MOVING (reported on
+        /diagnostics at every change; ``mark`` is how many reports came before the request), no
+        sooner than the planned duration. A late control cycle slows the motion (one trajectory
+        step per tick), so on a loaded machine a move takes longer than planned. Then the servos
+        get a second to settle.
+        """
+        start = time.monotonic()
+        deadline = start + 10.0 * response.planned_duration + 10.0    # a hang guard
+        ended = False
+        while not ended and time.monotonic() < deadline:
+            self.spin_for(0.05)
+            later = self.diagnostics[mark:]
+            ended = (time.monotonic() - start >= response.planned_duration and bool(later)
+                     and later[-1].get('mode') != 'MOVING')
+        target = np.array(response.rack_target)
+        settle = time.monotonic() + 1.0
+        while time.monotonic() < settle:
+            if np.max(np.abs(self.joints - target)) <= 3 * self.geometry.encoder_step:
+                return ended
+            self.spin_for(0.05)
+        return False
+
     def close(self):
         """Destroy the node."""
         self.executor.shutdown()
@@ -153,6 +178,7 @@ def soak(minutes, rate, seed=0, quiet=True, controller_params=(), driver_params=
             goal.configuration.a = [float(x[1]), float(x[2])]
             goal.configuration.b = [float(x[3]), float(x[4])]
             goal.speed_scaling = speed
+            mark = len(client.diagnostics)
             response = client.call('move', request)
             counts['sent'] += 1
             if response is None:
@@ -165,16 +191,7 @@ def soak(minutes, rate, seed=0, quiet=True, controller_params=(), driver_params=
                 continue
             action = rng.choice(['follow', 'follow', 'preempt', 'stop'])
             if action == 'follow':
-                # Reached at the racks within 3 counts. A late control cycle slows the motion
-                # (one trajectory step per tick), so the wait allows twice the plan.
-                target = np.array(response.rack_target)
-                deadline = time.monotonic() + 2.0 * response.planned_duration + 1.0
-                reached = False
-                while not reached and time.monotonic() < deadline:
-                    client.spin_for(0.05)
-                    reached = bool(np.max(np.abs(client.joints - target))
-                                   <= 3 * client.geometry.encoder_step)
-                counts['reached' if reached else 'not_reached'] += 1
+                counts['reached' if client.follow_to_end(response, mark) else 'not_reached'] += 1
             elif action == 'preempt':
                 client.spin_for(rng.uniform(0.05, 0.8) * response.planned_duration)
                 counts['preempted'] += 1
