@@ -10,25 +10,25 @@ import numpy as np
 import pytest
 from ros_helpers import HERE, call_service, spin_until, wait_for_controller_mode
 
+LOADED_MACHINE = ('tracking_tolerance:=0.01', 'feedback_timeout:=1.0', 'drive_status_timeout:=2.0')
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
 
 class Stack:
     """sim_node and controller as child processes, plus the test's client node."""
 
-    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=0.5',)):
+    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=1.0',)):
         import rclpy
         from dsbeam_control.bringup import Stack as ChildStack
         from rclpy.executors import SingleThreadedExecutor
 
         from dsbeam_msgs.msg import ArmState, RackCommand
-        # The simulator's watchdog at 0.5 s, not 0.2: on a loaded 2-core machine the command
-        # stream of a Python controller can pause that long, and these tests are not about it.
-        # Tracking tolerance 10 mm, not 2 mm: on a loaded machine the simulator's process can
-        # fall behind the stream by more for 50 ms, and the tracking abort has its own test
-        # (which sets its own tolerance; later parameters win).
-        self.children = ChildStack(sim=True, params=['tracking_tolerance:=0.01',
-                                                     *controller_params],
+        # The timeouts of a loaded machine (these tests are about other things; each timeout has
+        # tests of its own that set it): on 2 cores shared with other work the simulator and
+        # the controller, both Python, can be starved for a few hundred milliseconds, which
+        # trips the shipped 0.2 s watchdog, the 0.25 s feedback timeout and the 2 mm tracking
+        # abort. Later parameters win, so a test's own settings override these.
+        self.children = ChildStack(sim=True, params=[*LOADED_MACHINE, *controller_params],
                                    quiet=True, driver_params=driver_params)
         self.node = rclpy.create_node('controller_tester', context=context)
         self.executor = SingleThreadedExecutor(context=context)

@@ -399,7 +399,7 @@ def test_kill_9_of_the_controller_mid_motion_brakes_the_racks(ros_context):
         assert np.max(np.abs(s.racks() - racks)) <= STEP          # held
         # After the last command the racks travel at most the watchdog time at the speed limit
         # plus the braking distance (v^2 / 2a) and the servo lag.
-        v, a, watchdog, lag = 0.05, 0.5, 0.5, 0.01     # watchdog_timeout of the test Stack
+        v, a, watchdog, lag = 0.05, 0.5, 1.0, 0.01     # watchdog_timeout of the test Stack
         bound = v * (watchdog + lag) + v * v / (2 * a) + 2 * STEP
         travel = float(np.max(np.abs(racks - last)))
         assert travel <= bound, (travel, bound)

@@ -8,6 +8,7 @@ import sys
 
 import pytest
 from ros_helpers import HERE
+from test_controller import LOADED_MACHINE
 
 SOAK = os.path.join(os.path.dirname(HERE), 'dsbeam_control', 'benchmarks', 'soak.py')
 
@@ -18,8 +19,8 @@ def test_two_minute_soak_keeps_every_node_up_and_flat(tmp_path):
     # The test stacks' settings (tests/test_controller.py): a starved simulator on a loaded
     # machine must not turn this into a test of the tracking abort or the watchdog.
     proc = subprocess.run([sys.executable, SOAK, '--minutes', '2', '--out', str(tmp_path),
-                           '--controller-param', 'tracking_tolerance:=0.01',
-                           '--driver-param', 'watchdog_timeout:=0.5'],
+                           *[a for p in LOADED_MACHINE for a in ('--controller-param', p)],
+                           '--driver-param', 'watchdog_timeout:=1.0'],
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     with open(tmp_path / 'soak.json') as stream:
