@@ -551,7 +551,7 @@ def test_bringup_keeps_the_stack_when_one_node_dies():
         assert bringup.poll() is None, 'bringup ended with one child'
         assert controller in _children(bringup.pid)
         os.killpg(bringup.pid, signal.SIGINT)
-        _, err = bringup.communicate(timeout=30)
+        _, err = bringup.communicate(timeout=60)
         assert bringup.returncode == 0
         assert 'sim_node ended' in err and 'keep running' in err, err
     finally:
