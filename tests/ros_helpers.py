@@ -34,10 +34,12 @@ def call_service(executor, client, request, timeout, resend=3.0):
     deadline = time.monotonic() + timeout
     if not spin_until(executor, client.service_is_ready, timeout):
         return None
+    futures = []
     while time.monotonic() < deadline:
-        future = client.call_async(request)
-        if spin_until(executor, future.done, min(resend, deadline - time.monotonic())):
-            return future.result()
+        futures.append(client.call_async(request))
+        if spin_until(executor, lambda: any(f.done() for f in futures),
+                      min(resend, deadline - time.monotonic())):
+            return next(f for f in futures if f.done()).result()   # the first answer
     return None
 
 

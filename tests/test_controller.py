@@ -48,9 +48,9 @@ class Stack:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=0.005)
 
-    def call(self, srv_type, name, request, timeout=15.0):
+    def call(self, srv_type, name, request, timeout=15.0, resend=3.0):
         client = self.node.create_client(srv_type, name)
-        response = call_service(self.executor, client, request, timeout)
+        response = call_service(self.executor, client, request, timeout, resend)
         assert response is not None, name + ' did not answer'
         return response
 

@@ -35,9 +35,9 @@ def _goal(config=None, tip=None, direction=None, speed=1.0, duration=0.0):
     return goal
 
 
-def _move(s, goal, timeout=15.0):
+def _move(s, goal, timeout=15.0, resend=3.0):
     from dsbeam_msgs.srv import MoveTo
-    return s.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal), timeout)
+    return s.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal), timeout, resend)
 
 
 def _send_follow(s, waypoints, feedback=None, timeout=30.0, **fields):
@@ -62,6 +62,17 @@ def _follow(s, waypoints, timeout=30.0, **fields):
     future = _send_follow(s, waypoints, None, timeout, **fields).get_result_async()
     assert spin_until(s.executor, future.done, timeout)
     return future.result().result
+
+
+def _moved_and_watched(s):
+    """Enable, make one small move, settle; return the list that drive statuses go into."""
+    from dsbeam_msgs.msg import DriveStatus
+    s.enable()
+    assert _move(s, _goal(config=[0.22, 0, 0, 0, 0])).success
+    s.spin_for(1.5)
+    status = []
+    s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
+    return status
 
 
 def _held(s, seconds):
@@ -174,14 +185,9 @@ def test_absurd_requests_are_refused_and_the_controller_stays_up(ros_context):
 
 @pytest.mark.ros
 def test_a_long_trajectory_check_does_not_stall_the_command_stream(ros_context):
-    from dsbeam_msgs.msg import DriveStatus
     s = Stack(ros_context)
     try:
-        s.enable()
-        assert _move(s, _goal(config=[0.22, 0, 0, 0, 0])).success
-        s.spin_for(1.5)
-        status = []
-        s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
+        status = _moved_and_watched(s)
         # 1000 tip waypoints: each needs inverse kinematics before any motion. The check hands
         # the thread back to the control loop, so the drives' watchdog never trips meanwhile.
         waypoints = [(_goal(tip=[0.002 * np.sin(k / 50), 0.0, 0.2], direction=[0, 0, 1]),
@@ -201,25 +207,22 @@ def test_a_long_trajectory_check_does_not_stall_the_command_stream(ros_context):
 
 @pytest.mark.ros
 def test_slow_inverse_kinematics_runs_beside_the_control_loop(ros_context):
-    from dsbeam_msgs.msg import DriveStatus
     from dsbeam_msgs.srv import InverseKinematics
-    s = Stack(ros_context)
+    # The disk-chain tier: an unreachable tip target tries every fallback start, about 9 s of
+    # solving here, nine times the test stack's watchdog; the command stream goes on meanwhile.
+    s = Stack(ros_context, controller_params=['ik_tier:=disk_chain'])
     try:
-        s.enable()
-        assert _move(s, _goal(config=[0.22, 0, 0, 0, 0])).success
-        s.spin_for(1.5)
-        status = []
-        s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
-        # An unreachable tip target tries every fallback start (about 0.8 s of solving, four
-        # watchdog periods): the command stream goes on meanwhile.
-        response = _move(s, _goal(tip=[0.3, 0.3, 0.0], direction=[1, 0, 0]))
+        status = _moved_and_watched(s)
+        # (one request: a slow answer is not a lost one)
+        response = _move(s, _goal(tip=[0.3, 0.3, 0.0], direction=[1, 0, 0]), timeout=120.0,
+                         resend=120.0)
         assert not response.success and response.error_code == -3
         s.spin_for(0.3)
         assert status and not any(m.watchdog_tripped for m in status)
         # A burst of slow requests: four wait for the solver, the rest are refused at once.
         client = s.node.create_client(InverseKinematics, '/controller/inverse_kinematics')
         assert spin_until(s.executor, client.service_is_ready, 10.0)
-        request = InverseKinematics.Request()
+        request = InverseKinematics.Request(tier='exact_3d')
         request.target.position.x = request.target.position.y = 0.3
         request.target.direction.x = 1.0
         futures = [client.call_async(request) for _ in range(8)]

@@ -17,6 +17,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from .drive.commands import MAX_INCONSISTENCY
+from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
+
 # dsbeam_msgs/ErrorCode.INTERNAL (kept here as a number: node_tools imports no message package).
 INTERNAL_ERROR = -99
 
@@ -135,6 +138,25 @@ class GuardedNode(Node):
             except Exception as exc:  # noqa: BLE001 - the node's boundary: report, keep state
                 return fail(exc, args)
         return guarded
+
+
+# The drives' jump guards and consistency bound, parameters of sim_node and can_driver alike
+# (drive/state.py and drive/commands.py say why): name, default [m], range, description.
+DRIVE_GUARDS = (
+    ('resume_tolerance', RESUME_TOLERANCE, 1e-6, 0.1,
+     'a holding drive resumes only on a command this close to its racks [m]'),
+    ('max_command_jump', MAX_COMMAND_JUMP, 1e-4, 0.5,
+     'refuse a command further than this from the racks [m]'),
+    ('max_inconsistency', MAX_INCONSISTENCY, 1e-7, 0.05,
+     'refuse a rack set further than this from every consistent one [m]'),
+)
+
+
+def declare_drive_guards(node):
+    """Declare DRIVE_GUARDS on ``node`` (read-only); return their values in that order."""
+    for name, default, low, high, text in DRIVE_GUARDS:
+        node.declare_parameter(name, default, float_range(low, high, text, read_only=True))
+    return tuple(node.get_parameter(g[0]).value for g in DRIVE_GUARDS)
 
 
 def command_sources_warning(node, topic):

@@ -15,13 +15,8 @@ and ``~/load_scene`` (dsbeam_msgs/LoadScene).
 import time
 
 import numpy as np
-from dsbeam_control.drive.commands import MAX_INCONSISTENCY, CommandError, RackCommandValidator
-from dsbeam_control.drive.state import (
-    MAX_COMMAND_JUMP,
-    OUT_OF_LIMITS,
-    RESUME_TOLERANCE,
-    DriveStateMachine,
-)
+from dsbeam_control.drive.commands import CommandError, RackCommandValidator
+from dsbeam_control.drive.state import OUT_OF_LIMITS, DriveStateMachine
 from dsbeam_control.kinematics import (
     RACK_NAMES,
     ArmGeometry,
@@ -32,6 +27,7 @@ from dsbeam_control.kinematics import (
 from dsbeam_control.node_tools import (
     GuardedNode,
     command_sources_warning,
+    declare_drive_guards,
     float_range,
     run_node,
 )
@@ -68,12 +64,7 @@ class SimNode(GuardedNode):
         self.declare_parameter('visual_rate', 10.0, fixed(0.1, 60.0, 'path/markers rate [Hz]'))
         self.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
                                                                     'command timeout [s]'))
-        self.declare_parameter('resume_tolerance', RESUME_TOLERANCE, fixed(
-            1e-6, 0.1, 'a holding drive resumes only on a command this close to its racks [m]'))
-        self.declare_parameter('max_command_jump', MAX_COMMAND_JUMP, fixed(
-            1e-4, 0.5, 'refuse a command further than this from the racks [m]'))
-        self.declare_parameter('max_inconsistency', MAX_INCONSISTENCY, fixed(
-            1e-7, 0.05, 'refuse a rack set further than this from every consistent one [m]'))
+        resume, jump, inconsistency = declare_drive_guards(self)
         self.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0, 'starting L, straight [m]'))
         self.declare_parameter('servo_lag', 0.01, fixed(0.0, 1.0, 'servo time constant [s]'))
         self.declare_parameter('servo_backlash', 0.0, fixed(0.0, 1e-3, 'rack backlash [m]'))
@@ -109,11 +100,9 @@ class SimNode(GuardedNode):
             backlash=self.get_parameter('servo_backlash').value,
             noise=self.get_parameter('servo_noise').value,
             seed=self.get_parameter('servo_seed').value), start)
-        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value,
-                                       self.get_parameter('resume_tolerance').value,
-                                       self.get_parameter('max_command_jump').value)
-        self.validate = RackCommandValidator(self.geometry,
-                                             self.get_parameter('max_inconsistency').value)
+        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value, resume,
+                                       jump)
+        self.validate = RackCommandValidator(self.geometry, inconsistency)
         self._pending_command = None
         self.refused_commands = 0
         self.snapshot = self.model.evaluate(start)

@@ -13,6 +13,7 @@ from rcl_interfaces.msg import IntegerRange
 from ..drive.commands import MAX_INCONSISTENCY
 from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import RACK_NAMES, rack_lengths_exact
+from ..node_tools import declare_drive_guards
 from . import cia402 as p402
 from .bus_budget import cycle_budget
 from .driver import CanDrive
@@ -73,12 +74,7 @@ def declare_parameters(node, float_range, descriptor):
     node.declare_parameter('sdo_timeout', 0.1, fixed(0.001, 5.0, 'per SDO transfer [s]'))
     node.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
                                                                 'command timeout [s]'))
-    node.declare_parameter('resume_tolerance', RESUME_TOLERANCE, fixed(
-        1e-6, 0.1, 'a holding drive resumes only on a command this close to its racks [m]'))
-    node.declare_parameter('max_command_jump', MAX_COMMAND_JUMP, fixed(
-        1e-4, 0.5, 'refuse a command further than this from the racks [m]'))
-    node.declare_parameter('max_inconsistency', MAX_INCONSISTENCY, fixed(
-        1e-7, 0.05, 'refuse a rack set further than this from every consistent one [m]'))
+    declare_drive_guards(node)
     node.declare_parameter('bus_load_ceiling', 0.5, fixed(0.01, 1.0,
                                                           'largest worst-case bus load [1]'))
     node.declare_parameter('home_length', 0.2, fixed(0.0, 10.0,

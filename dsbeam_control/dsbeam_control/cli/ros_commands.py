@@ -59,10 +59,12 @@ class RosClient:
         if not self.spin_until(client.service_is_ready, timeout):
             return None, 'service %s is not available (is the stack up? dsbeam bringup --sim)' % (
                 name)
+        futures = []
         while time.monotonic() < deadline:
-            future = client.call_async(request)
-            if self.spin_until(future.done, min(resend, deadline - time.monotonic())):
-                return future.result(), ''
+            futures.append(client.call_async(request))
+            if self.spin_until(lambda: any(f.done() for f in futures),
+                               min(resend, deadline - time.monotonic())):
+                return next(f for f in futures if f.done()).result(), ''   # the first answer
         return None, 'service %s did not answer within %g s' % (name, timeout)
 
     def latest(self, msg_type, topic, timeout):
