@@ -11,6 +11,7 @@ import sys
 import numpy as np
 import pytest
 from ros_helpers import HERE, RACKS, DriveClient, spin_until, wait_for_controller_mode
+from test_controller import LOADED_MACHINE
 
 REPO = os.path.dirname(HERE)
 DRIVER = os.path.join(REPO, 'ros2_ws', 'install', 'dsbeam_control', 'lib', 'dsbeam_control',
@@ -166,8 +167,9 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
     from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
 
     from dsbeam_msgs.srv import MoveTo
-    stack = Stack(sim=False, can=True, emulate=True, quiet=True,
-                  driver_params=['heartbeat_timeout:=1.0', 'feedback_timeout:=0.5'])
+    stack = Stack(sim=False, can=True, emulate=True, quiet=True, params=LOADED_MACHINE,
+                  driver_params=['heartbeat_timeout:=1.0', 'feedback_timeout:=0.5',
+                                 'watchdog_timeout:=1.0'])
     client = DriveClient(ros_context)
     try:
         assert spin_until(client.executor, lambda: client.joints, 20.0)
@@ -209,9 +211,9 @@ def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_contex
     from dsbeam_msgs.srv import MoveTo
     # Supervision timeouts above what a loaded 2-core machine delays the emulated drives'
     # heartbeats by (0.4 s seen): this test is about the controller, not supervision timing.
-    stack = Stack(sim=False, can=True, emulate=True, quiet=True,
+    stack = Stack(sim=False, can=True, emulate=True, quiet=True, params=LOADED_MACHINE,
                   driver_params=['heartbeat_timeout:=%s' % ('0.6' if undo else '1.0'),
-                                 'feedback_timeout:=0.5'])
+                                 'feedback_timeout:=0.5', 'watchdog_timeout:=1.0'])
     client = DriveClient(ros_context)
     step = ArmGeometry.default().encoder_step
     try:
