@@ -43,20 +43,38 @@ def call_service(executor, client, request, timeout, resend=3.0):
     return None
 
 
+def controller_diagnostic_name(node):
+    """The DiagnosticStatus name of the controller in ``node``'s namespace."""
+    from dsbeam_control.controller.node import diagnostic_name
+    return diagnostic_name(node.get_namespace().rstrip('/') + '/controller')
+
+
 def wait_for_controller_mode(node, executor, wanted, timeout=10.0):
     """Spin until the controller's diagnostics report mode ``wanted`` (sent on every change)."""
     from diagnostic_msgs.msg import DiagnosticArray
     modes = []
+    name = controller_diagnostic_name(node)
 
     def note(msg):
         for status in msg.status:
-            if status.name == 'dsbeam controller':
+            if status.name == name:
                 modes.extend(kv.value for kv in status.values if kv.key == 'mode')
-    sub = node.create_subscription(DiagnosticArray, '/diagnostics', note, 50)
+    sub = node.create_subscription(DiagnosticArray, 'diagnostics', note, 50)
     try:
         return spin_until(executor, lambda: modes and modes[-1] == wanted, timeout)
     finally:
         node.destroy_subscription(sub)
+
+
+def run_cli(*argv, timeout=60):
+    """Run ``dsbeam ARGV``; return (CompletedProcess, its last JSON line or None, seconds)."""
+    import json
+    import shutil
+    start = time.monotonic()
+    proc = subprocess.run([shutil.which('dsbeam'), *argv], capture_output=True, text=True,
+                          timeout=timeout)
+    out = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else None
+    return proc, out, time.monotonic() - start
 
 
 class ChildProcess:
@@ -95,19 +113,19 @@ class DriveClient:
         from nav_msgs.msg import Path
         from visualization_msgs.msg import MarkerArray
         self.joints, self.status, self.state, self.paths, self.markers = [], [], [], [], []
-        self.node.create_subscription(Path, '/sim_node/backbone', self.paths.append, 10)
-        self.node.create_subscription(MarkerArray, '/sim_node/markers', self.markers.append, 10)
-        self.node.create_subscription(JointState, '/joint_states', self.joints.append, 50)
-        self.node.create_subscription(DriveStatus, '/dsbeam/drive_status', self.status.append, 50)
-        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.state.append, 50)
+        self.node.create_subscription(Path, 'sim_node/backbone', self.paths.append, 10)
+        self.node.create_subscription(MarkerArray, 'sim_node/markers', self.markers.append, 10)
+        self.node.create_subscription(JointState, 'joint_states', self.joints.append, 50)
+        self.node.create_subscription(DriveStatus, 'drive_status', self.status.append, 50)
+        self.node.create_subscription(ArmState, 'sim_node/arm_state', self.state.append, 50)
         self.emcy = []
-        self.node.create_subscription(DriveEmergency, '/can_driver/emcy', self.emcy.append, 50)
-        self.inject = self.node.create_client(InjectFault, '/can_driver/inject_fault')
+        self.node.create_subscription(DriveEmergency, 'can_driver/emcy', self.emcy.append, 50)
+        self.inject = self.node.create_client(InjectFault, 'can_driver/inject_fault')
         self.InjectFault = InjectFault
-        self.command_pub = self.node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
-        self.clients = {name: self.node.create_client(Command, '/dsbeam/drive/' + name)
+        self.command_pub = self.node.create_publisher(RackCommand, 'rack_command', 10)
+        self.clients = {name: self.node.create_client(Command, 'drive/' + name)
                         for name in ('enable', 'disable', 'stop', 'recover', 'home')}
-        self.load_scene = self.node.create_client(LoadScene, '/sim_node/load_scene')
+        self.load_scene = self.node.create_client(LoadScene, 'sim_node/load_scene')
         self.RackCommand, self.LoadScene = RackCommand, LoadScene
 
     def spin_for(self, seconds):
@@ -123,7 +141,7 @@ class DriveClient:
         return response
 
     def command(self, name):
-        """Call /dsbeam/drive/NAME (dsbeam_msgs/Command)."""
+        """Call drive/NAME (dsbeam_msgs/Command)."""
         from dsbeam_msgs.srv import Command
         return self.call(self.clients[name], Command.Request())
 
@@ -183,6 +201,21 @@ class DriveClient:
             self.send(target if fraction >= 1.0 else command)
             self.spin_for(1.0 / rate)
 
+    def fresh_state(self, timeout=10.0):
+        """The first simulator ArmState stamped after this call.
+
+        Older ones may still wait in the reader's queue (taken only while spinning), so the
+        next message taken can predate a scene load or a motion that already answered.
+        """
+        since = self.node.get_clock().now().nanoseconds
+
+        def fresh():
+            return self.state and (self.state[-1].header.stamp.sec * 10**9
+                                   + self.state[-1].header.stamp.nanosec) >= since
+        self.state.clear()
+        assert spin_until(self.executor, fresh, timeout), 'no arm state within %g s' % timeout
+        return self.state[-1]
+
     def racks(self):
-        """The last /joint_states positions (6,) [m]."""
+        """The last joint_states positions (6,) [m]."""
         return np.array(self.joints[-1].position)

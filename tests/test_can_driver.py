@@ -182,7 +182,7 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
         request.goal.configuration.a = [1.5, -1.0]
         request.goal.configuration.b = [2.0, 0.5]
         request.goal.speed_scaling = 1.0
-        mover = client.node.create_client(MoveTo, '/controller/move_to')
+        mover = client.node.create_client(MoveTo, 'controller/move_to')
         response = client.call(mover, request, timeout=30.0)
         assert response.success, response.message
         goal = rack_lengths_exact(g, [0.23, 1.5, -1.0, 2.0, 0.5])
@@ -220,7 +220,7 @@ def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_contex
         assert spin_until(client.executor, lambda: client.joints, 20.0)
         assert client.command('enable').success
         assert wait_for_controller_mode(client.node, client.executor, 'HOLDING')
-        mover = client.node.create_client(MoveTo, '/controller/move_to')
+        mover = client.node.create_client(MoveTo, 'controller/move_to')
 
         def move(length, a):
             request = MoveTo.Request()

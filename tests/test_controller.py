@@ -17,7 +17,8 @@ RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 class Stack:
     """sim_node and controller as child processes, plus the test's client node."""
 
-    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=1.0',)):
+    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=1.0',),
+                 namespace='/'):
         import rclpy
         from dsbeam_control.bringup import Stack as ChildStack
         from rclpy.executors import SingleThreadedExecutor
@@ -29,13 +30,14 @@ class Stack:
         # trips the shipped 0.2 s watchdog, the 0.25 s feedback timeout and the 2 mm tracking
         # abort. Later parameters win, so a test's own settings override these.
         self.children = ChildStack(sim=True, params=[*LOADED_MACHINE, *controller_params],
-                                   quiet=True, driver_params=driver_params)
-        self.node = rclpy.create_node('controller_tester', context=context)
+                                   quiet=True, driver_params=driver_params, namespace=namespace)
+        # The test's node lives in the arm's namespace: its relative names are that arm's.
+        self.node = rclpy.create_node('controller_tester', namespace=namespace, context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         self.truth, self.commands = [], []
-        self.node.create_subscription(ArmState, '/sim_node/arm_state', self.truth.append, 100)
-        self.node.create_subscription(RackCommand, '/dsbeam/rack_command', self.commands.append,
+        self.node.create_subscription(ArmState, 'sim_node/arm_state', self.truth.append, 100)
+        self.node.create_subscription(RackCommand, 'rack_command', self.commands.append,
                                       1000)
 
     def close(self):
@@ -64,7 +66,7 @@ class Stack:
 
     def enable(self):
         """Enable the drives and wait until the controller takes goals (it saw the status)."""
-        response = self.command('/dsbeam/drive/enable')
+        response = self.command('drive/enable')
         assert response.success, response.message
         assert self.controller_mode('HOLDING'), 'the controller did not see the drives enabled'
 
@@ -88,7 +90,7 @@ class Stack:
             goal.configuration.a = list(config[1:3])
             goal.configuration.b = list(config[3:5])
         goal.speed_scaling, goal.duration = float(speed), float(duration)
-        return self.call(MoveTo, '/controller/move_to', request)
+        return self.call(MoveTo, 'controller/move_to', request)
 
     def tip(self):
         self.truth.clear()
@@ -141,7 +143,7 @@ def test_invalid_goals_are_rejected_and_the_arm_does_not_move(stack):
         assert text in response.message, response.message
     from dsbeam_msgs.srv import ForwardKinematics
     fk = ForwardKinematics.Request(input=1, rack_position=[0.2] * 5)
-    response = stack.call(ForwardKinematics, '/controller/forward_kinematics', fk)
+    response = stack.call(ForwardKinematics, 'controller/forward_kinematics', fk)
     assert not response.success and 'shape (6,)' in response.message
     stack.spin_for(0.3)
     np.testing.assert_allclose(stack.racks(), before, atol=1e-12)
@@ -177,7 +179,7 @@ def test_stop_decelerates_to_a_hold(stack):
     assert stack.move(config=[0.32, 0, 0, 0, 0]).success
     stack.spin_for(0.6)
     stack.commands.clear()
-    assert stack.command('/controller/stop').success
+    assert stack.command('controller/stop').success
     stack.spin_for(0.6)
     velocities = np.array([c.velocity for c in stack.commands])
     accelerations = np.array([c.acceleration for c in stack.commands])
@@ -210,7 +212,7 @@ def test_follow_a_five_waypoint_trajectory_with_feedback(stack):
             w.goal.tip_target.direction.z = (float(v) for v in d)
         w.time_from_start = duration_msg(1.2 * (k + 1))
         goal.waypoints.append(w)
-    client = ActionClient(stack.node, FollowTaskTrajectory, '/controller/follow_trajectory')
+    client = ActionClient(stack.node, FollowTaskTrajectory, 'controller/follow_trajectory')
     assert spin_until(stack.executor, client.server_is_ready, 10.0)
     feedback = []
     sent = client.send_goal_async(goal, feedback_callback=lambda m: feedback.append(m.feedback))
@@ -250,9 +252,9 @@ def test_lost_feedback_holds_and_reports(ros_context):
         np.testing.assert_allclose(last.velocity, 0.0, atol=1e-12)
         np.testing.assert_allclose(s.commands[-2].position, last.position, atol=1e-15)
         diags = []
-        s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+        s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
         assert spin_until(s.executor, lambda: diags, 5.0)
-        assert 'no /joint_states' in diags[-1].status[0].message
+        assert 'no joint_states' in diags[-1].status[0].message
         response = s.move(config=[0.2, 0, 0, 0, 0])
         assert not response.success and response.error_code == -10
         assert s.children.children[1].poll() is None   # the controller is still up
@@ -284,7 +286,7 @@ def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
         if not reached:
             from diagnostic_msgs.msg import DiagnosticArray
             diags = []
-            s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+            s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
             spin_until(s.executor, lambda: diags, 3.0)
             pytest.fail('not reached in %.2f s (planned %.2f s): %s' % (
                 elapsed, response.planned_duration,
@@ -331,7 +333,7 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
     s = Stack(ros_context, controller_params=['target_timeout:=0.5'])
     try:
         s.enable()
-        pub = s.node.create_publisher(TaskGoal, '/controller/target', 10)
+        pub = s.node.create_publisher(TaskGoal, 'controller/target', 10)
         goal = TaskGoal(type=0)
         goal.configuration.length = 0.24
         goal.configuration.a = [0.0, 2.0]
@@ -345,7 +347,7 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
                 pub.publish(goal)
                 s.spin_for(0.05)
         np.testing.assert_allclose(s.racks(), want, atol=7.7e-7)
-        response = s.command('/controller/home')
+        response = s.command('controller/home')
         assert response.success, response.message
         s.spin_for(2.5)
         np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),
@@ -373,7 +375,7 @@ def test_tracking_error_aborts_with_a_reason(ros_context):
         assert s.move(config=[0.3, 0, 0, 0, 0]).success
         s.spin_for(1.5)
         diags = []
-        s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+        s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
         assert spin_until(s.executor, lambda: diags, 5.0)
         assert 'tracking error' in diags[-1].status[0].message
         assert s.racks()[0] < 0.25          # it stopped well short of the goal

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from ros_helpers import RACKS, spin_until
+from ros_helpers import RACKS, run_cli, spin_until
 from test_controller import Stack
 
 STEP = 2 * np.pi * 0.005 / 4096     # one encoder count of the default arm [m]
@@ -37,7 +37,7 @@ def _goal(config=None, tip=None, direction=None, speed=1.0, duration=0.0):
 
 def _move(s, goal, timeout=15.0, resend=3.0):
     from dsbeam_msgs.srv import MoveTo
-    return s.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal), timeout, resend)
+    return s.call(MoveTo, 'controller/move_to', MoveTo.Request(goal=goal), timeout, resend)
 
 
 def _send_follow(s, waypoints, feedback=None, timeout=30.0, **fields):
@@ -50,7 +50,7 @@ def _send_follow(s, waypoints, feedback=None, timeout=30.0, **fields):
     goal = FollowTaskTrajectory.Goal(**fields)
     for g, t in waypoints:
         goal.waypoints.append(TrajectoryWaypoint(goal=g, time_from_start=duration_msg(t)))
-    client = ActionClient(s.node, FollowTaskTrajectory, '/controller/follow_trajectory')
+    client = ActionClient(s.node, FollowTaskTrajectory, 'controller/follow_trajectory')
     assert spin_until(s.executor, client.server_is_ready, 10.0)
     sent = client.send_goal_async(goal, feedback_callback=feedback)
     assert spin_until(s.executor, sent.done, timeout) and sent.result().accepted
@@ -71,7 +71,7 @@ def _moved_and_watched(s):
     assert _move(s, _goal(config=[0.22, 0, 0, 0, 0])).success
     s.spin_for(1.5)
     status = []
-    s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
+    s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
     return status
 
 
@@ -98,7 +98,7 @@ def test_goals_need_enabled_drives_and_enabling_holds_where_the_arm_is(ros_conte
         result = _follow(s, [(_goal(config=[0.25, 0, 0, 0, 0]), 2.0)])
         assert result.error_code == -4 and 'enable' in result.message
         start = s.racks()
-        publisher = s.node.create_publisher(TaskGoal, '/controller/target', 10)
+        publisher = s.node.create_publisher(TaskGoal, 'controller/target', 10)
         for _ in range(20):
             publisher.publish(_goal(config=[0.3, 0, 0, 0, 0]))
             s.spin_for(0.02)
@@ -113,7 +113,7 @@ def test_goals_need_enabled_drives_and_enabling_holds_where_the_arm_is(ros_conte
         assert _move(s, _goal(config=[0.22, 0, 1.0, 0, 0])).success
         # Disabling mid-motion aborts the goal; enabling again does not jump to the old path.
         s.spin_for(0.3)
-        assert s.command('/dsbeam/drive/disable').success
+        assert s.command('drive/disable').success
         assert s.controller_mode('DRIVES_OFF')
         s.spin_for(0.5)                  # the servos brake to rest within their limits
         stopped = s.racks()
@@ -149,7 +149,7 @@ def test_absurd_requests_are_refused_and_the_controller_stays_up(ros_context):
             racks = [0.2] * 6
             racks[index] = 1e300
             request = ForwardKinematics.Request(input=1, rack_position=racks)
-            response = s.call(ForwardKinematics, '/controller/forward_kinematics', request)
+            response = s.call(ForwardKinematics, 'controller/forward_kinematics', request)
             assert not response.success and 'outside the range any rack' in response.message
         # A direction of 1e300s is the direction (1, 1, 1), not an overflow to zero.
         from dsbeam_control.kinematics import ArmGeometry, make_tier
@@ -158,7 +158,7 @@ def test_absurd_requests_are_refused_and_the_controller_stays_up(ros_context):
         request.target.position.z = 0.25
         request.target.direction.x = request.target.direction.y = 1e300
         request.target.direction.z = 1e300
-        response = s.call(InverseKinematics, '/controller/inverse_kinematics', request)
+        response = s.call(InverseKinematics, 'controller/inverse_kinematics', request)
         rotation = make_tier('exact_3d').tip_pose(ArmGeometry.default(), configuration_vector(
             response.configuration))[1]
         if response.converged:
@@ -220,7 +220,7 @@ def test_slow_inverse_kinematics_runs_beside_the_control_loop(ros_context):
         s.spin_for(0.3)
         assert status and not any(m.watchdog_tripped for m in status)
         # A burst of slow requests: four wait for the solver, the rest are refused at once.
-        client = s.node.create_client(InverseKinematics, '/controller/inverse_kinematics')
+        client = s.node.create_client(InverseKinematics, 'controller/inverse_kinematics')
         assert spin_until(s.executor, client.service_is_ready, 10.0)
         request = InverseKinematics.Request(tier='exact_3d')
         request.target.position.x = request.target.position.y = 0.3
@@ -247,8 +247,8 @@ def test_hostile_rack_commands_from_a_second_publisher(ros_context):
         s.enable()
         g = ArmGeometry.default()
         status = []
-        s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
-        rogue = s.node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
+        rogue = s.node.create_publisher(RackCommand, 'rack_command', 10)
         # The drives report a second command source on every status.
         assert spin_until(s.executor, lambda: status and '2 publishers' in status[-1].message,
                           10.0)
@@ -293,11 +293,11 @@ def test_hostile_scenes_are_refused_and_the_running_scene_stays(ros_context, tmp
                  {'scene_yaml': 'obstacles: [{type: [sphere], center: [0, 0, 0], radius: 1}]'},
                  {'scene_yaml': 'name: x\n' + '#' * (2 << 20)}]
         for fields in cases:
-            response = s.call(LoadScene, '/sim_node/load_scene', LoadScene.Request(**fields))
+            response = s.call(LoadScene, 'sim_node/load_scene', LoadScene.Request(**fields))
             assert not response.success and response.error_code == -11, response.message
             assert 'the running scene "free space" stays' in response.message
         assert s.children.alive()
-        response = s.call(LoadScene, '/sim_node/load_scene',
+        response = s.call(LoadScene, 'sim_node/load_scene',
                           LoadScene.Request(scene_yaml='name: ok\nloads: [{s: 0.1, force: '
                                             '[0.1, 0, 0]}]'))
         assert response.success and response.tier == 'statics_rigid'
@@ -349,10 +349,10 @@ def test_kill_9_of_the_simulator_mid_motion_holds_and_resumes_without_a_jump(ros
         held = np.array(s.commands[-1].position)
         assert all(np.array_equal(c.position, held) for c in s.commands)
         diags = []
-        s.node.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+        s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
         assert spin_until(s.executor, lambda: diags, 5.0)
         status = diags[-1].status[0]
-        assert 'no /joint_states' in status.message and status.level == status.WARN
+        assert 'no joint_states' in status.message and status.level == status.WARN
         response = _move(s, _goal(config=[0.2, 0, 0, 0, 0]))
         assert not response.success and response.error_code == -10
         # A new simulator starts straight at 0.2 m: the controller resumes from there.
@@ -385,7 +385,7 @@ def test_kill_9_of_the_controller_mid_motion_brakes_the_racks(ros_context):
     try:
         s.enable()
         status = []
-        s.node.create_subscription(DriveStatus, '/dsbeam/drive_status', status.append, 50)
+        s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
         assert _move(s, _goal(config=[0.34, 0, 0, 0, 0], speed=1.0)).success
         s.spin_for(1.0)                  # at full rack speed by now
         controller = s.children.children[1]
@@ -457,7 +457,7 @@ def test_sigint_under_a_command_flood_ends_cleanly(ros_context):
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor(context=ros_context)
         executor.add_node(node)
-        publisher = node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        publisher = node.create_publisher(RackCommand, 'rack_command', 10)
         assert spin_until(executor, lambda: publisher.get_subscription_count() > 0, 20.0)
         msg = RackCommand(name=list(RACKS), position=[0.2] * 6)
         for round_ in range(3):
@@ -479,23 +479,13 @@ def test_sigint_under_a_command_flood_ends_cleanly(ros_context):
         node.destroy_node()
 
 
-def _cli(*argv, timeout=60):
-    import json
-    import shutil
-    start = time.monotonic()
-    proc = subprocess.run([shutil.which('dsbeam'), *argv], capture_output=True, text=True,
-                          timeout=timeout)
-    out = json.loads(proc.stdout.strip().splitlines()[-1]) if proc.stdout.strip() else None
-    return proc, out, time.monotonic() - start
-
-
 @pytest.mark.ros
 def test_cli_refuses_at_once_and_reads_files_strictly(ros_context, tmp_path):
     s = Stack(ros_context)
     try:
         assert s.controller_mode('DRIVES_OFF')
-        proc, out, elapsed = _cli('move', '--length', '0.25', '--a', '0', '0', '--b', '0', '0',
-                                  '--timeout', '30')
+        proc, out, elapsed = run_cli('move', '--length', '0.25', '--a', '0', '0', '--b', '0',
+                                     '0', '--timeout', '30')
         assert proc.returncode == 1 and out['error_code'] == -4 and 'enable' in out['message']
         assert elapsed < 25.0          # refused, not timed out (30 s)
         for text, reason in (('', 'must be a mapping'), ('- 1\n', 'must be a mapping'),
@@ -505,11 +495,11 @@ def test_cli_refuses_at_once_and_reads_files_strictly(ros_context, tmp_path):
                               'list of 2 finite numbers')):
             path = tmp_path / 'trajectory.yaml'
             path.write_text(text)
-            proc, out, _ = _cli('follow', str(path))
+            proc, out, _ = run_cli('follow', str(path))
             assert proc.returncode == 1 and 'Traceback' not in proc.stderr, proc.stderr
             assert out['error_code'] == -1 and reason in out['message'], out
         path.write_text('waypoints: [{time: 9000.0, length: 0.2, a: [0, 0], b: [0, 0]}]')
-        proc, out, _ = _cli('follow', str(path))
+        proc, out, _ = run_cli('follow', str(path))
         assert proc.returncode == 1 and out['error_code'] == -1, out
         assert 'max_duration' in out['message']
         for argv, reason in ((['move', '--length', '0.2', '--a', '0', '0', '--b', '0', '0',
@@ -517,7 +507,7 @@ def test_cli_refuses_at_once_and_reads_files_strictly(ros_context, tmp_path):
                              (['move', '--length', '0.2', '--a', '0', '0', '--b', '0', '0',
                                '--tolerance-counts', '-1'], '--tolerance-counts'),
                              (['state', '--timeout', '1e300'], '--timeout')):
-            proc, _, _ = _cli(*argv)
+            proc, _, _ = run_cli(*argv)
             assert proc.returncode == 2 and reason in proc.stderr, proc.stderr
         assert s.children.alive()
     finally:

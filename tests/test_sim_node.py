@@ -108,9 +108,7 @@ def test_ground_truth_visuals_and_inconsistent_racks(sim):
     # squares and reported as strain, never a crash.
     target = rack_lengths_exact(g, [0.2, 0, 5.0, 0, 0]) + np.array([0, 0, 0, 5e-5, 5e-5, 5e-5])
     client.stream(target, 6.0)
-    client.state.clear()
-    assert spin_until(client.executor, lambda: client.state, 5.0)
-    state = client.state[-1]
+    state = client.fresh_state()
     assert state.valid and abs(state.consistency_residual) > 2e-5
     assert max(abs(v) for v in state.rack_strain) > 1e-5
     assert state.tier == 'kinematic' and 'free space' in state.tier_reason
@@ -125,9 +123,8 @@ def test_scenes_load_and_a_malformed_one_is_refused(sim):
     request = client.LoadScene.Request(scene_file=os.path.join(SCENES, 'mid_span_push.yaml'))
     response = client.call(client.load_scene, request)
     assert response.success and response.tier == 'statics_rigid', response.message
-    client.state.clear()
-    assert spin_until(client.executor, lambda: client.state, 10.0)
-    assert client.state[-1].tier == 'statics_rigid' and client.state[-1].valid
+    state = client.fresh_state()
+    assert state.tier == 'statics_rigid' and state.valid
     bad = client.LoadScene.Request(scene_yaml='name: broken\nloads:\n  - {s: 0.1, force: [1]}\n')
     response = client.call(client.load_scene, bad)
     assert not response.success and response.error_code == -11

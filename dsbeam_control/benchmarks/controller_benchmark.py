@@ -122,15 +122,15 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
     def on_truth(msg):
         p = msg.tip_pose.position
         truth.append((stamp(msg), np.array([p.x, p.y, p.z])))
-    client.node.create_subscription(RackCommand, '/dsbeam/rack_command', on_command, 1000)
-    client.node.create_subscription(ArmState, '/sim_node/arm_state', on_truth, 100)
+    client.node.create_subscription(RackCommand, 'rack_command', on_command, 1000)
+    client.node.create_subscription(ArmState, 'sim_node/arm_state', on_truth, 100)
     errors, latencies = [], []
     try:
-        response, error = client.call(Command, '/dsbeam/drive/enable', Command.Request(), 30.0)
+        response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
         if response is None:
             raise RuntimeError(error)
         # Discovery first, so that the latency below is the controller's, not DDS matching.
-        client.call(MoveTo, '/controller/move_to', MoveTo.Request(), 15.0)
+        client.call(MoveTo, 'controller/move_to', MoveTo.Request(), 15.0)
         for position, direction in targets:
             request = MoveTo.Request()
             request.goal.type = 1
@@ -139,7 +139,7 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             t.direction.x, t.direction.y, t.direction.z = (float(v) for v in direction)
             request.goal.speed_scaling = float(speed)
             sent = time.monotonic()
-            response, error = client.call(MoveTo, '/controller/move_to', request, 15.0)
+            response, error = client.call(MoveTo, 'controller/move_to', request, 15.0)
             if response is None or not response.success:
                 errors.append(float('nan'))
                 continue
@@ -149,11 +149,11 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             latencies.append(first - sent)
             # A late cycle slows the motion (one Ruckig step per tick): allow for it.
             client.spin_until(lambda: False, response.planned_duration * 2.0 + 0.5)
-            msg = client.latest(ArmState, '/sim_node/arm_state', 5.0)
+            msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
             p = msg.tip_pose.position
             errors.append(float(np.linalg.norm(np.array([p.x, p.y, p.z]) - position)))
         dynamic = _dynamic_error(commands, truth)
-        diag = client.latest(DiagnosticArray, '/diagnostics', 3.0)
+        diag = client.latest(DiagnosticArray, 'diagnostics', 3.0)
         values = {v.key: v.value for v in diag.status[0].values} if diag else {}
     finally:
         client.close()

@@ -28,8 +28,8 @@ def flood(rate, seconds):
     rclpy.init()
     node = rclpy.create_node('flooder')
     held = []
-    node.create_subscription(JointState, '/joint_states', lambda m: held.append(m.position), 10)
-    publisher = node.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+    node.create_subscription(JointState, 'joint_states', lambda m: held.append(m.position), 10)
+    publisher = node.create_publisher(RackCommand, 'rack_command', 10)
     while not held:
         rclpy.spin_once(node, timeout_sec=0.1)
     msg = RackCommand(name=RACKS, position=list(held[-1]))
@@ -57,7 +57,7 @@ def count_joint_states(node, executor, seconds):
     """Messages per second on /joint_states over ``seconds``."""
     from sensor_msgs.msg import JointState
     box = [0]
-    sub = node.create_subscription(JointState, '/joint_states',
+    sub = node.create_subscription(JointState, 'joint_states',
                                    lambda m: box.__setitem__(0, box[0] + 1), 100)
     start = time.monotonic()
     while time.monotonic() - start < seconds:

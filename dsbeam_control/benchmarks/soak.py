@@ -51,24 +51,26 @@ class SoakClient:
         self.Command, self.MoveTo = Command, MoveTo
         self.joints, self.diagnostics, self.residuals = None, [], []
         self.commands = 0
-        self.node.create_subscription(JointState, '/joint_states', self._on_joints, 10)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
-        self.node.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 100)
+        self.node.create_subscription(JointState, 'joint_states', self._on_joints, 10)
+        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 10)
+        self.node.create_subscription(RackCommand, 'rack_command', self._on_command, 100)
         self.clients = {name: self.node.create_client(srv, path) for name, srv, path in (
-            ('move', MoveTo, '/controller/move_to'), ('stop', Command, '/controller/stop'),
-            ('enable', Command, '/dsbeam/drive/enable'))}
+            ('move', MoveTo, 'controller/move_to'), ('stop', Command, 'controller/stop'),
+            ('enable', Command, 'drive/enable'))}
+        from dsbeam_control.controller.node import diagnostic_name
         from dsbeam_control.kinematics import ArmGeometry
         from dsbeam_control.kinematics.racks import ExactRacksFloats
         self.geometry = ArmGeometry.default()
         self._consistency = None
         self._exact = ExactRacksFloats(self.geometry)
+        self._diagnostic_name = diagnostic_name('/controller')
 
     def _on_joints(self, msg):
         self.joints = np.array(msg.position)
 
     def _on_diag(self, msg):
         for status in msg.status:
-            if status.name == 'dsbeam controller':
+            if status.name == self._diagnostic_name:
                 self.diagnostics.append({kv.key: kv.value for kv in status.values})
 
     def _on_command(self, msg):

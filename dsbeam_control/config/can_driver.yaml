@@ -1,6 +1,6 @@
 # Parameters of can_driver (ros2 run dsbeam_control can_driver --ros-args --params-file ...).
 # On hardware: interface socketcan, channel can0 (bring it up at the bitrate below first).
-can_driver:
+/**/can_driver:   # any namespace (bringup --namespace)
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm
     interface: virtual         # python-can interface: socketcan | virtual

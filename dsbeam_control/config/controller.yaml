@@ -1,5 +1,5 @@
 # Parameters of the controller (ros2 run dsbeam_control controller --ros-args --params-file ...).
-controller:
+/**/controller:   # any namespace (bringup --namespace)
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm
     rate: 250.0                # control rate [Hz] (50 .. 1000)

@@ -3,8 +3,9 @@
 There is no ros2 launch here.
 
 The children run with the caller's environment (loopback discovery, ROS_DOMAIN_ID), get the
-shared parameter files, and are stopped by their own process ids: SIGINT first, then SIGKILL
-after a grace period. SIGINT and SIGTERM to bringup are forwarded to them.
+shared parameter files and ``--namespace`` (``-r __ns:=``), and are stopped by their own process
+ids: SIGINT first, then SIGKILL after a grace period. SIGINT and SIGTERM to bringup are
+forwarded to them.
 
 A child that dies is reported (name, exit status) and the others keep running: the controller
 holds without feedback and the drives hold without commands, which is the safe state; taking
@@ -43,40 +44,33 @@ class Stack:
     """The child processes of one bringup.
 
     ``params`` go to the controller, ``driver_params`` to the driver (sim_node or can_driver),
-    each as ``name:=value``.
+    each as ``name:=value``. Every node starts in ``namespace`` (absolute, ``/`` for the root):
+    its relative names move with it, so two stacks in one domain stay apart.
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
-                 driver_params=()):
+                 driver_params=(), namespace='/'):
         self.children = []
         self.names = []
         self.reported = set()
-        out = subprocess.DEVNULL if quiet else None
+        self._out = subprocess.DEVNULL if quiet else None
+        self._namespace = namespace
         if sim:
-            argv = [executable('dsbeam_sim_node', 'sim_node'), '--ros-args', '--params-file',
-                    share('dsbeam_sim_node', 'config', 'sim_node.yaml')]
-            if scene:
-                argv += ['-p', 'scene_file:=%s' % os.path.abspath(scene)]
-            for p in driver_params:
-                argv += ['-p', p]
-            self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
-                                                  start_new_session=True))
-            self.names.append('sim_node')
+            extra = ['scene_file:=%s' % os.path.abspath(scene)] if scene else []
+            self._start('dsbeam_sim_node', 'sim_node', extra + list(driver_params))
         if can:
-            argv = [executable('dsbeam_control', 'can_driver'), '--ros-args', '--params-file',
-                    share('dsbeam_control', 'config', 'can_driver.yaml')]
-            for p in (['emulate:=true'] if emulate else []) + list(driver_params):
-                argv += ['-p', p]
-            self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
-                                                  start_new_session=True))
-            self.names.append('can_driver')
-        argv = [executable('dsbeam_control', 'controller'), '--ros-args', '--params-file',
-                share('dsbeam_control', 'config', 'controller.yaml')]
+            extra = ['emulate:=true'] if emulate else []
+            self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
+        self._start('dsbeam_control', 'controller', list(params))
+
+    def _start(self, package, name, params):
+        argv = [executable(package, name), '--ros-args', '--params-file',
+                share(package, 'config', name + '.yaml'), '-r', '__ns:=' + self._namespace]
         for p in params:
             argv += ['-p', p]
-        self.children.append(subprocess.Popen(argv, stdout=out, stderr=out,
+        self.children.append(subprocess.Popen(argv, stdout=self._out, stderr=self._out,
                                               start_new_session=True))
-        self.names.append('controller')
+        self.names.append(name)
 
     def alive(self):
         """Whether every child still runs."""
@@ -131,7 +125,8 @@ def main(args):
 
     def stop_requested():
         return any(e in (signal.SIGINT, signal.SIGTERM) for e in events)
-    stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate)
+    stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate,
+                  namespace=args.namespace)
     try:
         while stack.any_alive() and not stop_requested():
             for name, status in stack.newly_ended():

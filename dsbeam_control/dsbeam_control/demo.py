@@ -53,8 +53,8 @@ def run_demo(out_dir, timeout=20.0):
     shapes = []
 
     def ground_truth():
-        msg = client.latest(ArmState, '/sim_node/arm_state', 5.0)
-        path = client.latest(Path, '/sim_node/backbone', 5.0)
+        msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
+        path = client.latest(Path, 'sim_node/backbone', 5.0)
         if msg is None or path is None:
             raise RuntimeError('the simulator publishes no arm state')
         p, q = msg.tip_pose.position, msg.tip_pose.orientation
@@ -66,7 +66,7 @@ def run_demo(out_dir, timeout=20.0):
         return msg, tip, direction, points
 
     try:
-        response, error = client.call(Command, '/dsbeam/drive/enable', Command.Request(), timeout)
+        response, error = client.call(Command, 'drive/enable', Command.Request(), timeout)
         if response is None or not response.success:
             raise RuntimeError('enable failed: %s' % (error or response.message))
         for position, direction in TARGETS:
@@ -76,7 +76,7 @@ def run_demo(out_dir, timeout=20.0):
             t.position.x, t.position.y, t.position.z = position
             t.direction.x, t.direction.y, t.direction.z = direction
             request.goal.speed_scaling = 1.0
-            response, error = client.call(MoveTo, '/controller/move_to', request, timeout)
+            response, error = client.call(MoveTo, 'controller/move_to', request, timeout)
             if response is None or not response.success:
                 summary['targets'].append({'target': position, 'reached': False,
                                            'message': error or response.message})
@@ -97,14 +97,14 @@ def run_demo(out_dir, timeout=20.0):
         request.goal.configuration.length = float(x_push[0])
         request.goal.configuration.a = [float(x_push[1]), float(x_push[2])]
         request.goal.configuration.b = [0.0, 0.0]
-        response, error = client.call(MoveTo, '/controller/move_to', request, timeout)
+        response, error = client.call(MoveTo, 'controller/move_to', request, timeout)
         if response is None or not response.success:
             raise RuntimeError('move for the push failed: %s' % (error or response.message))
         client.spin_until(lambda: False, response.planned_duration + 0.4)
         base = None
         for force in PUSH_FORCES:
             scene = LoadScene.Request(scene_yaml=_push_scene(x_push[0], force))
-            response, error = client.call(LoadScene, '/sim_node/load_scene', scene, timeout)
+            response, error = client.call(LoadScene, 'sim_node/load_scene', scene, timeout)
             if response is None or not response.success:
                 raise RuntimeError('scene failed: %s' % (error or response.message))
             client.spin_until(lambda: False, 0.3)
@@ -117,7 +117,7 @@ def run_demo(out_dir, timeout=20.0):
                 'tip_moved_m': float(np.linalg.norm(tip - base[0])),
                 'tip_angle_drift_rad': float(np.arccos(np.clip(tip_dir @ base[1], -1, 1)))})
             shapes.append(('push %.2f N' % force, points))
-        client.call(LoadScene, '/sim_node/load_scene', LoadScene.Request(scene_yaml='name: free'),
+        client.call(LoadScene, 'sim_node/load_scene', LoadScene.Request(scene_yaml='name: free'),
                     timeout)
     finally:
         client.close()

@@ -8,6 +8,7 @@ import threading
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.exceptions import (
+    InvalidNamespaceException,
     InvalidParameterTypeException,
     InvalidParameterValueException,
     ParameterException,
@@ -16,6 +17,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_namespace import validate_namespace
 
 from .drive.commands import MAX_INCONSISTENCY
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
@@ -163,18 +165,38 @@ def command_sources_warning(node, topic):
     """'' or a warning for the drive status when more than one node publishes ``topic``.
 
     Two controllers (or a controller and a test tool) streaming at once fight over the racks;
-    the drives cannot tell whose command is right, so they say so on every status.
+    the drives cannot tell whose command is right, so they say so on every status. ``topic`` is
+    the name the node subscribed with: relative names are expanded and remapped as for it.
     """
-    count = node.count_publishers(topic)
+    name = node.resolve_topic_name(topic)
+    count = node.count_publishers(name)
     if count <= 1:
         return ''
-    return ' [warning: %d publishers on %s: more than one command source]' % (count, topic)
+    return ' [warning: %d publishers on %s: more than one command source]' % (count, name)
 
 
 def _type_name(kind):
     return {Parameter.Type.DOUBLE: 'a double', Parameter.Type.INTEGER: 'an integer',
             Parameter.Type.STRING: 'a string', Parameter.Type.BOOL: 'a bool'}.get(
                 kind, kind.name.lower() if hasattr(kind, 'name') else str(kind))
+
+
+def arm_namespace(text):
+    """The absolute ROS namespace of one arm from a user's ``--namespace`` value.
+
+    ``''`` is the root ``/``; ``left`` and ``/left`` are ``/left``; ``a/b`` nests. Raises
+    ``ValueError`` naming the value and the rule it breaks (ROS names: letters, digits and
+    underscores in tokens separated by ``/``, no token starting with a digit, no trailing ``/``).
+    """
+    if not isinstance(text, str):
+        raise ValueError('a namespace is text, got %r' % (text,))
+    namespace = text if text.startswith('/') else '/' + text
+    try:
+        validate_namespace(namespace)
+    except InvalidNamespaceException as exc:
+        raise ValueError('namespace %r is not a ROS namespace: %s' % (
+            text, str(exc).splitlines()[0].rstrip(':'))) from None
+    return namespace
 
 
 def _spin_quietly(executor):

@@ -16,10 +16,14 @@ def generate_launch_description():
     ctl_params = os.path.join(get_package_share_directory('dsbeam_control'), 'config',
                               'controller.yaml')
     scene = LaunchConfiguration('scene')
+    namespace = LaunchConfiguration('namespace')
     return LaunchDescription([
         DeclareLaunchArgument('scene', default_value='', description='scene YAML file'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description="the arm's namespace (dsbeam bringup --namespace)"),
         Node(package='dsbeam_sim_node', executable='sim_node', name='sim_node',
-             parameters=[sim_params, {'scene_file': scene}], output='screen'),
+             namespace=namespace, parameters=[sim_params, {'scene_file': scene}],
+             output='screen'),
         Node(package='dsbeam_control', executable='controller', name='controller',
-             parameters=[ctl_params], output='screen'),
+             namespace=namespace, parameters=[ctl_params], output='screen'),
     ])

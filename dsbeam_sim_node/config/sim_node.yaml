@@ -1,5 +1,5 @@
 # Parameters of sim_node (ros2 run dsbeam_sim_node sim_node --ros-args --params-file ...).
-sim_node:
+/**/sim_node:   # any namespace (bringup --namespace)
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm of dsbeam_control
     rate: 250.0                # servo step and /joint_states [Hz]

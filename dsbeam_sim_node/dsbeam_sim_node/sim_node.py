@@ -2,10 +2,10 @@
 
 Same interfaces as the CAN driver, so the controller cannot tell them apart:
 
-- subscribes ``/dsbeam/rack_command`` (dsbeam_msgs/RackCommand);
-- publishes ``/joint_states`` (sensor_msgs/JointState, six racks) at ``rate`` and
-  ``/dsbeam/drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz);
-- serves ``/dsbeam/drive/{enable,disable,stop,recover}`` (dsbeam_msgs/Command).
+- subscribes ``rack_command`` (dsbeam_msgs/RackCommand);
+- publishes ``joint_states`` (sensor_msgs/JointState, six racks) at ``rate`` and
+  ``drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz);
+- serves ``drive/{enable,disable,stop,recover}`` (dsbeam_msgs/Command).
 
 The simulator adds its ground truth: ``~/arm_state`` (dsbeam_msgs/ArmState, loads included),
 ``~/backbone`` (nav_msgs/Path), ``~/markers`` (visualization_msgs/MarkerArray) in dsbeam_base,
@@ -59,7 +59,7 @@ class SimNode(GuardedNode):
             # Read at start-up only: the servo model and timers are built from them.
             return float_range(low, high, description, read_only=True)
         self.declare_parameter('rate', 250.0, fixed(10.0, 2000.0,
-                                                    'servo step and /joint_states rate [Hz]'))
+                                                    'servo step and joint_states rate [Hz]'))
         self.declare_parameter('state_rate', 50.0, fixed(1.0, 500.0, 'arm state rate [Hz]'))
         self.declare_parameter('visual_rate', 10.0, fixed(0.1, 60.0, 'path/markers rate [Hz]'))
         self.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
@@ -108,14 +108,14 @@ class SimNode(GuardedNode):
         self.snapshot = self.model.evaluate(start)
         self._last_status = None
 
-        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
-        self.status_pub = self.create_publisher(DriveStatus, '/dsbeam/drive_status', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
         self.path_pub = self.create_publisher(Path, '~/backbone', 10)
         self.marker_pub = self.create_publisher(MarkerArray, '~/markers', 10)
-        self.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 10)
+        self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
         for name in ('enable', 'disable', 'stop', 'recover'):
-            self.create_service(Command, '/dsbeam/drive/' + name, self._drive_service(name))
+            self.create_service(Command, 'drive/' + name, self._drive_service(name))
         self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
 
         self.dt = 1.0 / self.get_parameter('rate').value
@@ -211,7 +211,7 @@ class SimNode(GuardedNode):
         msg.rack_error_code = [0] * 6
         msg.watchdog_tripped = self.drive.watchdog_tripped
         msg.bus_load = 0.0
-        msg.message = self.drive.message + command_sources_warning(self, '/dsbeam/rack_command')
+        msg.message = self.drive.message + command_sources_warning(self, 'rack_command')
         self.status_pub.publish(msg)
         self._last_status = (self.drive.state, self.drive.watchdog_tripped)
 

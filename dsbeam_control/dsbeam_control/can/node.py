@@ -1,13 +1,15 @@
 """can_driver: the six rack servos over CAN (CANopen CiA 402), behind the simulator's interfaces.
 
-- subscribes ``/dsbeam/rack_command`` (dsbeam_msgs/RackCommand);
-- publishes ``/joint_states`` (sensor_msgs/JointState, six racks, from drive feedback) at
-  ``rate`` and ``/dsbeam/drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz, with
+- subscribes ``rack_command`` (dsbeam_msgs/RackCommand);
+- publishes ``joint_states`` (sensor_msgs/JointState, six racks, from drive feedback) at
+  ``rate`` and ``drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz, with
   the measured bus load);
-- serves ``/dsbeam/drive/{enable,disable,stop,recover,home}`` (dsbeam_msgs/Command);
+- serves ``drive/{enable,disable,stop,recover,home}`` (dsbeam_msgs/Command);
 - publishes ``~/emcy`` (dsbeam_msgs/DriveEmergency), one per EMCY frame;
 - with ``emulate:=true``: emulated drives in this process on the ``virtual`` bus, and
-  ``~/inject_fault`` (dsbeam_msgs/InjectFault).
+  ``can_driver/inject_fault`` (dsbeam_msgs/InjectFault, served by the services node).
+
+Every name is relative: ``--ros-args -r __ns:=/left`` moves the whole interface under ``/left``.
 """
 
 import sys
@@ -45,15 +47,15 @@ class CanDriverNode(GuardedNode):
         except (GeometryError, SettingsError) as exc:
             raise SystemExit('can_driver: %s' % exc) from None
         s = self.settings
-        self.joint_pub = self.create_publisher(JointState, '/joint_states', 10)
-        self.status_pub = self.create_publisher(DriveStatus, '/dsbeam/drive_status', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
         # This node runs on a single-threaded executor (the multi-threaded one falls short of
         # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle applies the newest
         # command itself; the services live on DriveServices, spun by a second thread, and
         # wait for the cycle.
         self._pending_command = None
-        self.create_subscription(RackCommand, '/dsbeam/rack_command', self._on_command, 10)
+        self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
         self._joint_msg = JointState(name=list(RACK_NAMES))
         self._last_status = None
         self._load_mark = (time.monotonic(), 0)
@@ -125,7 +127,7 @@ class CanDriverNode(GuardedNode):
         msg.rack_error_code = [int(c) for c in self.master.error_code]
         msg.watchdog_tripped = state.watchdog_tripped
         msg.bus_load = float(self.bus_load)
-        msg.message = state.message + command_sources_warning(self, '/dsbeam/rack_command')
+        msg.message = state.message + command_sources_warning(self, 'rack_command')
         self.status_pub.publish(msg)
         self._last_status = (state.state, state.watchdog_tripped)
 
@@ -164,9 +166,9 @@ class DriveServices(GuardedNode):
         super().__init__('can_driver_services')
         self.driver = driver
         for name in ('enable', 'disable', 'stop', 'recover', 'home'):
-            self.create_service(Command, '/dsbeam/drive/' + name, self._drive_service(name))
+            self.create_service(Command, 'drive/' + name, self._drive_service(name))
         if driver.emulation is not None:
-            self.create_service(InjectFault, '/can_driver/inject_fault', self._on_inject)
+            self.create_service(InjectFault, 'can_driver/inject_fault', self._on_inject)
 
     def _drive_service(self, name):
         drive, settings = self.driver.drive, self.driver.settings

@@ -25,12 +25,18 @@ def _parser():
     return parser
 
 
+def _namespace_option(parser):
+    parser.add_argument('--namespace', default='', metavar='NS',
+                        help="the arm's ROS namespace (default: the root; bringup --namespace)")
+
+
 def _ros_parsers(sub):
     def add(name, help_text):
         p = sub.add_parser(name, help=help_text)
         p.add_argument('--timeout', type=float, default=10.0, help='seconds (default 10)')
         p.add_argument('--geometry', metavar='FILE',
                        help='arm geometry YAML of the running stack (default: embedded arm)')
+        _namespace_option(p)
         return p
     m = add('move', 'move to a configuration or tip target and wait (JSON result)')
     m.add_argument('--length', type=float, metavar='L')
@@ -57,11 +63,14 @@ def _ros_parsers(sub):
     b.add_argument('--can', action='store_true', help='with the CAN driver (can_driver)')
     b.add_argument('--emulate', action='store_true',
                    help='with --can: emulated CiA 402 drives on the virtual bus')
+    _namespace_option(b)
 
 
 def _ros_command(args, geometry):
     from . import ros_commands as rc
     problem = rc.check_arguments(args)
+    if not problem:
+        problem, args.namespace = _checked_namespace(args.namespace)
     if problem:
         print('dsbeam %s: %s' % (args.command, problem), file=sys.stderr)
         return 2
@@ -71,6 +80,15 @@ def _ros_command(args, geometry):
     for name in ('stop', 'home', 'enable', 'disable', 'recover'):
         commands[name] = rc.simple(name)
     return rc.run(commands[args.command], args)
+
+
+def _checked_namespace(text):
+    """('', the absolute namespace) or (why ``--namespace`` cannot be used, text)."""
+    from ..node_tools import arm_namespace
+    try:
+        return '', arm_namespace(text)
+    except ValueError as exc:
+        return '--namespace: %s' % exc, text
 
 
 def main(argv=None):
@@ -95,6 +113,10 @@ def main(argv=None):
         return 0
     if args.command == 'bringup':
         from ..bringup import main as bringup
+        problem, args.namespace = _checked_namespace(args.namespace)
+        if problem:
+            print('dsbeam bringup: %s' % problem, file=sys.stderr)
+            return 2
         return bringup(args)
     if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
                         'recover', 'scene'):

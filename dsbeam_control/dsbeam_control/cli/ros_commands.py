@@ -19,15 +19,19 @@ RESEND_PERIOD = 3.0   # [s] an unanswered service request is sent again after th
 
 
 class RosClient:
-    """A node and an executor of its own; every wait has a deadline."""
+    """A node and an executor of its own; every wait has a deadline.
 
-    def __init__(self, name='dsbeam_cli'):
+    The node lives in the arm's ``namespace`` and uses relative names (``controller/move_to``,
+    ``joint_states``), so they resolve to that arm's interface.
+    """
+
+    def __init__(self, name='dsbeam_cli', namespace='/'):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         self.context = Context()
         rclpy.init(context=self.context)
-        self.node = rclpy.create_node(name, context=self.context)
+        self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -133,7 +137,7 @@ def _goal_from_args(args):
 
 def _arm_state(client, timeout):
     from dsbeam_msgs.msg import ArmState
-    return client.latest(ArmState, '/controller/arm_state', timeout)
+    return client.latest(ArmState, 'controller/arm_state', timeout)
 
 
 MAX_TIMEOUT = 86400.0  # [s] the longest wait any command accepts
@@ -153,7 +157,7 @@ def check_arguments(args):
 
 def _racks_now(client, timeout):
     from sensor_msgs.msg import JointState
-    msg = client.latest(JointState, '/joint_states', timeout)
+    msg = client.latest(JointState, 'joint_states', timeout)
     if msg is None:
         return None
     try:
@@ -176,7 +180,7 @@ def move(args, client):
     except ValueError as exc:
         return _fail(str(exc), -1)
     goal.duration = float(args.duration)
-    response, error = client.call(MoveTo, '/controller/move_to', MoveTo.Request(goal=goal),
+    response, error = client.call(MoveTo, 'controller/move_to', MoveTo.Request(goal=goal),
                                   args.timeout)
     if response is None:
         return _fail(error)
@@ -224,9 +228,9 @@ def move(args, client):
 
 def simple(service):
     """A Command service call: stop, home on the controller; enable/disable/recover drives."""
-    names = {'stop': '/controller/stop', 'home': '/controller/home',
-             'enable': '/dsbeam/drive/enable', 'disable': '/dsbeam/drive/disable',
-             'recover': '/dsbeam/drive/recover'}
+    names = {'stop': 'controller/stop', 'home': 'controller/home',
+             'enable': 'drive/enable', 'disable': 'drive/disable',
+             'recover': 'drive/recover'}
 
     def run(args, client):
         from dsbeam_msgs.srv import Command
@@ -239,7 +243,7 @@ def state(args, client):
     """Print the controller's arm state estimate."""
     msg = _arm_state(client, args.timeout)
     if msg is None:
-        return _fail('no arm state on /controller/arm_state within %g s' % args.timeout)
+        return _fail('no arm state on controller/arm_state within %g s' % args.timeout)
     return {'success': True, 'error_code': 0, 'message': 'ok', **state_dict(msg)}
 
 
@@ -249,7 +253,7 @@ def scene_load(args, client):
 
     from dsbeam_msgs.srv import LoadScene
     request = LoadScene.Request(scene_file=os.path.abspath(args.file))
-    response, error = client.call(LoadScene, '/sim_node/load_scene', request, args.timeout)
+    response, error = client.call(LoadScene, 'sim_node/load_scene', request, args.timeout)
     if response is None:
         return _fail(error)
     out = _from_response(response)
@@ -293,7 +297,7 @@ def follow(args, client):
         goal, total = _trajectory_goal(args.file)
     except InputFileError as exc:
         return _fail(str(exc), -1)
-    action = ActionClient(client.node, FollowTaskTrajectory, '/controller/follow_trajectory')
+    action = ActionClient(client.node, FollowTaskTrajectory, 'controller/follow_trajectory')
     if not client.spin_until(action.server_is_ready, args.timeout):
         return _fail('follow_trajectory action is not available')
     feedback = []
@@ -317,7 +321,7 @@ def follow(args, client):
 
 def run(command, args):
     """Run one ROS command of the CLI; print its JSON; return the exit code."""
-    client = RosClient()
+    client = RosClient(namespace=args.namespace)
     try:
         out = command(args, client)
     finally:

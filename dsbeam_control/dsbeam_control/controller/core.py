@@ -55,7 +55,7 @@ TASK_MARGINS = (0.97, 0.9, 0.7)
 class Mode(enum.Enum):
     """What the controller is doing."""
 
-    WAITING = 'waiting for /joint_states'
+    WAITING = 'waiting for joint_states'
     HOLDING = 'holding'
     MOVING = 'moving'
     STOPPING = 'stopping'
@@ -134,7 +134,7 @@ class ControllerCore:
 
     # --------------------------------------------------------------------------------- feedback
     def on_feedback(self, racks, now):
-        """Take a /joint_states measurement (six rack positions [m]) at time ``now`` [s]."""
+        """Take a joint_states measurement (six rack positions [m]) at time ``now`` [s]."""
         self.measured = np.asarray(racks, dtype=float)
         self._measured_time = now
         if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
@@ -359,7 +359,7 @@ class ControllerCore:
         if self.mode != Mode.FEEDBACK_LOST and (
                 self._measured_time is None or now - self._measured_time > self.feedback_timeout):
             self.mode, self.message = Mode.FEEDBACK_LOST, (
-                'no /joint_states for %.3g s: holding the last command' % (
+                'no joint_states for %.3g s: holding the last command' % (
                     now - (self._measured_time or now)))
             self.goal = None
             self.command_velocity[:] = 0.0

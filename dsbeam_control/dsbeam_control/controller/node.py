@@ -4,8 +4,11 @@
   ``~/follow_trajectory`` (dsbeam_msgs/FollowTaskTrajectory), ``~/target`` (dsbeam_msgs/TaskGoal,
   streaming: the latest wins, dropped after ``target_timeout``);
 - ``~/forward_kinematics`` and ``~/inverse_kinematics`` model queries;
-- subscribes ``/joint_states``; publishes ``/dsbeam/rack_command`` every cycle, the estimated
-  ``~/arm_state`` (dsbeam_msgs/ArmState) and ``/diagnostics`` (rate, jitter, overruns, goal).
+- subscribes ``joint_states`` and ``drive_status``; publishes ``rack_command`` every cycle, the
+  estimated ``~/arm_state`` (dsbeam_msgs/ArmState) and ``diagnostics`` (rate, jitter, overruns,
+  mode, goal) on every mode change and once a second.
+
+Every name is relative: ``--ros-args -r __ns:=/left`` moves the whole interface under ``/left``.
 """
 
 import time
@@ -48,13 +51,24 @@ from .offload import Offload
 from .queries import forward_kinematics, inverse_kinematics
 from .timing import CycleStats
 
+DIAGNOSTIC_TASK = 'control loop'
+
+
+def diagnostic_name(node_name):
+    """The name of the controller's DiagnosticStatus, as diagnostic_updater names a task.
+
+    ``node_name`` is the node's fully qualified name: two arms' statuses stay apart when their
+    ``diagnostics`` topics are remapped onto one aggregator.
+    """
+    return '%s: %s' % (node_name, DIAGNOSTIC_TASK)
+
 
 class ControllerNode(GuardedNode):
     """ROS glue around :class:`ControllerCore`."""
 
     def __init__(self):
         self.core = None             # built once the parameters are read
-        self.latest_snapshot = None  # the newest estimate from /joint_states
+        self.latest_snapshot = None  # the newest estimate from joint_states
         super().__init__('controller')
         # Registered first so that start-up values go through it too (one line on a bad one).
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -77,7 +91,7 @@ class ControllerNode(GuardedNode):
         self.declare_parameter('tracking_tolerance', 2e-3, float_range(
             1e-6, 0.05, 'abort when a rack lags its command by more [m]'))
         self.declare_parameter('feedback_timeout', 0.25, float_range(
-            0.005, 5.0, 'hold when /joint_states is older [s]'))
+            0.005, 5.0, 'hold when joint_states is older [s]'))
         self.declare_parameter('target_timeout', 0.5, float_range(
             0.01, 10.0, 'drop a streamed target older than this [s]'))
         self.declare_parameter('home_length', 0.2, float_range(0.0, 10.0, 'home: straight at [m]'))
@@ -117,16 +131,16 @@ class ControllerNode(GuardedNode):
         self._action = None
         self._target_timeout = self.get_parameter('target_timeout').value
 
-        self.command_pub = self.create_publisher(RackCommand, '/dsbeam/rack_command', 10)
+        self.command_pub = self.create_publisher(RackCommand, 'rack_command', 10)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
-        self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_subscription(JointState, '/joint_states', self._on_joint_states, 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10)
         # The callbacks that await the solver process share a reentrant group: in the default
         # (mutually exclusive) group an awaiting callback would hold the control timer off.
         solving = ReentrantCallbackGroup()
         self.create_subscription(TaskGoal, '~/target', self._on_target, 10,
                                  callback_group=solving)
-        self.create_subscription(DriveStatus, '/dsbeam/drive_status', self._on_drive_status, 10)
+        self.create_subscription(DriveStatus, 'drive_status', self._on_drive_status, 10)
         self.create_service(MoveTo, '~/move_to', self._on_move_to, callback_group=solving)
         self.create_service(Command, '~/stop', self._on_stop)
         self.create_service(Command, '~/home', self._on_home)
@@ -191,7 +205,7 @@ class ControllerNode(GuardedNode):
             order = [list(msg.name).index(n) for n in RACK_NAMES]
             racks = np.array(msg.position, dtype=float)[order]
         except (ValueError, IndexError):
-            self.get_logger().warning('ignoring /joint_states without the six racks',
+            self.get_logger().warning('ignoring joint_states without the six racks',
                                       throttle_duration_sec=2.0)
             return
         if np.all(np.isfinite(racks)):
@@ -389,7 +403,7 @@ class ControllerNode(GuardedNode):
             p, rot = self.state_tier.tip_pose(self.geometry, est.x)
             snapshot = ArmSnapshot(self.core.measured, est.x, p, rot, None, None, est.residual,
                                    est.residual_vector / self.core.measured, np.zeros(0),
-                                   'exact_3d', 'estimate from /joint_states', (), True, 'ok')
+                                   'exact_3d', 'estimate from joint_states', (), True, 'ok')
         except KinematicsError as exc:
             self.get_logger().warning('state estimate failed: %s' % exc,
                                       throttle_duration_sec=2.0)
@@ -404,7 +418,8 @@ class ControllerNode(GuardedNode):
 
     def _publish_diagnostics(self):
         summary = self.stats.summary()
-        status = DiagnosticStatus(name='dsbeam controller', hardware_id='dsbeam')
+        status = DiagnosticStatus(name=diagnostic_name(self.get_fully_qualified_name()),
+                                  hardware_id='dsbeam')
         status.level = DiagnosticStatus.OK if self.core.mode not in (
             Mode.FEEDBACK_LOST, Mode.DRIVES_OFF) else DiagnosticStatus.WARN
         status.message = self.core.message

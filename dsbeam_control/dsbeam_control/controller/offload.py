@@ -8,14 +8,36 @@ it runs in one worker process (spawned at start-up, so the first request does no
 imports); the callback awaits the Future and the executor keeps cycling meanwhile. At most
 ``max_pending`` jobs wait: a flood of requests is refused, not queued. Functions and arguments
 must be picklable (module-level functions, the geometry, arrays).
+
+The worker's lifetime is the controller's: it ignores SIGINT and SIGTERM (a Ctrl-C reaches the
+whole process group; a worker that died of it broke the pool and printed tracebacks, while the
+controller shuts it down itself), and it ends when the controller is gone, even by SIGKILL (it
+would otherwise wait on its queue forever, an orphan).
 """
 
 import concurrent.futures
 import multiprocessing
 import os
+import signal
 import threading
+import time
 
 from rclpy.task import Future
+
+PARENT_CHECK_PERIOD = 0.2   # [s] how often the worker looks whether the controller still runs
+
+
+def _watch_parent(parent):
+    while os.getppid() == parent:
+        time.sleep(PARENT_CHECK_PERIOD)
+    os._exit(0)   # reparented: the controller is gone, and nobody will read a result
+
+
+def _worker_start(parent):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
+                     name='parent_watch').start()
 
 
 class Offload:
@@ -30,7 +52,8 @@ class Offload:
 
     def _start(self):
         self._pool = concurrent.futures.ProcessPoolExecutor(
-            max_workers=1, mp_context=multiprocessing.get_context('spawn'))
+            max_workers=1, mp_context=multiprocessing.get_context('spawn'),
+            initializer=_worker_start, initargs=(os.getpid(),))
         self._pool.submit(os.getpid)     # spawn the worker now, not at the first request
 
     def submit(self, fn, *args):

@@ -11,7 +11,7 @@ import enum
 SUCCESS, OUT_OF_LIMITS, NOT_ENABLED, FAULT_CODE, TIMEOUT = 0, -2, -4, -5, -6
 # [m] Defaults of the two jump guards (parameters resume_tolerance and max_command_jump of the
 # drivers): a holding drive takes up a command stream only where its racks are (the controller
-# re-anchors at /joint_states, within an encoder count); a following drive refuses a command
+# re-anchors at joint_states, within an encoder count); a following drive refuses a command
 # further from its racks than any tracking lag (a second or broken command source).
 RESUME_TOLERANCE = 1e-3
 MAX_COMMAND_JUMP = 0.02

@@ -1,0 +1,129 @@
+"""The controller's worker process: answers, refusals, a dead worker, and its lifetime."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from dsbeam_control.controller.offload import Offload
+
+PARENT = textwrap.dedent('''
+    import os, signal, sys, time
+    from dsbeam_control.controller.offload import Offload
+
+    def main():
+        stop = []
+        signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+        offload = Offload()
+        future = offload.submit(os.getpid)
+        deadline = time.monotonic() + 60
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        print(future.result(), flush=True)
+        while not stop and time.monotonic() < deadline:
+            time.sleep(0.05)
+        offload.close()
+
+    if __name__ == '__main__':
+        main()
+''')
+
+
+def _wait(future, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while not future.done():
+        assert time.monotonic() < deadline, 'no answer from the worker within %g s' % timeout
+        time.sleep(0.01)
+    return future
+
+
+def _gone(pid):
+    """Whether ``pid`` no longer runs (a zombie that nobody reaps counts as gone)."""
+    try:
+        with open('/proc/%d/stat' % pid) as f:
+            return f.read().rsplit(')', 1)[1].split()[0] in ('Z', 'X')
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pid, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while not _gone(pid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+@pytest.fixture
+def offload():
+    o = Offload(max_pending=2)
+    yield o
+    o.close()
+
+
+def test_answers_and_refuses_beyond_max_pending(offload):
+    assert _wait(offload.submit(pow, 3, 4)).result() == 81
+    slow = [offload.submit(time.sleep, 1.0) for _ in range(2)]
+    assert all(f is not None for f in slow)
+    assert offload.submit(pow, 2, 2) is None          # two already wait: refused, not queued
+    for f in slow:
+        _wait(f)
+    assert _wait(offload.submit(pow, 2, 3)).result() == 8   # room again
+
+
+def test_an_exception_reaches_the_awaiting_side(offload):
+    future = _wait(offload.submit(int, 'not a number'))
+    with pytest.raises(ValueError):
+        future.result()
+
+
+def test_a_killed_worker_fails_its_job_and_a_new_one_takes_the_next(offload):
+    worker = _wait(offload.submit(os.getpid)).result()
+    job = offload.submit(time.sleep, 30.0)
+    time.sleep(0.5)
+    os.kill(worker, signal.SIGKILL)
+    with pytest.raises(Exception, match='terminated abruptly|broken'):
+        _wait(job).result()
+    assert _wait(offload.submit(os.getpid)).result() != worker
+
+
+def _parent(tmp_path):
+    script = tmp_path / 'parent.py'
+    script.write_text(PARENT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    worker = int(proc.stdout.readline())
+    return proc, worker
+
+
+def _end(proc, worker):
+    """Kill what the test started and is still running, by its own ids."""
+    for pid in (proc.pid, worker):
+        if not _gone(pid):
+            os.kill(pid, signal.SIGKILL)
+    proc.wait(timeout=20)
+
+
+def test_the_worker_ends_when_the_controller_is_killed(tmp_path):
+    proc, worker = _parent(tmp_path)
+    try:
+        os.kill(proc.pid, signal.SIGKILL)             # by its own id: the worker is orphaned
+        proc.wait(timeout=20)
+        assert _wait_gone(worker), 'the worker outlived its controller'
+    finally:
+        _end(proc, worker)
+
+
+def test_ctrl_c_to_the_process_group_leaves_the_worker_to_the_controller(tmp_path):
+    proc, worker = _parent(tmp_path)
+    try:
+        os.killpg(proc.pid, signal.SIGINT)            # what a terminal's Ctrl-C does
+        _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 0 and 'Traceback' not in err, err
+        assert _wait_gone(worker)
+    finally:
+        _end(proc, worker)
