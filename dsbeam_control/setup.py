@@ -27,6 +27,7 @@ setup(
         'console_scripts': [
             'dsbeam = dsbeam_control.cli.main:main',
             'controller = dsbeam_control.controller.node:main',
+            'recorder = dsbeam_control.recording.recorder:main',
             'can_driver = dsbeam_control.can.node:main',
         ],
     },

@@ -13,6 +13,7 @@ the rest down with it would only remove the diagnostics. bringup ends when every
 ended, or on SIGINT / SIGTERM.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -45,16 +46,21 @@ class Stack:
 
     ``params`` go to the controller, ``driver_params`` to the driver (sim_node or can_driver),
     each as ``name:=value``. Every node starts in ``namespace`` (absolute, ``/`` for the root):
-    its relative names move with it, so two stacks in one domain stay apart.
+    its relative names move with it, so two stacks in one domain stay apart. ``record``: a bag
+    folder the recorder (started first, so it sees every node come up) writes the run to.
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
-                 driver_params=(), namespace='/'):
+                 driver_params=(), namespace='/', record=None):
         self.children = []
         self.names = []
         self.reported = set()
         self._out = subprocess.DEVNULL if quiet else None
         self._namespace = namespace
+        if record:
+            # JSON text is a YAML string: a folder named "true" or "12" stays a string.
+            self._start('dsbeam_control', 'recorder',
+                        ['bag_path:=' + json.dumps(os.path.abspath(record))], params_file=False)
         if sim:
             extra = ['scene_file:=%s' % os.path.abspath(scene)] if scene else []
             self._start('dsbeam_sim_node', 'sim_node', extra + list(driver_params))
@@ -63,9 +69,10 @@ class Stack:
             self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
         self._start('dsbeam_control', 'controller', list(params))
 
-    def _start(self, package, name, params):
-        argv = [executable(package, name), '--ros-args', '--params-file',
-                share(package, 'config', name + '.yaml'), '-r', '__ns:=' + self._namespace]
+    def _start(self, package, name, params, params_file=True):
+        argv = [executable(package, name), '--ros-args', '-r', '__ns:=' + self._namespace]
+        if params_file:
+            argv += ['--params-file', share(package, 'config', name + '.yaml')]
         for p in params:
             argv += ['-p', p]
         self.children.append(subprocess.Popen(argv, stdout=self._out, stderr=self._out,
@@ -90,12 +97,21 @@ class Stack:
         return out
 
     def stop(self, grace=5.0):
-        """Stop every child by its id: SIGINT, then SIGKILL after ``grace`` seconds."""
-        for child in self.children:
+        """Stop every child by its id: SIGINT, then SIGKILL after ``grace`` seconds.
+
+        The recorder goes last, so that the bag holds the other nodes' last messages.
+        """
+        named = list(zip(self.names, self.children, strict=True))
+        self._stop([c for n, c in named if n != 'recorder'], grace)
+        self._stop([c for n, c in named if n == 'recorder'], grace)
+
+    @staticmethod
+    def _stop(children, grace):
+        for child in children:
             if child.poll() is None:
                 os.killpg(child.pid, signal.SIGINT)
         deadline = time.monotonic() + grace
-        for child in self.children:
+        for child in children:
             try:
                 child.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
@@ -126,7 +142,7 @@ def main(args):
     def stop_requested():
         return any(e in (signal.SIGINT, signal.SIGTERM) for e in events)
     stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate,
-                  namespace=args.namespace)
+                  namespace=args.namespace, record=args.record)
     try:
         while stack.any_alive() and not stop_requested():
             for name, status in stack.newly_ended():

@@ -6,6 +6,7 @@
 3. The paper's experiment: racks held, a growing mid-span push (scenes loaded into the
    simulator at run time): the middle yields while the tip keeps its angle and its line.
 4. Print a summary, save a plot of the arm shapes (``out/demo_shapes.png``), stop the nodes.
+   The whole run is recorded to the rosbag2 bag ``out/demo_bag`` (``dsbeam bag info``).
 
 ``--report`` prints the kinematics report of the default arm instead (no ROS).
 """
@@ -47,7 +48,9 @@ def run_demo(out_dir, timeout=20.0):
     from .cli.ros_commands import RosClient
     geometry = ArmGeometry.default()
     tier = make_tier('exact_3d')
-    stack = Stack(sim=True, quiet=True)
+    bag = os.path.join(out_dir, 'demo_bag')
+    _replace_old_bag(bag)
+    stack = Stack(sim=True, quiet=True, record=bag)
     client = RosClient('dsbeam_demo')
     summary = {'targets': [], 'push': []}
     shapes = []
@@ -127,7 +130,17 @@ def run_demo(out_dir, timeout=20.0):
     summary['max_tip_error_m'] = max((t['tip_error_m'] for t in reached), default=None)
     summary['max_tip_angle_drift_rad'] = max(p['tip_angle_drift_rad'] for p in summary['push'])
     summary['plot'] = _plot(shapes, out_dir, tier, geometry)
+    summary['bag'] = bag
     return summary
+
+
+def _replace_old_bag(bag):
+    """Remove the bag of an earlier demo run (only a folder that is one: metadata.yaml)."""
+    import shutil
+    if os.path.isdir(bag):
+        if not os.path.isfile(os.path.join(bag, 'metadata.yaml')):
+            raise RuntimeError('%s exists and is not a bag of an earlier demo: move it away' % bag)
+        shutil.rmtree(bag)
 
 
 def _plot(shapes, out_dir, tier, geometry):

@@ -206,7 +206,7 @@ def _spin_quietly(executor):
         pass   # the main thread shuts the context down: this thread just ends
 
 
-def run_node(factory, args=None, companion=None):
+def run_node(factory, args=None, companion=None, until=None):
     """rclpy.init, spin ``factory()`` until SIGINT/SIGTERM or shutdown, destroy it, try_shutdown.
 
     SIGINT and SIGTERM only set a flag, read between executor turns (every 0.1 s at most):
@@ -214,7 +214,8 @@ def run_node(factory, args=None, companion=None):
     message conversion of a take that surfaces as a RuntimeError traceback.
 
     ``companion(node)``, if given, builds a second node spun by its own executor on a daemon
-    thread (services that wait for the main node's timer).
+    thread (services that wait for the main node's timer). ``until(node)``, if given, ends the
+    run as a signal would once it returns true (checked between executor turns).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -233,7 +234,7 @@ def run_node(factory, args=None, companion=None):
                              daemon=True).start()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while not stop.is_set():
+        while not stop.is_set() and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

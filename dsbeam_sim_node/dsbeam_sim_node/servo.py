@@ -35,6 +35,31 @@ class ServoParameters:
                 raise ValueError('servo %s must be >= 0, got %r' % (name, value))
 
 
+class RealTimeSteps:
+    """How many servo steps of ``dt`` each tick of the simulator takes, so drives keep real time.
+
+    On time, one. A tick that comes ``n`` periods late takes one step and owes the other
+    ``n - 1`` to the next tick: the late tick still holds the command from before the delay
+    (the executor takes the commands that queued up only after it), the next one has the newest
+    and pays the debt towards it, so that the racks move in the missed time as far as their
+    limits let them, as real drives would have. At most ``max_owed`` steps are owed (their cost
+    is bounded); time beyond that is lost, and the racks then lag the wall clock by it.
+    """
+
+    def __init__(self, dt, max_owed):
+        self.dt, self.max_owed = dt, int(max_owed)
+        self._last = None
+        self._owed = 0
+
+    def steps(self, now):
+        """The steps to take at time ``now`` [s] (monotonic)."""
+        late = 1 if self._last is None else max(1, int(round((now - self._last) / self.dt)))
+        self._last = now
+        steps = 1 + self._owed
+        self._owed = min(late - 1, self.max_owed)
+        return steps
+
+
 class ServoBank:
     """Six rack servos stepped together."""
 

@@ -43,8 +43,9 @@ from dsbeam_msgs.srv import Command, LoadScene
 from .arm_model import ArmModel
 from .markers import arm_markers
 from .scene import Scene, SceneError, load_scene_file, parse_scene
-from .servo import ServoBank, ServoParameters
+from .servo import RealTimeSteps, ServoBank, ServoParameters
 
+MAX_CATCH_UP = 0.5   # [s] of servo steps a late tick may owe (their cost stays bounded)
 
 class SimNode(GuardedNode):
     """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
@@ -119,7 +120,7 @@ class SimNode(GuardedNode):
         self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
 
         self.dt = 1.0 / self.get_parameter('rate').value
-        self._last_step = None
+        self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
         self.create_timer(self.dt, self._step)
         self.create_timer(1.0 / self.get_parameter('state_rate').value, self._publish_state)
         self.create_timer(1.0 / self.get_parameter('visual_rate').value, self._publish_visuals)
@@ -173,12 +174,9 @@ class SimNode(GuardedNode):
         now = self._now()
         if self.drive.check_watchdog(now) or not self.drive.moving:
             self.servos.hold()
-        # The drives run in real time: a late tick steps the servos by the time that passed
-        # (in steps of dt, at most 20), so simulated racks never lag the wall clock.
-        steps = 1 if self._last_step is None else int(min(20, max(1, round(
-            (now - self._last_step) / self.dt))))
-        self._last_step = now
-        for _ in range(steps):
+        # The drives run in real time: the steps a late tick missed are taken one tick later,
+        # towards the newest command (RealTimeSteps), so simulated racks do not lag the clock.
+        for _ in range(self._real_time.steps(now)):
             self.servos.step(self.dt)
         msg = self._joint_msg
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -63,7 +63,20 @@ def _ros_parsers(sub):
     b.add_argument('--can', action='store_true', help='with the CAN driver (can_driver)')
     b.add_argument('--emulate', action='store_true',
                    help='with --can: emulated CiA 402 drives on the virtual bus')
+    b.add_argument('--record', metavar='DIR', help='record the run to the rosbag2 bag DIR')
     _namespace_option(b)
+    rec = sub.add_parser('record', help='record topics to a rosbag2 bag (MCAP; Ctrl-C stops)')
+    rec.add_argument('bag', metavar='DIR', help='bag folder to create')
+    rec.add_argument('--topics', nargs='+', metavar='TOPIC', default=[],
+                     help='topics to record (default: every topic in the namespace)')
+    rec.add_argument('--split-seconds', type=float, default=30.0, metavar='S',
+                     help='a new MCAP file every S seconds (default 30; >= 1)')
+    rec.add_argument('--duration', type=float, default=0.0, metavar='S',
+                     help='stop after S seconds (default: until Ctrl-C)')
+    _namespace_option(rec)
+    bag = sub.add_parser('bag', help='rosbag2 bags: info (JSON), repair a killed recording')
+    bag.add_argument('action', choices=['info', 'repair'])
+    bag.add_argument('bag', metavar='DIR')
 
 
 def _ros_command(args, geometry):
@@ -121,6 +134,15 @@ def main(argv=None):
     if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
                         'recover', 'scene'):
         return _ros_command(args, geometry)
+    if args.command in ('record', 'bag'):
+        from .bags import bag_command, record_command
+        if args.command == 'record':
+            problem, args.namespace = _checked_namespace(args.namespace)
+            if problem:
+                print('dsbeam record: %s' % problem, file=sys.stderr)
+                return 2
+            return record_command(args)
+        return bag_command(args)
     if args.command == 'report':
         from ..report import kinematics_report
         print(kinematics_report(geometry, make_tier(args.tier)))

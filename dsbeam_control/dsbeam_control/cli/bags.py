@@ -1,0 +1,41 @@
+"""``dsbeam record DIR`` and ``dsbeam bag info | repair DIR``."""
+
+import json
+import math
+import sys
+
+from ..recording.bag import MIN_SPLIT_SECONDS, BagError
+
+
+def record_command(args):
+    """Record until Ctrl-C, SIGTERM or ``--duration``; the summary goes to stderr as JSON."""
+    from ..recording.recorder import record
+    if not (math.isfinite(args.split_seconds) and MIN_SPLIT_SECONDS <= args.split_seconds <= 3600):
+        print('dsbeam record: --split-seconds must be in [%g, 3600], got %r' % (
+            MIN_SPLIT_SECONDS, args.split_seconds), file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.duration) and 0 <= args.duration <= 1e7):
+        print('dsbeam record: --duration must be in [0, 1e7] s, got %r' % args.duration,
+              file=sys.stderr)
+        return 2
+    try:
+        record(['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace], bag_path=args.bag,
+               topics=args.topics, split_seconds=args.split_seconds, duration=args.duration)
+    except SystemExit as exc:
+        if exc.code not in (None, 0):
+            print(exc.code, file=sys.stderr)
+            return 1
+    return 0
+
+
+def bag_command(args):
+    """Print the bag's info, or repair it and print what was recovered (JSON)."""
+    from ..recording.info import bag_info
+    from ..recording.repair import repair
+    try:
+        out = bag_info(args.bag) if args.action == 'info' else repair(args.bag)
+    except (BagError, OSError) as exc:
+        print(json.dumps({'success': False, 'message': str(exc)}))
+        return 1
+    print(json.dumps({'success': True, **out}))
+    return 0

@@ -1,0 +1,217 @@
+"""A rosbag2 bag written in MCAP files of bounded duration, and its ``metadata.yaml``.
+
+Layout (what ``ros2 bag record -s mcap`` writes, format version 9): a folder ``NAME`` holding
+``NAME_0.mcap``, ``NAME_1.mcap``, ... and ``metadata.yaml``. Each file is written by rosbags
+(schemas, channels with the offered QoS, zstd chunks of about 1 MiB, summary and index) in a
+subfolder ``NAME_N/`` while it is open, and moved up when it closes, after which
+``metadata.yaml`` is rewritten from every closed file. A recorder killed with SIGKILL so leaves
+every closed file listed, and an open one whose complete chunks ``repair`` recovers: at most one
+file's last chunk (a few seconds) is lost.
+"""
+
+import os
+import re
+import shutil
+from pathlib import Path
+
+from mcap.reader import make_reader
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
+from ruamel.yaml import YAML
+
+from .types import definition
+
+BAG_VERSION = 9
+DEFAULT_SPLIT_SECONDS = 30.0
+MIN_SPLIT_SECONDS = 1.0
+
+
+class BagError(ValueError):
+    """A bag folder that cannot be written, read or repaired as asked."""
+
+
+def part_name(bag, index):
+    """The name of file ``index`` of the bag folder named ``bag`` (rosbag2's ``NAME_N``)."""
+    return '%s_%d' % (bag, index)
+
+
+def closed_parts(path):
+    """[(index, Path)] of the bag's closed ``NAME_N.mcap`` files, in order."""
+    path = Path(path)
+    pattern = re.compile(r'^%s_(\d+)\.mcap$' % re.escape(path.name))
+    found = [(int(m.group(1)), path / m.group(0))
+             for m in map(pattern.match, os.listdir(path)) if m]
+    return sorted(found)
+
+
+def open_parts(path):
+    """[(index, Path)] of files still in their ``NAME_N/`` subfolder (open, or killed)."""
+    path = Path(path)
+    pattern = re.compile(r'^%s_(\d+)$' % re.escape(path.name))
+    found = []
+    for m in map(pattern.match, os.listdir(path)):
+        if m and (path / m.group(0) / (m.group(0) + '.mcap')).is_file():
+            found.append((int(m.group(1)), path / m.group(0) / (m.group(0) + '.mcap')))
+    return sorted(found)
+
+
+class SplitBagWriter:
+    """Write raw (CDR) messages to a rosbag2 bag, a new MCAP file every ``split_seconds``.
+
+    Parameters
+    ----------
+    path : str or Path
+        The bag folder; it must not exist or be empty.
+    split_seconds : float
+        Longest span of receive times [s] in one file (>= 1): what a SIGKILL can cost at most
+        before ``repair``, and after it about one chunk.
+    """
+
+    def __init__(self, path, split_seconds=DEFAULT_SPLIT_SECONDS):
+        path = Path(path)
+        if not (MIN_SPLIT_SECONDS <= split_seconds < 1e6):
+            raise BagError('split_seconds must be in [%g, 1e6) s, got %r' % (
+                MIN_SPLIT_SECONDS, split_seconds))
+        if path.exists() and (not path.is_dir() or any(path.iterdir())):
+            raise BagError('%s exists and is not an empty folder: a bag is written to a new '
+                           'one' % path)
+        path.mkdir(parents=True, exist_ok=True)
+        write_metadata(path)          # an empty bag until the first file closes
+        self.path = path
+        self.split_ns = int(split_seconds * 1e9)
+        self.message_count = 0
+        self._topics = {}             # topic -> (message type, [Qos])
+        self._writer = None
+        self._connections = {}
+        self._part_start = 0
+        self._next_index = 0
+
+    def add_topic(self, topic, msgtype, qos=()):
+        """Record ``topic`` of ``msgtype`` (``pkg/msg/Name``) offered with ``qos`` (rosbags Qos).
+
+        Raises ``UnknownTypeError`` for a type without a definition here.
+        """
+        definition(msgtype)
+        self._topics[topic] = (msgtype, list(qos))
+        if self._writer is not None:
+            self._connect(topic)
+
+    @property
+    def topics(self):
+        """The topics being recorded, as {topic: message type}."""
+        return {t: m for t, (m, _) in self._topics.items()}
+
+    def write(self, topic, timestamp, data):
+        """Append the serialized ``data`` of ``topic`` received at ``timestamp`` [ns]."""
+        if self._writer is None or timestamp - self._part_start >= self.split_ns:
+            self._start_part(timestamp)
+        self._writer.write(self._connections[topic], timestamp, data)
+        self.message_count += 1
+
+    def close(self):
+        """Close the open file and write the final ``metadata.yaml``."""
+        self._close_part()
+
+    def _start_part(self, timestamp):
+        self._close_part()
+        name = part_name(self.path.name, self._next_index)
+        self._next_index += 1
+        writer = Writer(self.path / name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        writer.open()
+        self._writer, self._connections, self._part_start = writer, {}, timestamp
+        for topic in self._topics:
+            self._connect(topic)
+
+    def _connect(self, topic):
+        msgtype, qos = self._topics[topic]
+        text, digest = definition(msgtype)
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, msgdef=text, rihs01=digest, offered_qos_profiles=qos)
+
+    def _close_part(self):
+        if self._writer is None:
+            return
+        writer, self._writer = self._writer, None
+        writer.close()
+        finish_part(writer.path)
+        write_metadata(self.path)
+
+
+def finish_part(folder):
+    """Move ``NAME_N/NAME_N.mcap`` up into the bag folder and remove the subfolder."""
+    folder = Path(folder)
+    target = folder.parent / (folder.name + '.mcap')
+    os.replace(folder / target.name, target)
+    shutil.rmtree(folder)
+    return target
+
+
+def file_summary(path):
+    """Topics, counts and times of one closed MCAP file, from its summary section.
+
+    Returns ``{'path', 'start', 'end', 'count', 'topics': {topic: {type, qos, count}}}``
+    (times in ns). Raises ``BagError`` when the file has no readable summary (a killed file).
+    """
+    try:
+        with open(path, 'rb') as f:
+            summary = make_reader(f).get_summary()
+    except Exception as exc:  # noqa: BLE001 - mcap raises several classes for a broken file
+        raise BagError('%s: no readable MCAP summary (%s: %s); run dsbeam bag repair' % (
+            path, type(exc).__name__, exc)) from None
+    if summary is None or summary.statistics is None:
+        raise BagError('%s: no MCAP summary or statistics; run dsbeam bag repair' % path)
+    stats = summary.statistics
+    topics = {}
+    for cid, channel in summary.channels.items():
+        schema = summary.schemas.get(channel.schema_id)
+        entry = topics.setdefault(channel.topic, {
+            'type': schema.name if schema else '', 'count': 0,
+            'qos': channel.metadata.get('offered_qos_profiles', '')})
+        entry['count'] += stats.channel_message_counts.get(cid, 0)
+    return {'path': Path(path), 'start': stats.message_start_time,
+            'end': stats.message_end_time, 'count': stats.message_count, 'topics': topics}
+
+
+def write_metadata(path):
+    """Write ``metadata.yaml`` of the bag folder from its closed files; return the dict."""
+    path = Path(path)
+    files = [file_summary(p) for _, p in closed_parts(path)]
+    files = [f for f in files if f['count'] > 0]
+    start = min((f['start'] for f in files), default=0)
+    end = max((f['end'] for f in files), default=0)
+    topics = {}
+    for f in files:
+        for name, t in f['topics'].items():
+            entry = topics.setdefault(name, dict(t, count=0))
+            entry['count'] += t['count']
+    info = {
+        'version': BAG_VERSION,
+        'storage_identifier': 'mcap',
+        'relative_file_paths': [f['path'].name for f in files],
+        'duration': {'nanoseconds': end - start},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': sum(f['count'] for f in files),
+        'topics_with_message_count': [
+            {'topic_metadata': {
+                'name': name, 'type': t['type'], 'serialization_format': 'cdr',
+                'offered_qos_profiles': dump_qos_v9(parse_qos(t['qos'])) if t['qos'] else [],
+                'type_description_hash': definition(t['type'])[1]},
+             'message_count': t['count']}
+            for name, t in sorted(topics.items())],
+        'compression_format': '',
+        'compression_mode': '',
+        'files': [{'path': f['path'].name,
+                   'starting_time': {'nanoseconds_since_epoch': f['start']},
+                   'duration': {'nanoseconds': f['end'] - f['start']},
+                   'message_count': f['count']} for f in files],
+        'custom_data': {'recorded_by': 'dsbeam record'},
+        'ros_distro': 'jazzy',
+    }
+    yaml = YAML(typ='safe')
+    yaml.default_flow_style = False
+    tmp = path / 'metadata.yaml.tmp'
+    with open(tmp, 'w', encoding='utf-8') as f:
+        yaml.dump({'rosbag2_bagfile_information': info}, f)
+    os.replace(tmp, path / 'metadata.yaml')
+    return info

@@ -1,0 +1,42 @@
+"""``dsbeam bag info DIR``: what a bag holds, read the way rosbag2 reads it (rosbags)."""
+
+from pathlib import Path
+
+from rosbags.rosbag2 import Reader, ReaderError
+from ruamel.yaml import YAML
+
+from .bag import BagError, open_parts
+
+
+def _files(path):
+    with open(path / 'metadata.yaml', encoding='utf-8') as f:
+        meta = YAML(typ='safe').load(f)['rosbag2_bagfile_information']
+    return list(meta.get('relative_file_paths', []))
+
+
+def bag_info(path):
+    """Files, duration and, per topic, type, count and mean rate of the bag folder ``path``.
+
+    Raises ``BagError`` with the reason (and ``dsbeam bag repair`` when that would help) for a
+    folder rosbags cannot open.
+    """
+    path = Path(path)
+    if not (path / 'metadata.yaml').is_file():
+        raise BagError('%s: no metadata.yaml (not a bag, or a recording killed before its first '
+                       'file closed: dsbeam bag repair %s)' % (path, path))
+    try:
+        with Reader(path) as reader:
+            duration = reader.duration * 1e-9
+            topics = {c.topic: {'type': c.msgtype, 'count': c.msgcount,
+                                'rate': c.msgcount / duration if duration > 0 else 0.0,
+                                'type_hash': c.digest}
+                      for c in reader.connections}
+            info = {'path': str(path), 'files': _files(path),
+                    'start': reader.start_time * 1e-9, 'duration': duration,
+                    'message_count': reader.message_count, 'topics': topics}
+    except ReaderError as exc:
+        raise BagError('%s: %s (dsbeam bag repair %s)' % (path, exc, path)) from None
+    unfinished = [str(p) for _, p in open_parts(path)]
+    if unfinished:
+        info['unfinished'] = unfinished    # a killed recorder's open file: repair adds it
+    return info

@@ -1,0 +1,153 @@
+"""dsbeam record over real DDS: nothing lost, the offered QoS and type hashes kept, a kill repaired.
+
+A publisher in the test counts what it sends on the stack's topic names in a namespace of its
+own; ``dsbeam record --namespace`` records them as a child process.
+"""
+
+import os
+import shutil
+import signal
+import time
+
+import pytest
+from ros_helpers import spin_until
+
+NAMESPACE = '/record_test'
+
+
+def _publish_counted(node, executor, publishers, count, rate=1000.0):
+    """Publish ``count`` messages on each publisher at ``rate``; return how many were sent."""
+    from sensor_msgs.msg import JointState
+
+    from dsbeam_msgs.msg import RackCommand
+    racks = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
+    joint = JointState(name=racks, position=[0.2] * 6)
+    command = RackCommand(name=racks, position=[0.2] * 6)
+    start = time.monotonic()
+    for i in range(count):
+        joint.header.stamp = command.header.stamp = node.get_clock().now().to_msg()
+        joint.position[0] = command.position[0] = 0.2 + i * 1e-6
+        publishers['joint_states'].publish(joint)
+        publishers['rack_command'].publish(command)
+        lag = start + (i + 1) / rate - time.monotonic()
+        if lag > 0:
+            executor.spin_once(timeout_sec=lag)     # paced at the rate, spinning meanwhile
+    return count
+
+
+def _source(ros_context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
+
+    from dsbeam_msgs.msg import RackCommand
+    node = rclpy.create_node('bag_source', namespace=NAMESPACE, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    publishers = {'joint_states': node.create_publisher(JointState, 'joint_states', 10),
+                  'rack_command': node.create_publisher(RackCommand, 'rack_command', 10)}
+    latched = node.create_publisher(String, 'description', QoSProfile(
+        depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    latched.publish(String(data='published once, before the recorder started'))
+    return node, executor, publishers
+
+
+def _recorder(child_process, bag, *extra):
+    return child_process([shutil.which('dsbeam'), 'record', str(bag), '--namespace', NAMESPACE,
+                          '--split-seconds', '1', *extra])
+
+
+def _wait_subscribed(node, executor, topics, timeout=60.0):
+    return spin_until(executor, lambda: all(node.count_subscribers(t) >= 1 for t in topics),
+                      timeout)
+
+
+@pytest.mark.ros
+def test_record_keeps_every_message_the_qos_and_the_type_hashes(ros_context, tmp_path,
+                                                                   child_process):
+    from dsbeam_control.recording.info import bag_info
+    from rosbags.rosbag2 import Reader
+    node, executor, publishers = _source(ros_context)
+    bag = tmp_path / 'run'
+    recorder = _recorder(child_process, bag)
+    try:
+        assert _wait_subscribed(node, executor, ['joint_states', 'rack_command', 'description'])
+        sent = _publish_counted(node, executor, publishers, 3000)
+        executor.spin_once(timeout_sec=1.0)           # the last ones on their way
+        os.killpg(recorder.proc.pid, signal.SIGINT)
+        recorder.proc.wait(timeout=30)
+        assert recorder.proc.returncode == 0, recorder.stop()
+        info = bag_info(bag)
+        topics = info['topics']
+        for name in ('joint_states', 'rack_command'):
+            assert topics[NAMESPACE + '/' + name]['count'] == sent, (name, topics)
+        assert topics[NAMESPACE + '/description']['count'] == 1       # latched: got it late
+        assert len(info['files']) >= 3                                 # 1 s files over 3 s
+        assert not {'/rosout', '/parameter_events'} & set(topics)
+        for name in ('joint_states', 'rack_command', 'description'):
+            offered = node.get_publishers_info_by_topic(NAMESPACE + '/' + name)[0]
+            assert topics[NAMESPACE + '/' + name]['type_hash'] == str(offered.topic_type_hash)
+        with Reader(bag) as reader:
+            qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
+        assert qos[NAMESPACE + '/description'].durability.name == 'TRANSIENT_LOCAL'
+        assert qos[NAMESPACE + '/joint_states'].reliability.name == 'RELIABLE'
+        # (History and depth are not told over DDS: the graph, and so the bag, has depth 0.)
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_killed_recorder_is_repaired_and_every_reader_opens_the_bag(ros_context, tmp_path,
+                                                                     child_process):
+    from dsbeam_control.recording.bag import open_parts
+    from mcap.reader import make_reader
+    from ros_helpers import run_cli
+    from rosbags.rosbag2 import Reader
+    node, executor, publishers = _source(ros_context)
+    bag = tmp_path / 'killed'
+    recorder = _recorder(child_process, bag, '--topics', 'joint_states', 'rack_command')
+    try:
+        assert _wait_subscribed(node, executor, ['joint_states', 'rack_command'])
+        sent = _publish_counted(node, executor, publishers, 2500)
+        executor.spin_once(timeout_sec=1.0)
+        os.killpg(recorder.proc.pid, signal.SIGKILL)
+        recorder.proc.wait(timeout=30)
+        assert open_parts(bag), 'the open file of the killed recorder is missing'
+        proc, out, _ = run_cli('bag', 'repair', str(bag))
+        assert proc.returncode == 0 and out['success'], proc.stdout + proc.stderr
+        assert out['recovered_files'] and not open_parts(bag)
+        proc, info, _ = run_cli('bag', 'info', str(bag))
+        assert proc.returncode == 0 and 'unfinished' not in info
+        counts = [info['topics'][NAMESPACE + '/' + t]['count']
+                  for t in ('joint_states', 'rack_command')]
+        # Lost: what sat in the open MCAP chunk (1 MiB, about 1.5 s of both streams here).
+        assert all(sent - 2000 <= c <= sent for c in counts), (sent, counts)
+        assert NAMESPACE + '/description' not in info['topics']      # --topics: only these
+        with Reader(bag) as reader:                                  # rosbags, in time order
+            stamps = [t for _, t, _ in reader.messages()]
+        assert stamps == sorted(stamps) and len(stamps) == sum(counts)
+        for name in info['files']:                                   # mcap, indexed
+            with open(bag / name, 'rb') as f:
+                assert make_reader(f).get_summary().statistics.message_count > 0
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_record_refuses_bad_arguments_with_the_reason(tmp_path):
+    from ros_helpers import run_cli
+    (tmp_path / 'full').mkdir()
+    (tmp_path / 'full' / 'x').write_text('x')
+    for argv, reason in ((['record', str(tmp_path / 'full'), '--duration', '1'],
+                          'not an empty folder'),
+                         (['record', str(tmp_path / 'a'), '--split-seconds', '0.1'],
+                          '--split-seconds'),
+                         (['record', str(tmp_path / 'b'), '--duration', 'nan'], '--duration'),
+                         (['record', str(tmp_path / 'c'), '--namespace', '9x'], 'namespace')):
+        proc, _, _ = run_cli(*argv, timeout=60)
+        assert proc.returncode in (1, 2) and reason in proc.stderr, (argv, proc.stderr)
+        assert 'Traceback' not in proc.stderr
+    proc, out, _ = run_cli('bag', 'info', str(tmp_path / 'full'))
+    assert proc.returncode == 1 and 'no metadata.yaml' in out['message']
