@@ -46,8 +46,10 @@ def _source(ros_context):
     node = rclpy.create_node('bag_source', namespace=NAMESPACE, context=ros_context)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
-    publishers = {'joint_states': node.create_publisher(JointState, 'joint_states', 10),
-                  'rack_command': node.create_publisher(RackCommand, 'rack_command', 10)}
+    # A reliable KEEP_LAST writer drops what its history overwrites before the recorder
+    # acknowledged it: 1 s of history covers a recorder starved by a loaded machine.
+    publishers = {'joint_states': node.create_publisher(JointState, 'joint_states', 1000),
+                  'rack_command': node.create_publisher(RackCommand, 'rack_command', 1000)}
     latched = node.create_publisher(String, 'description', QoSProfile(
         depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
     latched.publish(String(data='published once, before the recorder started'))
@@ -60,7 +62,9 @@ def _recorder(child_process, bag, *extra):
 
 
 def _wait_subscribed(node, executor, topics, timeout=60.0):
-    return spin_until(executor, lambda: all(node.count_subscribers(t) >= 1 for t in topics),
+    # Matched by the writers themselves (the graph shows a subscription before it matched).
+    writers = [p for p in node.publishers if p.topic_name.rsplit('/', 1)[-1] in topics]
+    return spin_until(executor, lambda: all(p.get_subscription_count() >= 1 for p in writers),
                       timeout)
 
 
@@ -94,6 +98,15 @@ def test_record_keeps_every_message_the_qos_and_the_type_hashes(ros_context, tmp
         assert qos[NAMESPACE + '/description'].durability.name == 'TRANSIENT_LOCAL'
         assert qos[NAMESPACE + '/joint_states'].reliability.name == 'RELIABLE'
         # (History and depth are not told over DDS: the graph, and so the bag, has depth 0.)
+        from ros_helpers import run_cli
+        png = tmp_path / 'run.png'
+        proc, out, _ = run_cli('bag', 'plot', str(bag), '--namespace', NAMESPACE, '--out',
+                               str(png))
+        assert proc.returncode == 0 and out['joint_states'] == out['rack_command'] == sent, out
+        assert out['max_tracking_error'] < 1e-5     # the streams carry the same positions
+        assert png.stat().st_size > 10000
+        proc, out, _ = run_cli('bag', 'plot', str(bag))              # nothing at the root
+        assert proc.returncode == 1 and 'no /joint_states' in out['message'], out
     finally:
         node.destroy_node()
 

@@ -22,6 +22,12 @@ from rclpy.validate_namespace import validate_namespace
 from .drive.commands import MAX_INCONSISTENCY
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 
+# History depth of the high-rate streams (joint_states, rack_command). A reliable KEEP_LAST
+# writer drops a sample its history overwrites before every reader acknowledged it: 100 covers
+# 0.1 s of late acknowledgements at 1 kHz (a recorder on a loaded machine) for 100 samples of
+# memory.
+STREAM_DEPTH = 100
+
 # dsbeam_msgs/ErrorCode.INTERNAL (kept here as a number: node_tools imports no message package).
 INTERNAL_ERROR = -99
 
@@ -206,7 +212,7 @@ def _spin_quietly(executor):
         pass   # the main thread shuts the context down: this thread just ends
 
 
-def run_node(factory, args=None, companion=None, until=None):
+def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     """rclpy.init, spin ``factory()`` until SIGINT/SIGTERM or shutdown, destroy it, try_shutdown.
 
     SIGINT and SIGTERM only set a flag, read between executor turns (every 0.1 s at most):
@@ -216,6 +222,8 @@ def run_node(factory, args=None, companion=None, until=None):
     ``companion(node)``, if given, builds a second node spun by its own executor on a daemon
     thread (services that wait for the main node's timer). ``until(node)``, if given, ends the
     run as a signal would once it returns true (checked between executor turns).
+    ``on_stop(node, executor)``, if given, runs once the run ends, before the node is destroyed
+    (the recorder drains what is still queued).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -236,6 +244,8 @@ def run_node(factory, args=None, companion=None, until=None):
         executor.add_node(node)
         while not stop.is_set() and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
+        if on_stop is not None:
+            on_stop(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -25,6 +25,7 @@ from dsbeam_control.kinematics import (
     rack_lengths_exact,
 )
 from dsbeam_control.node_tools import (
+    STREAM_DEPTH,
     GuardedNode,
     command_sources_warning,
     declare_drive_guards,
@@ -109,7 +110,7 @@ class SimNode(GuardedNode):
         self.snapshot = self.model.evaluate(start)
         self._last_status = None
 
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', STREAM_DEPTH)
         self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
         self.path_pub = self.create_publisher(Path, '~/backbone', 10)

@@ -25,7 +25,13 @@ from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
-from ..node_tools import GuardedNode, command_sources_warning, float_range, run_node
+from ..node_tools import (
+    STREAM_DEPTH,
+    GuardedNode,
+    command_sources_warning,
+    float_range,
+    run_node,
+)
 from . import protocol as co
 from .master import GIL_SWITCH_INTERVAL
 from .settings import DriverSettings, SettingsError, declare_parameters
@@ -47,7 +53,7 @@ class CanDriverNode(GuardedNode):
         except (GeometryError, SettingsError) as exc:
             raise SystemExit('can_driver: %s' % exc) from None
         s = self.settings
-        self.joint_pub = self.create_publisher(JointState, 'joint_states', 10)
+        self.joint_pub = self.create_publisher(JointState, 'joint_states', STREAM_DEPTH)
         self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
         # This node runs on a single-threaded executor (the multi-threaded one falls short of

@@ -1,4 +1,4 @@
-"""``dsbeam record DIR`` and ``dsbeam bag info | repair DIR``."""
+"""``dsbeam record DIR`` and ``dsbeam bag info | repair | plot DIR``."""
 
 import json
 import math
@@ -29,11 +29,15 @@ def record_command(args):
 
 
 def bag_command(args):
-    """Print the bag's info, or repair it and print what was recovered (JSON)."""
+    """Print the bag's info, repair it, or plot it; the outcome as JSON."""
     from ..recording.info import bag_info
+    from ..recording.plot import plot_run
     from ..recording.repair import repair
+    actions = {'info': lambda: bag_info(args.bag), 'repair': lambda: repair(args.bag),
+               'plot': lambda: plot_run(args.bag, args.out or args.bag.rstrip('/') + '.png',
+                                        args.namespace)}
     try:
-        out = bag_info(args.bag) if args.action == 'info' else repair(args.bag)
+        out = actions[args.action]()
     except (BagError, OSError) as exc:
         print(json.dumps({'success': False, 'message': str(exc)}))
         return 1

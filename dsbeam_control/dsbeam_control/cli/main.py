@@ -74,9 +74,12 @@ def _ros_parsers(sub):
     rec.add_argument('--duration', type=float, default=0.0, metavar='S',
                      help='stop after S seconds (default: until Ctrl-C)')
     _namespace_option(rec)
-    bag = sub.add_parser('bag', help='rosbag2 bags: info (JSON), repair a killed recording')
-    bag.add_argument('action', choices=['info', 'repair'])
+    bag = sub.add_parser('bag', help='rosbag2 bags: info (JSON), repair a killed recording, '
+                         'plot a run (PNG)')
+    bag.add_argument('action', choices=['info', 'repair', 'plot'])
     bag.add_argument('bag', metavar='DIR')
+    bag.add_argument('--out', metavar='PNG', help='plot: the image (default: DIR.png)')
+    _namespace_option(bag)
 
 
 def _ros_command(args, geometry):
@@ -142,6 +145,10 @@ def main(argv=None):
                 print('dsbeam record: %s' % problem, file=sys.stderr)
                 return 2
             return record_command(args)
+        problem, args.namespace = _checked_namespace(args.namespace)
+        if problem:
+            print('dsbeam bag: %s' % problem, file=sys.stderr)
+            return 2
         return bag_command(args)
     if args.command == 'report':
         from ..report import kinematics_report

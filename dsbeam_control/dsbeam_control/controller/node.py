@@ -34,7 +34,7 @@ from ..kinematics import (
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
-from ..node_tools import GuardedNode, float_range, run_node
+from ..node_tools import STREAM_DEPTH, GuardedNode, float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
 from .core import (
     INVALID_INPUT,
@@ -131,7 +131,7 @@ class ControllerNode(GuardedNode):
         self._action = None
         self._target_timeout = self.get_parameter('target_timeout').value
 
-        self.command_pub = self.create_publisher(RackCommand, 'rack_command', 10)
+        self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10)

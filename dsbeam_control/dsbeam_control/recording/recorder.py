@@ -8,11 +8,12 @@
   hidden ones and ``/rosout``, as ``ros2 bag record -a`` does, or the ``topics`` given
   (relative names resolve in the namespace, as for any node). The QoS
   offered by the publishers is recorded per topic and the subscription matches it (reliable
-  when every publisher is, transient local when every publisher is), keeping up to 1000
+  when every publisher is, transient local when every publisher is), keeping up to 10000
   messages per topic while the callback catches up.
 - The CDR bytes go to :class:`~dsbeam_control.recording.bag.SplitBagWriter` stamped with the
   receive time (the node's clock), a new MCAP file every ``split_seconds``.
-- On SIGINT or SIGTERM it closes the open file and writes ``metadata.yaml``; after a SIGKILL,
+- On SIGINT or SIGTERM it takes what its subscriptions still hold, then closes the open file
+  and writes ``metadata.yaml``; after a SIGKILL,
   ``dsbeam bag repair DIR`` recovers the open file's complete chunks.
 """
 
@@ -37,7 +38,7 @@ from .bag import DEFAULT_SPLIT_SECONDS, MIN_SPLIT_SECONDS, BagError, SplitBagWri
 from .types import UnknownTypeError
 
 NOT_RECORDED = ('/rosout', '/parameter_events')   # ROS infrastructure, as ros2 bag -a skips
-RECORD_DEPTH = 1000
+RECORD_DEPTH = 10000   # 10 s of a 1 kHz stream wait while the executor catches up
 
 
 def message_class(msgtype):
@@ -145,6 +146,19 @@ class RecorderNode(GuardedNode):
             counts[topic] += 1
         return on_message
 
+    def drain(self, executor, quiet=0.3, limit=10.0):
+        """Spin until no message came for ``quiet`` s (at most ``limit`` s).
+
+        At a stop, what the subscriptions still hold goes into the bag too.
+        """
+        end = time.monotonic() + limit
+        last, since = -1, time.monotonic()
+        while time.monotonic() < end and time.monotonic() - since < quiet:
+            executor.spin_once(timeout_sec=0.02)
+            total = sum(self.counts.values())
+            if total != last:
+                last, since = total, time.monotonic()
+
     def summary(self):
         """What was recorded: counts per topic, totals, wall and CPU time."""
         wall = time.monotonic() - self.started
@@ -163,7 +177,8 @@ class RecorderNode(GuardedNode):
 
 def record(args=None, **options):
     """Run a recorder node with ``options`` (RecorderNode's) until it is finished or stopped."""
-    run_node(lambda: RecorderNode(**options), args=args, until=lambda node: node.finished())
+    run_node(lambda: RecorderNode(**options), args=args, until=lambda node: node.finished(),
+             on_stop=lambda node, executor: node.drain(executor))
 
 
 def main(args=None):
