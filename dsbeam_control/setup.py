@@ -11,7 +11,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.json')),
         ('share/' + package_name + '/launch', glob('launch/*.py')),
     ],
     package_data={'dsbeam_control.kinematics': ['data/*.yaml']},
@@ -28,6 +28,7 @@ setup(
             'dsbeam = dsbeam_control.cli.main:main',
             'controller = dsbeam_control.controller.node:main',
             'recorder = dsbeam_control.recording.recorder:main',
+            'viewer = dsbeam_control.view.node:main',
             'can_driver = dsbeam_control.can.node:main',
         ],
     },

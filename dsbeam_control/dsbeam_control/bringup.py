@@ -47,11 +47,13 @@ class Stack:
     ``params`` go to the controller, ``driver_params`` to the driver (sim_node or can_driver),
     each as ``name:=value``. Every node starts in ``namespace`` (absolute, ``/`` for the root):
     its relative names move with it, so two stacks in one domain stay apart. ``record``: a bag
-    folder the recorder (started first, so it sees every node come up) writes the run to.
+    folder the recorder (started first, so it sees every node come up) writes the run to;
+    ``view``: the live view for Foxglove (``viewer``), on its default port when True, else on
+    the port given.
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
-                 driver_params=(), namespace='/', record=None):
+                 driver_params=(), namespace='/', record=None, view=None):
         self.children = []
         self.names = []
         self.reported = set()
@@ -68,6 +70,9 @@ class Stack:
             extra = ['emulate:=true'] if emulate else []
             self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
         self._start('dsbeam_control', 'controller', list(params))
+        if view is not None and view is not False:
+            port = [] if view is True else ['port:=%d' % view]
+            self._start('dsbeam_control', 'viewer', port, params_file=False)
 
     def _start(self, package, name, params, params_file=True):
         argv = [executable(package, name), '--ros-args', '-r', '__ns:=' + self._namespace]
@@ -142,7 +147,7 @@ def main(args):
     def stop_requested():
         return any(e in (signal.SIGINT, signal.SIGTERM) for e in events)
     stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate,
-                  namespace=args.namespace, record=args.record)
+                  namespace=args.namespace, record=args.record, view=args.view or None)
     try:
         while stack.any_alive() and not stop_requested():
             for name, status in stack.newly_ended():

@@ -79,3 +79,19 @@ def test_bad_files(tmp_path):
     broken.write_text('body_length: [\n')
     with pytest.raises(GeometryError, match='cannot read geometry file'):
         ArmGeometry.load(str(broken))
+
+
+def test_rack_paths_are_as_long_as_the_racks():
+    """Each sampled rack path is a curve whose length is that rack's exact length."""
+    from dsbeam_control.kinematics import make_tier, rack_lengths_exact
+    g = ArmGeometry.default()
+    tier = make_tier('exact_3d')
+    for x in ([0.2, 0.0, 0.0, 0.0, 0.0], [0.25, 1.0, 6.0, -3.0, 2.0], [0.05, 0.0, 9.0, 0.0, 0.0]):
+        s = np.linspace(0.0, x[0], 2001)
+        points, frames = tier.backbone(g, np.array(x), s)
+        paths = g.rack_paths(x[0], points, frames)
+        assert paths.shape == (6, len(s), 3)
+        lengths = np.sum(np.linalg.norm(np.diff(paths, axis=1), axis=2), axis=1)
+        # Chords of a smooth curve fall short by O(h^2): 1e-7 m at 2000 segments here.
+        np.testing.assert_allclose(lengths, rack_lengths_exact(g, x), atol=1e-7)
+        np.testing.assert_allclose(paths[:, 0, :2], g.rack_offsets_at_guide(x[0]), atol=1e-15)

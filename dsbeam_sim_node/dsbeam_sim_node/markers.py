@@ -35,13 +35,9 @@ def arm_markers(geometry, x, backbone_points, frames, scene, stamp):
     out.markers.append(disks)
     length = x[0]
     s = np.linspace(0.0, length, len(backbone_points))
-    d0 = geometry.rack_offsets_at_guide(length)
-    slopes = geometry.rack_slopes()
-    for j in range(6):
+    for j, pts in enumerate(geometry.rack_paths(length, backbone_points, frames)):
         rack = _marker('racks', j, Marker.LINE_STRIP, stamp,
                        (0.9, 0.6, 0.1, 1.0) if j < 3 else (0.2, 0.8, 0.3, 1.0), (0.0015, 0, 0))
-        offsets = d0[j][None, :] + slopes[j][None, :] * s[:, None]
-        pts = backbone_points + np.einsum('kij,kj->ki', frames[:, :, :2], offsets)
         rack.points = [_point(p) for p in pts]
         out.markers.append(rack)
     for i, ob in enumerate(scene.obstacles):

@@ -1,4 +1,4 @@
-"""``dsbeam record DIR`` and ``dsbeam bag info | repair | plot DIR``."""
+"""``dsbeam record DIR``, ``dsbeam bag info | repair | plot DIR`` and ``dsbeam view``."""
 
 import json
 import math
@@ -21,6 +21,27 @@ def record_command(args):
     try:
         record(['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace], bag_path=args.bag,
                topics=args.topics, split_seconds=args.split_seconds, duration=args.duration)
+    except SystemExit as exc:
+        if exc.code not in (None, 0):
+            print(exc.code, file=sys.stderr)
+            return 1
+    return 0
+
+
+def view_command(args):
+    """Serve the live view until Ctrl-C or SIGTERM."""
+    from ..node_tools import run_node
+    from ..view.node import ViewNode
+    if not (0 <= args.port <= 65535):
+        print('dsbeam view: --port must be in [0, 65535], got %r' % args.port, file=sys.stderr)
+        return 2
+    if not (math.isfinite(args.rate) and 1 <= args.rate <= 60):
+        print('dsbeam view: --rate must be in [1, 60] Hz, got %r' % args.rate, file=sys.stderr)
+        return 2
+    try:
+        run_node(ViewNode, args=['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace,
+                                 '-p', 'port:=%d' % args.port, '-p', 'rate:=%r' % args.rate,
+                                 '-p', 'source:=' + args.source])
     except SystemExit as exc:
         if exc.code not in (None, 0):
             print(exc.code, file=sys.stderr)

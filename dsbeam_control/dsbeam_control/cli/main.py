@@ -64,6 +64,8 @@ def _ros_parsers(sub):
     b.add_argument('--emulate', action='store_true',
                    help='with --can: emulated CiA 402 drives on the virtual bus')
     b.add_argument('--record', metavar='DIR', help='record the run to the rosbag2 bag DIR')
+    b.add_argument('--view', action='store_true',
+                   help='serve the live 3D view for Foxglove on ws://127.0.0.1:8765')
     _namespace_option(b)
     rec = sub.add_parser('record', help='record topics to a rosbag2 bag (MCAP; Ctrl-C stops)')
     rec.add_argument('bag', metavar='DIR', help='bag folder to create')
@@ -74,6 +76,13 @@ def _ros_parsers(sub):
     rec.add_argument('--duration', type=float, default=0.0, metavar='S',
                      help='stop after S seconds (default: until Ctrl-C)')
     _namespace_option(rec)
+    v = sub.add_parser('view', help='the arm live in Foxglove (WebSocket on 127.0.0.1; Ctrl-C '
+                       'stops)')
+    v.add_argument('--port', type=int, default=8765, help='0: any free port (default 8765)')
+    v.add_argument('--rate', type=float, default=30.0, help='scene updates [Hz], 1 to 60')
+    v.add_argument('--source', choices=['controller', 'sim_node'], default='controller',
+                   help="whose arm state: the controller's estimate or the simulator's truth")
+    _namespace_option(v)
     bag = sub.add_parser('bag', help='rosbag2 bags: info (JSON), repair a killed recording, '
                          'plot a run (PNG)')
     bag.add_argument('action', choices=['info', 'repair', 'plot'])
@@ -137,6 +146,13 @@ def main(argv=None):
     if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
                         'recover', 'scene'):
         return _ros_command(args, geometry)
+    if args.command == 'view':
+        problem, args.namespace = _checked_namespace(args.namespace)
+        if problem:
+            print('dsbeam view: %s' % problem, file=sys.stderr)
+            return 2
+        from .bags import view_command
+        return view_command(args)
     if args.command in ('record', 'bag'):
         from .bags import bag_command, record_command
         if args.command == 'record':

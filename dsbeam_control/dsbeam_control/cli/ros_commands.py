@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from ..kinematics import RACK_NAMES
+from ..kinematics.so3 import matrix_from_quaternion
 from .files import InputFileError, read_trajectory
 
 TIMEOUT_CODE = -6
@@ -92,7 +93,7 @@ def _from_response(response):
 def state_dict(msg):
     """The arm state message as the JSON object ``dsbeam state`` prints."""
     p, q = msg.tip_pose.position, msg.tip_pose.orientation
-    rot = _rotation(q.x, q.y, q.z, q.w)
+    rot = matrix_from_quaternion(q.x, q.y, q.z, q.w)
     return {'length': msg.configuration.length, 'a': list(msg.configuration.a),
             'b': list(msg.configuration.b),
             'tip': {'position': [p.x, p.y, p.z], 'rotation': rot.tolist()},
@@ -100,12 +101,6 @@ def state_dict(msg):
             'residual': msg.consistency_residual, 'racks': list(msg.rack_position),
             'valid': msg.valid, 'tier': msg.tier, 'tier_reason': msg.tier_reason,
             'ignored': list(msg.ignored)}
-
-
-def _rotation(x, y, z, w):
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
 
 
 def _goal_from_args(args):

@@ -228,3 +228,22 @@ class ArmGeometry:
     def rack_slopes(self):
         """Slopes d'_j of all six racks along s, shape (6, 2) (zero for parallel racks) [1]."""
         return self._slopes6
+
+    def rack_paths(self, length, points, frames):
+        """Where the six racks run along a sampled backbone, shape (6, K, 3) [m].
+
+        Parameters
+        ----------
+        length : float
+            Exposed length L [m]; the K samples are taken as evenly spaced over [0, L].
+        points : array_like, shape (K, 3)
+            Backbone positions [m].
+        frames : array_like, shape (K, 3, 3)
+            Body frames at those positions; a rack lies at offset d_j(s) in their (x, y) plane.
+        """
+        points = np.asarray(points, dtype=float)
+        frames = np.asarray(frames, dtype=float)
+        s = np.linspace(0.0, float(length), len(points))
+        offsets = (self.rack_offsets_at_guide(length)[:, None, :]
+                   + self._slopes6[:, None, :] * s[None, :, None])          # (6, K, 2)
+        return points[None] + np.einsum('kij,rkj->rki', frames[:, :, :2], offsets)

@@ -156,3 +156,10 @@ def quaternion_from_matrix(rot):
     q = np.array(q)
     q /= np.linalg.norm(q)
     return q if q[3] >= 0 else -q
+
+
+def matrix_from_quaternion(x, y, z, w):
+    """Return the rotation matrix (3, 3) of the unit quaternion (x, y, z, w)."""
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
