@@ -18,9 +18,15 @@ def record_command(args):
         print('dsbeam record: --duration must be in [0, 1e7] s, got %r' % args.duration,
               file=sys.stderr)
         return 2
+    return _until_stopped(lambda: record(
+        ['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace], bag_path=args.bag,
+        topics=args.topics, split_seconds=args.split_seconds, duration=args.duration))
+
+
+def _until_stopped(run):
+    """Run a node until it stops: 0, or 1 with its one-line reason when it could not start."""
     try:
-        record(['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace], bag_path=args.bag,
-               topics=args.topics, split_seconds=args.split_seconds, duration=args.duration)
+        run()
     except SystemExit as exc:
         if exc.code not in (None, 0):
             print(exc.code, file=sys.stderr)
@@ -38,15 +44,9 @@ def view_command(args):
     if not (math.isfinite(args.rate) and 1 <= args.rate <= 60):
         print('dsbeam view: --rate must be in [1, 60] Hz, got %r' % args.rate, file=sys.stderr)
         return 2
-    try:
-        run_node(ViewNode, args=['dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace,
-                                 '-p', 'port:=%d' % args.port, '-p', 'rate:=%r' % args.rate,
-                                 '-p', 'source:=' + args.source])
-    except SystemExit as exc:
-        if exc.code not in (None, 0):
-            print(exc.code, file=sys.stderr)
-            return 1
-    return 0
+    return _until_stopped(lambda: run_node(ViewNode, args=[
+        'dsbeam', '--ros-args', '-r', '__ns:=' + args.namespace, '-p', 'port:=%d' % args.port,
+        '-p', 'rate:=%r' % args.rate, '-p', 'source:=' + args.source]))
 
 
 def bag_command(args):

@@ -10,6 +10,7 @@ from . import kin
 
 def _parser():
     parser = argparse.ArgumentParser(prog='dsbeam', description=__doc__)
+    parser.set_defaults(namespace=None)      # the commands with --namespace set it
     sub = parser.add_subparsers(dest='command', required=True)
     k = sub.add_parser('kin', help='kinematics on JSON lines (stdin -> stdout)',
                        description=kin.__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -94,8 +95,6 @@ def _ros_parsers(sub):
 def _ros_command(args, geometry):
     from . import ros_commands as rc
     problem = rc.check_arguments(args)
-    if not problem:
-        problem, args.namespace = _checked_namespace(args.namespace)
     if problem:
         print('dsbeam %s: %s' % (args.command, problem), file=sys.stderr)
         return 2
@@ -136,36 +135,21 @@ def main(argv=None):
             return 2
         kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier))
         return 0
-    if args.command == 'bringup':
-        from ..bringup import main as bringup
+    if args.namespace is not None:          # every command that talks to a running stack
         problem, args.namespace = _checked_namespace(args.namespace)
         if problem:
-            print('dsbeam bringup: %s' % problem, file=sys.stderr)
+            print('dsbeam %s: %s' % (args.command, problem), file=sys.stderr)
             return 2
+    if args.command == 'bringup':
+        from ..bringup import main as bringup
         return bringup(args)
     if args.command in ('move', 'follow', 'stop', 'home', 'state', 'enable', 'disable',
                         'recover', 'scene'):
         return _ros_command(args, geometry)
-    if args.command == 'view':
-        problem, args.namespace = _checked_namespace(args.namespace)
-        if problem:
-            print('dsbeam view: %s' % problem, file=sys.stderr)
-            return 2
-        from .bags import view_command
-        return view_command(args)
-    if args.command in ('record', 'bag'):
-        from .bags import bag_command, record_command
-        if args.command == 'record':
-            problem, args.namespace = _checked_namespace(args.namespace)
-            if problem:
-                print('dsbeam record: %s' % problem, file=sys.stderr)
-                return 2
-            return record_command(args)
-        problem, args.namespace = _checked_namespace(args.namespace)
-        if problem:
-            print('dsbeam bag: %s' % problem, file=sys.stderr)
-            return 2
-        return bag_command(args)
+    if args.command in ('view', 'record', 'bag'):
+        from . import bags
+        return {'view': bags.view_command, 'record': bags.record_command,
+                'bag': bags.bag_command}[args.command](args)
     if args.command == 'report':
         from ..report import kinematics_report
         print(kinematics_report(geometry, make_tier(args.tier)))
