@@ -80,6 +80,12 @@ def run_cli(*argv, timeout=60):
 class ChildProcess:
     """A helper process of the test, started in its own session and stopped by its own id."""
 
+    def read_line(self, timeout=60.0):
+        """The next line of the process's output, or '' when none came within ``timeout`` s."""
+        import select
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
+        return self.proc.stdout.readline() if ready else ''
+
     def __init__(self, argv, env=None):
         self.proc = subprocess.Popen(
             argv, env=env or os.environ.copy(), stdout=subprocess.PIPE,

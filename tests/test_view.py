@@ -72,8 +72,14 @@ def test_the_live_view_draws_the_arm_state_for_a_foxglove_client(ros_context, ch
         assert answer.success, answer.message
         stack.spin_for(answer.planned_duration + 0.5)
         viewer = child_process([shutil.which('dsbeam'), 'view', '--port', '0'])
-        line = viewer.proc.stdout.readline()            # the URL once the server listens
-        info = json.loads(line)
+        info, deadline = None, time.monotonic() + 60.0  # the URL once the server listens
+        while info is None and time.monotonic() < deadline:
+            line = viewer.read_line(timeout=max(0.1, deadline - time.monotonic()))
+            if line.startswith('{'):                    # (log lines share the pipe)
+                info = json.loads(line)
+            elif not line and viewer.proc.poll() is not None:
+                break
+        assert info, 'the viewer printed no URL within 60 s: %s' % viewer.stop()
         assert info['view'].startswith('ws://127.0.0.1:') and info['protocol'] == PROTOCOL
         estimates = []
         stack.node.create_subscription(ArmState, 'controller/arm_state', estimates.append, 10)

@@ -1,6 +1,7 @@
 """The controller's worker process: answers, refusals, a dead worker, and its lifetime."""
 
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -96,6 +97,8 @@ def _parent(tmp_path):
     script.write_text(PARENT)
     proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    ready, _, _ = select.select([proc.stdout], [], [], 90.0)    # the parent waits 60 s at most
+    assert ready, 'the parent printed no worker id'
     worker = int(proc.stdout.readline())
     return proc, worker
 
