@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from .kinematics import ArmGeometry, make_tier
+from .kinematics.so3 import matrix_from_quaternion
 from .kinematics.tiers import DEFAULT_TIER, TIER_NAMES
 from .report import kinematics_report
 
@@ -46,14 +47,12 @@ def run_demo(out_dir, timeout=20.0):
 
     from .bringup import Stack
     from .cli.ros_commands import RosClient
-    geometry = ArmGeometry.default()
-    tier = make_tier('exact_3d')
     bag = os.path.join(out_dir, 'demo_bag')
     _replace_old_bag(bag)
     stack = Stack(sim=True, quiet=True, record=bag)
     client = RosClient('dsbeam_demo')
     summary = {'targets': [], 'push': []}
-    shapes = []
+    figure = {'targets': [], 'push': [], 'line': None}
 
     def ground_truth():
         msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
@@ -62,8 +61,7 @@ def run_demo(out_dir, timeout=20.0):
             raise RuntimeError('the simulator publishes no arm state')
         p, q = msg.tip_pose.position, msg.tip_pose.orientation
         tip = np.array([p.x, p.y, p.z])
-        x, y, z, w = q.x, q.y, q.z, q.w
-        direction = np.array([2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * (x * x + y * y)])
+        direction = matrix_from_quaternion(q.x, q.y, q.z, q.w)[:, 2]
         points = np.array([[s.pose.position.x, s.pose.position.y, s.pose.position.z]
                            for s in path.poses])
         return msg, tip, direction, points
@@ -92,7 +90,7 @@ def run_demo(out_dir, timeout=20.0):
                 'planned_duration_s': round(response.planned_duration, 3),
                 'tip_error_m': float(np.linalg.norm(tip - position)),
                 'direction_error_rad': float(np.arccos(np.clip(tip_dir @ want, -1, 1)))})
-            shapes.append(('target %d' % len(summary['targets']), points))
+            figure['targets'].append((np.array(position), want, points))
         # The paper's experiment on a pre-curved arm: racks held, growing mid-span push.
         x_push = np.array([0.3, 0.0, 3.0, 0.0, 0.0])
         request = MoveTo.Request()
@@ -111,15 +109,17 @@ def run_demo(out_dir, timeout=20.0):
             if response is None or not response.success:
                 raise RuntimeError('scene failed: %s' % (error or response.message))
             client.spin_until(lambda: False, 0.3)
-            _, tip, tip_dir, points = ground_truth()
+            msg, tip, tip_dir, points = ground_truth()
             mid = points[len(points) // 2]
             if base is None:
                 base = (tip, tip_dir, mid)
+                line = msg.mean_angle_line
+                figure['line'] = np.array([line.x, line.y, line.z])
             summary['push'].append({
                 'force_n': force, 'midpoint_moved_m': float(np.linalg.norm(mid - base[2])),
                 'tip_moved_m': float(np.linalg.norm(tip - base[0])),
                 'tip_angle_drift_rad': float(np.arccos(np.clip(tip_dir @ base[1], -1, 1)))})
-            shapes.append(('push %.2f N' % force, points))
+            figure['push'].append((force, points, tip))
         client.call(LoadScene, 'sim_node/load_scene', LoadScene.Request(scene_yaml='name: free'),
                     timeout)
     finally:
@@ -129,7 +129,7 @@ def run_demo(out_dir, timeout=20.0):
     summary['targets_reached'] = '%d/%d' % (len(reached), len(TARGETS))
     summary['max_tip_error_m'] = max((t['tip_error_m'] for t in reached), default=None)
     summary['max_tip_angle_drift_rad'] = max(p['tip_angle_drift_rad'] for p in summary['push'])
-    summary['plot'] = _plot(shapes, out_dir, tier, geometry)
+    summary['plot'] = _plot(figure, out_dir)
     summary['bag'] = bag
     return summary
 
@@ -143,27 +143,55 @@ def _replace_old_bag(bag):
         shutil.rmtree(bag)
 
 
-def _plot(shapes, out_dir, tier, geometry):
+def _plot(figure, out_dir):
+    """The demo figure: the arm at its 3D targets, and the paper's push with its tip line."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     os.makedirs(out_dir, exist_ok=True)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 5))
-    for name, points in shapes:
-        ax = ax2 if name.startswith('push') else ax1
-        ax.plot(points[:, 0], points[:, 2], '-', label=name)
-        ax.plot(points[-1, 0], points[-1, 2], 'o', color=ax.lines[-1].get_color())
-    for ax, title in ((ax1, 'tip targets (x-z view)'),
-                      (ax2, 'racks held, growing mid-span push: the middle yields')):
-        ax.set_aspect('equal')
-        ax.set_xlabel('x [m]')
-        ax.set_ylabel('z [m]')
-        ax.set_title(title, fontsize=9)
+    mm = 1e3
+    fig = plt.figure(figsize=(15, 5.2))
+    ax3 = fig.add_subplot(1, 3, 1, projection='3d')
+    for k, (target, direction, points) in enumerate(figure['targets']):
+        line, = ax3.plot(*(points * mm).T, '-', lw=2, label='target %d' % (k + 1))
+        ax3.scatter(*(target * mm), color=line.get_color(), marker='x', s=40)
+        ax3.quiver(*(target * mm), *(direction * 30), color=line.get_color(), lw=1)
+    ax3.set(xlabel='x [mm]', ylabel='y [mm]', zlabel='z [mm]',
+            title='tip targets: position (x) and pointing direction (arrow)')
+    ax3.set_box_aspect((1, 1, 1.4))
+    ax3.legend(fontsize=7)
+    push, zoom = fig.add_subplot(1, 3, 2), fig.add_subplot(1, 3, 3)
+    line = figure['line']
+    tips = np.array([tip for _, _, tip in figure['push']]) if figure['push'] else np.zeros((0, 3))
+    for force, points, _ in figure['push']:
+        drawn, = push.plot(points[:, 0] * mm, points[:, 2] * mm, '-', label='%.2f N' % force)
+        mid = points[len(points) // 2]
+        if force > 0:      # the push at mid-span, towards +x, its length in proportion
+            push.annotate('', xy=(mid[0] * mm, mid[2] * mm),
+                          xytext=((mid[0] - 0.02 * force) * mm, mid[2] * mm),
+                          arrowprops={'arrowstyle': '->', 'color': drawn.get_color()})
+    if line is not None and len(tips):
+        reach = 1.15 * float(tips[0] @ line)
+        for ax in (push, zoom):
+            ax.plot([0, reach * line[0] * mm], [0, reach * line[2] * mm], 'k--', lw=1,
+                    label='mean-angle line through the base')
+    for ax in (push, zoom):
+        ax.plot(tips[:, 0] * mm, tips[:, 2] * mm, 'ko', ms=4, mfc='none', label='tip')
+        ax.set_aspect('equal', adjustable='datalim')
+        ax.set_xlabel('x [mm]')
+        ax.set_ylabel('z [mm]')
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    if len(tips):
+        centre, half = tips.mean(axis=0) * mm, max(0.5, np.ptp(tips, axis=0).max() * mm)
+        zoom.set_xlim(centre[0] - half, centre[0] + half)
+        zoom.set_ylim(centre[2] - half, centre[2] + half)
+    push.set_title('racks held, growing mid-span push: the middle yields', fontsize=9)
+    zoom.set_title('zoom on the tip: it stays on the mean-angle line', fontsize=9)
+    push.legend(fontsize=7)
     path = os.path.join(out_dir, 'demo_shapes.png')
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
     return path
 
 
