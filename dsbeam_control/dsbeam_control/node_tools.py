@@ -21,6 +21,7 @@ from rclpy.validate_namespace import validate_namespace
 
 from .drive.commands import MAX_INCONSISTENCY
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
+from .error_codes import ErrorCode
 
 # History depth of the high-rate streams (joint_states, rack_command). A reliable KEEP_LAST
 # writer drops a sample its history overwrites before every reader acknowledged it: 100 covers
@@ -28,8 +29,6 @@ from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 # memory.
 STREAM_DEPTH = 100
 
-# dsbeam_msgs/ErrorCode.INTERNAL (kept here as a number: node_tools imports no message package).
-INTERNAL_ERROR = -99
 
 
 def float_range(low, high, description, read_only=False):
@@ -119,7 +118,7 @@ class GuardedNode(Node):
             if not service:
                 return None
             response = args[1]
-            for field, val in (('success', False), ('error_code', INTERNAL_ERROR),
+            for field, val in (('success', False), ('error_code', ErrorCode.INTERNAL),
                                ('message', 'internal error (%s: %s); %s'
                                 % (type(exc).__name__, exc, safe))):
                 if hasattr(response, field):

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 from dsbeam_control.drive.commands import CommandError, RackCommandValidator
-from dsbeam_control.drive.state import OUT_OF_LIMITS, DriveStateMachine
+from dsbeam_control.drive.state import DriveStateMachine
 from dsbeam_control.kinematics import (
     RACK_NAMES,
     ArmGeometry,
@@ -162,7 +162,7 @@ class SimNode(GuardedNode):
         ok, code, reason = self.drive.accept_command(self._now(), offset)
         if ok:
             self.servos.command(positions, velocities)
-        elif code == OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored
+        elif code == ErrorCode.OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored
             self.refused_commands += 1
             self.get_logger().warning('rack command refused (%d so far): %s'
                                       % (self.refused_commands, reason),

@@ -14,23 +14,13 @@ a timeout; the cycle never waits on a service.
 import numpy as np
 
 from ..drive.commands import MAX_INCONSISTENCY, CommandError, RackCommandValidator
-from ..drive.state import (
-    FAULT_CODE,
-    MAX_COMMAND_JUMP,
-    NOT_ENABLED,
-    OUT_OF_LIMITS,
-    RESUME_TOLERANCE,
-    SUCCESS,
-    TIMEOUT,
-    DriveState,
-    DriveStateMachine,
-)
+from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE, DriveState, DriveStateMachine
+from ..error_codes import ErrorCode
 from ..kinematics import RACK_NAMES, KinematicsError, rack_lengths_exact
 from . import cia402 as p402
 from .master import CanStartupError
 from .protocol import SdoAbortError
 
-BUSY = -12     # dsbeam_msgs/ErrorCode value
 _ENABLED_STATES = (p402.PowerState.OPERATION_ENABLED,)
 _FAULT_STATES = (p402.PowerState.FAULT, p402.PowerState.FAULT_REACTION_ACTIVE)
 
@@ -181,7 +171,7 @@ class CanDrive:
         ok, code, reason = self.state.accept_command(now, offset)
         if ok:
             self.commanded[:] = counts
-        elif code == OUT_OF_LIMITS:
+        elif code == ErrorCode.OUT_OF_LIMITS:
             self.refused_commands += 1
         return ok, code, reason
 
@@ -196,7 +186,7 @@ class CanDrive:
     # -------------------------------------------------------------------------- operations
     def _start(self, name, steps, on_done):
         if self.operation is not None and not self.operation.done:
-            return Operation.finished((False, BUSY, '%s refused: %s is in progress'
+            return Operation.finished((False, ErrorCode.BUSY, '%s refused: %s is in progress'
                                        % (name, self.operation.name)), on_done)
         self.operation = Operation(name, steps, on_done)
         return self.operation
@@ -244,44 +234,45 @@ class CanDrive:
 
     def _enable(self, timeout):
         if self.state.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.state.message
+            return False, ErrorCode.FAULT, 'in fault (%s): call recover first' % self.state.message
         if self.state.state in (DriveState.ENABLED, DriveState.HOLDING):
-            return True, SUCCESS, 'already enabled'
+            return True, ErrorCode.SUCCESS, 'already enabled'
         self._hold()
         self._powered = True
         deadline = self.now + timeout
         while not self._all(_ENABLED_STATES):
             if self.state.state == DriveState.FAULT:
-                return False, FAULT_CODE, 'fault while enabling: %s' % self.state.message
+                return False, ErrorCode.FAULT, 'fault while enabling: %s' % self.state.message
             if self.now > deadline:
                 self._powered = False
-                return False, TIMEOUT, ('drives did not reach operation enabled within %.3g s: '
-                                        '%s' % (timeout, self._describe()))
+                return False, ErrorCode.TIMEOUT, (
+                    'drives did not reach operation enabled within %.3g s: %s'
+                    % (timeout, self._describe()))
             yield
         self._hold()
         return self.state.enable()
 
     def _disable(self, timeout):
         if self.state.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.state.message
+            return False, ErrorCode.FAULT, 'in fault (%s): call recover first' % self.state.message
         self._hold()
         self._powered = False
         deadline = self.now + timeout
         while any(ps in _ENABLED_STATES for ps in self.master.power_states()):
             if self.now > deadline:
-                return False, TIMEOUT, 'drives still powered after %.3g s: %s' % (
+                return False, ErrorCode.TIMEOUT, 'drives still powered after %.3g s: %s' % (
                     timeout, self._describe())
             yield
         return self.state.disable()
 
     def _recover(self, timeout):
         if self.state.state != DriveState.FAULT:
-            return True, SUCCESS, 'no fault to clear'
+            return True, ErrorCode.SUCCESS, 'no fault to clear'
         if self.master.bus_error is not None:
             try:
                 self.master.reopen()    # blocking, bounded by the SDO and boot-up timeouts
             except (CanStartupError, SdoAbortError) as exc:
-                return False, FAULT_CODE, 'bus reopened but the drives did not come up: %s' % (
+                return False, ErrorCode.FAULT, 'bus reopened but the drives did not come up: %s' % (
                     exc,)
             yield   # the first SYNC after the restart
         self._reset_cycles = 2
@@ -289,25 +280,25 @@ class CanDrive:
         while self._reset_cycles or any(ps in _FAULT_STATES or ps is None
                                         for ps in self.master.power_states()):
             if self.now > deadline:
-                return False, FAULT_CODE, 'fault remains after reset: %s' % self._describe()
+                return False, ErrorCode.FAULT, 'fault remains after reset: %s' % self._describe()
             yield
         reason = self.master.supervise(self.now)
         if reason is not None:
-            return False, FAULT_CODE, 'fault remains after reset: %s' % reason
+            return False, ErrorCode.FAULT, 'fault remains after reset: %s' % reason
         self.master.error_code[:] = 0
         self._hold()
         return self.state.recover()
 
     def _home(self, length, timeout):
         if self.state.state != DriveState.HOLDING:
-            return False, NOT_ENABLED, ('homing needs the drives enabled and holding (state %s):'
-                                        ' enable, and stop any motion'
-                                        % self.state.state.name.lower())
+            return False, ErrorCode.NOT_ENABLED, (
+                'homing needs the drives enabled and holding (state %s): enable, and stop any '
+                'motion' % self.state.state.name.lower())
         try:
             q_home = rack_lengths_exact(self.geometry, [length, 0.0, 0.0, 0.0, 0.0])
             home_counts = self.scaling.to_counts(q_home)
         except (KinematicsError, ValueError) as exc:
-            return False, OUT_OF_LIMITS, 'home length refused: %s' % exc
+            return False, ErrorCode.OUT_OF_LIMITS, 'home length refused: %s' % exc
         m = self.master
         try:
             for i, nid in enumerate(m.node_ids):     # blocking SDO, bounded by sdo_timeout
@@ -323,7 +314,7 @@ class CanDrive:
                     if self.state.state != DriveState.FAULT:
                         self._safe_stop('homing did not complete within %.3g s: %s'
                                         % (timeout, self._describe()))
-                    return False, TIMEOUT, self.state.message
+                    return False, ErrorCode.TIMEOUT, self.state.message
                 yield
             self._extra_bits = 0
             for nid in m.node_ids:
@@ -331,9 +322,9 @@ class CanDrive:
         except (CanStartupError, SdoAbortError) as exc:
             self._extra_bits = 0
             self._safe_stop('homing failed: %s' % exc)
-            return False, FAULT_CODE, self.state.message
+            return False, ErrorCode.FAULT, self.state.message
         self._hold()
-        return True, SUCCESS, 'homed: straight at L = %.6g m' % length
+        return True, ErrorCode.SUCCESS, 'homed: straight at L = %.6g m' % length
 
     # ------------------------------------------------------------------------------ feedback
     def feedback(self):

@@ -11,11 +11,11 @@ import time
 
 import numpy as np
 
+from ..error_codes import ErrorCode
 from ..kinematics import RACK_NAMES
 from ..kinematics.so3 import matrix_from_quaternion
 from .files import InputFileError, read_trajectory
 
-TIMEOUT_CODE = -6
 RESEND_PERIOD = 3.0   # [s] an unanswered service request is sent again after this
 
 
@@ -81,7 +81,7 @@ class RosClient:
         return box[-1] if ok else None
 
 
-def _fail(message, code=TIMEOUT_CODE):
+def _fail(message, code=ErrorCode.TIMEOUT):
     return {'success': False, 'error_code': code, 'message': message}
 
 
@@ -209,7 +209,7 @@ def move(args, client):
                 'target': {'length': target[0], 'a': target[1:3].tolist(),
                            'b': target[3:5].tolist()}})
     if rack_error is None or rack_error > tolerance:
-        out.update(success=False, error_code=TIMEOUT_CODE,
+        out.update(success=False, error_code=ErrorCode.TIMEOUT,
                    message='goal not reached within %g s after the planned %.3g s: racks %s '
                    'counts from the target (tolerance %g counts)' % (
                        args.timeout, response.planned_duration,

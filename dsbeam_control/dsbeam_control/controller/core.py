@@ -25,6 +25,7 @@ import math
 import numpy as np
 import ruckig
 
+from ..error_codes import ErrorCode, code_for
 from ..kinematics import (
     ConfigurationError,
     KinematicsError,
@@ -37,9 +38,6 @@ from ..kinematics.estimation import consistency_direction
 from ..kinematics.ik import validate_target
 from ..kinematics.racks import _exact, _jacobian_exact
 
-# dsbeam_msgs/ErrorCode values (this module imports no ROS).
-SUCCESS, INVALID_INPUT, OUT_OF_LIMITS, UNREACHABLE, NOT_ENABLED, FAULT = 0, -1, -2, -3, -4, -5
-TIMEOUT, TRACKING_ERROR, FEEDBACK_LOST, BUSY = -6, -9, -10, -12
 # dsbeam_msgs/DriveStatus states.
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_HOLDING, DRIVE_FAULT = 0, 1, 2, 3
 STRATEGIES = ('task', 'rack')
@@ -152,22 +150,24 @@ class ControllerCore:
 
     def drive_problem(self, now):
         """Why the drives cannot follow a motion now, as (error_code, message), or None."""
+        not_enabled = ErrorCode.NOT_ENABLED
         if self._drive is None:
-            return NOT_ENABLED, ('no drive status yet on drive_status: start sim_node or '
+            return not_enabled, ('no drive status yet on drive_status: start sim_node or '
                                  'can_driver, then call enable')
         state, tripped, message, stamp = self._drive
         if now - stamp > self.drive_status_timeout:
-            return NOT_ENABLED, ('no drive status for %.3g s (the driver is gone?): holding; '
+            return not_enabled, ('no drive status for %.3g s (the driver is gone?): holding; '
                                  'restart it, then call enable' % (now - stamp))
         if state == DRIVE_FAULT:
-            return FAULT, 'the drives are in fault (%s): call recover, then enable' % message
+            return (ErrorCode.FAULT,
+                    'the drives are in fault (%s): call recover, then enable' % message)
         if state == DRIVE_DISABLED:
-            return NOT_ENABLED, 'the drives are disabled (%s): call enable first' % message
+            return not_enabled, 'the drives are disabled (%s): call enable first' % message
         if tripped:
-            return NOT_ENABLED, ('the drives\' watchdog tripped (%s): re-anchoring at the '
+            return not_enabled, ('the drives\' watchdog tripped (%s): re-anchoring at the '
                                  'measured racks, send the goal again' % message)
         if state not in (DRIVE_ENABLED, DRIVE_HOLDING):
-            return NOT_ENABLED, 'unknown drive state %d (%s)' % (state, message)
+            return not_enabled, 'unknown drive state %d (%s)' % (state, message)
         return None
 
     def _set_state(self, q, v, a):
@@ -187,7 +187,7 @@ class ControllerCore:
     def refusal(self, now):
         """Why no goal can start now (an Outcome), or None: feedback first, then the drives."""
         if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
-            return Outcome(False, FEEDBACK_LOST, 'no rack feedback (%s): not moving'
+            return Outcome(False, ErrorCode.FEEDBACK_LOST, 'no rack feedback (%s): not moving'
                            % self.message)
         problem = self.drive_problem(now)
         if problem is not None:
@@ -203,7 +203,8 @@ class ControllerCore:
             return scaling
         if not (isinstance(duration, (int, float)) and math.isfinite(duration)
                 and 0 <= duration <= self.bounds.max_duration):
-            return Outcome(False, INVALID_INPUT, 'duration must be in [0, %g] s (0: as fast as '
+            return Outcome(False, ErrorCode.INVALID_INPUT,
+                           'duration must be in [0, %g] s (0: as fast as '
                            'the limits allow; max_duration bounds it), got %r'
                            % (self.bounds.max_duration, duration))
         return scaling
@@ -226,10 +227,8 @@ class ControllerCore:
         try:
             x = as_config_vector(x)
             check_configuration(self.geometry, x)
-        except ConfigurationError as exc:
-            return Outcome(False, OUT_OF_LIMITS, 'goal refused: %s' % exc)
         except KinematicsError as exc:
-            return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
+            return Outcome(False, code_for(exc), 'goal refused: %s' % exc)
         scaling = self._timing_then_drives(speed_scaling, duration, now)
         if isinstance(scaling, Outcome):
             return scaling
@@ -253,7 +252,7 @@ class ControllerCore:
         try:
             validate_target(position, direction)
         except KinematicsError as exc:
-            return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
+            return Outcome(False, ErrorCode.INVALID_INPUT, 'tip target refused: %s' % exc)
         refused = self._timing_then_drives(speed_scaling, duration, now)
         return refused if isinstance(refused, Outcome) else None
 
@@ -266,7 +265,8 @@ class ControllerCore:
         if isinstance(result, Outcome):
             return result
         if not result.converged:
-            return Outcome(False, UNREACHABLE, 'tip target unreachable: %s' % result.message,
+            return Outcome(False, ErrorCode.UNREACHABLE,
+                           'tip target unreachable: %s' % result.message,
                            target=result.x)
         return self.move_to_configuration(result.x, speed_scaling, duration, now)
 
@@ -286,22 +286,25 @@ class ControllerCore:
             result = self._otg.calculate(inp, trajectory)
         except (ValueError, RuntimeError) as exc:
             # Ruckig reports some input errors as codes its Python enum does not know.
-            return Outcome(False, INVALID_INPUT, 'no trajectory to the goal (Ruckig: %s)' % exc)
+            return Outcome(False, ErrorCode.INVALID_INPUT,
+                           'no trajectory to the goal (Ruckig: %s)' % exc)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-            return Outcome(False, INVALID_INPUT, 'no trajectory to the goal (Ruckig %s)'
+            return Outcome(False, ErrorCode.INVALID_INPUT, 'no trajectory to the goal (Ruckig %s)'
                            % result.name)
         if duration > 0 and trajectory.duration > duration * (1 + 1e-6):
-            return Outcome(False, OUT_OF_LIMITS, 'duration %.3g s is shorter than the rack '
+            return Outcome(False, ErrorCode.OUT_OF_LIMITS,
+                           'duration %.3g s is shorter than the rack '
                            'limits allow (%.3g s at speed scaling %g)'
                            % (duration, trajectory.duration, scaling))
         problem = self._path_problem(trajectory)
         if problem:
-            return Outcome(False, OUT_OF_LIMITS, 'goal refused: the path %s' % problem)
+            return Outcome(False, ErrorCode.OUT_OF_LIMITS, 'goal refused: the path %s' % problem)
         self._otg.reset()
         self.goal = (x, target, trajectory.duration)
         self.abort_reason = ''
         self.mode, self.message = Mode.MOVING, 'moving to the goal'
-        return Outcome(True, SUCCESS, 'moving: %.3g s planned' % trajectory.duration, x, target,
+        return Outcome(True, ErrorCode.SUCCESS,
+                       'moving: %.3g s planned' % trajectory.duration, x, target,
                        trajectory.duration)
 
     def planning_limits(self, scaling):
@@ -330,13 +333,14 @@ class ControllerCore:
     def stop(self):
         """Brake to rest within the jerk limit, then hold."""
         if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
-            return Outcome(False, FEEDBACK_LOST, 'no rack feedback: already holding')
+            return Outcome(False, ErrorCode.FEEDBACK_LOST, 'no rack feedback: already holding')
         if self.mode == Mode.DRIVES_OFF:
-            return Outcome(True, SUCCESS, 'the drives are not ready: holding at the measured racks')
+            return Outcome(True, ErrorCode.SUCCESS,
+                           'the drives are not ready: holding at the measured racks')
         if self.mode == Mode.HOLDING:
-            return Outcome(True, SUCCESS, 'already holding')
+            return Outcome(True, ErrorCode.SUCCESS, 'already holding')
         self._brake('stopped by request')
-        return Outcome(True, SUCCESS, 'stopping: braking to rest within the jerk limit')
+        return Outcome(True, ErrorCode.SUCCESS, 'stopping: braking to rest within the jerk limit')
 
     def _brake(self, reason):
         inp = self._inp
@@ -454,15 +458,16 @@ def solve_tip_goal(geometry, tier, position, direction, seed):
         return solve_ik(geometry, position, direction, tier=tier, seed=seed, position_tol=1e-7,
                         direction_tol=1e-7)
     except KinematicsError as exc:
-        return Outcome(False, INVALID_INPUT, 'tip target refused: %s' % exc)
+        return Outcome(False, ErrorCode.INVALID_INPUT, 'tip target refused: %s' % exc)
 
 
 def _check_scaling(speed_scaling, minimum):
     if isinstance(speed_scaling, bool) or not isinstance(speed_scaling, (int, float)):
-        return Outcome(False, INVALID_INPUT, 'speed scaling must be a number, got %r'
+        return Outcome(False, ErrorCode.INVALID_INPUT, 'speed scaling must be a number, got %r'
                        % (speed_scaling,))
     scaling = 1.0 if speed_scaling == 0 else float(speed_scaling)
     if not (math.isfinite(scaling) and minimum <= scaling <= 1):
-        return Outcome(False, INVALID_INPUT, 'speed scaling must be in [%g, 1] (0 means 1; '
+        return Outcome(False, ErrorCode.INVALID_INPUT,
+                       'speed scaling must be in [%g, 1] (0 means 1; '
                        'min_speed_scaling bounds it), got %r' % (minimum, speed_scaling))
     return scaling

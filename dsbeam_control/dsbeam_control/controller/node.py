@@ -37,7 +37,6 @@ from ..kinematics.tiers import TIER_NAMES
 from ..node_tools import STREAM_DEPTH, GuardedNode, float_range, run_node
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
 from .core import (
-    INVALID_INPUT,
     STRATEGIES,
     ControllerCore,
     GoalBounds,
@@ -251,12 +250,12 @@ class ControllerNode(GuardedNode):
             try:
                 x = configuration_vector(goal.configuration)
             except KinematicsError as exc:
-                return Outcome(False, INVALID_INPUT, 'goal refused: %s' % exc)
+                return Outcome(False, ErrorCode.INVALID_INPUT, 'goal refused: %s' % exc)
             return self.core.move_to_configuration(x, goal.speed_scaling, goal.duration, now)
         if goal.type != TaskGoal.TYPE_TIP_TARGET:
-            return Outcome(False, INVALID_INPUT, 'goal type must be %d (configuration) or %d '
-                           '(tip target), got %d' % (TaskGoal.TYPE_CONFIGURATION,
-                                                     TaskGoal.TYPE_TIP_TARGET, goal.type))
+            return Outcome(False, ErrorCode.INVALID_INPUT,
+                           'goal type must be %d (configuration) or %d (tip target), got %d'
+                           % (TaskGoal.TYPE_CONFIGURATION, TaskGoal.TYPE_TIP_TARGET, goal.type))
         p, d = goal.tip_target.position, goal.tip_target.direction
         position, direction = [p.x, p.y, p.z], [d.x, d.y, d.z]
         refused = self.core.check_tip_goal(position, direction, goal.speed_scaling,

@@ -4,8 +4,9 @@ Each takes picklable arguments and returns its answer or the refusing Outcome, n
 for bad input.
 """
 
+from ..error_codes import ErrorCode
 from ..kinematics import KinematicsError, configuration_from_racks, make_tier, solve_ik
-from .core import INVALID_INPUT, Outcome
+from .core import Outcome
 
 
 def forward_kinematics(geometry, tier_name, racks, configuration):
@@ -20,7 +21,7 @@ def forward_kinematics(geometry, tier_name, racks, configuration):
         p, rot = tier.tip_pose(geometry, x)
         return x, residual, tier.rack_lengths(geometry, x), p, rot
     except KinematicsError as exc:
-        return Outcome(False, INVALID_INPUT, str(exc))
+        return Outcome(False, ErrorCode.INVALID_INPUT, str(exc))
 
 
 def inverse_kinematics(geometry, position, direction, tier_name, seed):
@@ -28,5 +29,5 @@ def inverse_kinematics(geometry, position, direction, tier_name, seed):
     try:
         result = solve_ik(geometry, position, direction, tier=tier_name, seed=seed)
     except KinematicsError as exc:
-        return Outcome(False, INVALID_INPUT, str(exc))
+        return Outcome(False, ErrorCode.INVALID_INPUT, str(exc))
     return result, make_tier('exact_3d').rack_lengths(geometry, result.x)

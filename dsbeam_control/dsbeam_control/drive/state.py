@@ -7,8 +7,8 @@ Each transition returns (success, error_code, message) for the service response.
 
 import enum
 
-# Values of dsbeam_msgs/ErrorCode and DriveStatus, kept here so this module needs no ROS.
-SUCCESS, OUT_OF_LIMITS, NOT_ENABLED, FAULT_CODE, TIMEOUT = 0, -2, -4, -5, -6
+from ..error_codes import ErrorCode
+
 # [m] Defaults of the two jump guards (parameters resume_tolerance and max_command_jump of the
 # drivers): a holding drive takes up a command stream only where its racks are (the controller
 # re-anchors at joint_states, within an encoder count); a following drive refuses a command
@@ -43,36 +43,36 @@ class DriveStateMachine:
     def enable(self):
         """Power the drives; they hold position until the first command."""
         if self.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+            return False, ErrorCode.FAULT, 'in fault (%s): call recover first' % self.message
         if self.state in (DriveState.ENABLED, DriveState.HOLDING):
-            return True, SUCCESS, 'already enabled'
+            return True, ErrorCode.SUCCESS, 'already enabled'
         self._set(DriveState.HOLDING, 'enabled: holding until a command arrives')
         self.last_command_time = None
-        return True, SUCCESS, 'enabled'
+        return True, ErrorCode.SUCCESS, 'enabled'
 
     def disable(self):
         """Remove power (the racks hold mechanically)."""
         if self.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+            return False, ErrorCode.FAULT, 'in fault (%s): call recover first' % self.message
         self._set(DriveState.DISABLED, 'disabled: call enable')
-        return True, SUCCESS, 'disabled'
+        return True, ErrorCode.SUCCESS, 'disabled'
 
     def stop(self):
         """Hold position; a new command resumes motion."""
         if self.state == DriveState.DISABLED:
-            return False, NOT_ENABLED, 'disabled: nothing to stop'
+            return False, ErrorCode.NOT_ENABLED, 'disabled: nothing to stop'
         if self.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault (%s): call recover first' % self.message
+            return False, ErrorCode.FAULT, 'in fault (%s): call recover first' % self.message
         self._set(DriveState.HOLDING, 'stopped: holding position')
-        return True, SUCCESS, 'stopped: holding position'
+        return True, ErrorCode.SUCCESS, 'stopped: holding position'
 
     def recover(self):
         """Clear a fault (fault reset); the drives come back disabled."""
         if self.state != DriveState.FAULT:
-            return True, SUCCESS, 'no fault to clear'
+            return True, ErrorCode.SUCCESS, 'no fault to clear'
         self.watchdog_tripped = False
         self._set(DriveState.DISABLED, 'fault cleared: call enable')
-        return True, SUCCESS, 'fault cleared; drives disabled: call enable'
+        return True, ErrorCode.SUCCESS, 'fault cleared; drives disabled: call enable'
 
     def fault(self, reason):
         """Enter FAULT: the caller holds every rack."""
@@ -84,22 +84,22 @@ class DriveStateMachine:
         ``offset`` [m] is the command's largest distance from the racks' present positions.
         """
         if self.state == DriveState.FAULT:
-            return False, FAULT_CODE, 'in fault: command ignored'
+            return False, ErrorCode.FAULT, 'in fault: command ignored'
         if self.state == DriveState.DISABLED:
-            return False, NOT_ENABLED, 'disabled: command ignored'
+            return False, ErrorCode.NOT_ENABLED, 'disabled: command ignored'
         limit = (self.resume_tolerance if self.state == DriveState.HOLDING
                  else self.max_command_jump)
         if not offset <= limit:
             self.refused_jumps += 1
             what = 'resume' if self.state == DriveState.HOLDING else 'follow'
-            return False, OUT_OF_LIMITS, (
+            return False, ErrorCode.OUT_OF_LIMITS, (
                 'command %.4g m from the racks refused: to %s, a command must lie within %.4g m '
                 'of them (re-anchor at joint_states)' % (offset, what, limit))
         self.last_command_time = now
         if self.state == DriveState.HOLDING:
             self.watchdog_tripped = False
             self._set(DriveState.ENABLED, 'following the rack command stream')
-        return True, SUCCESS, ''
+        return True, ErrorCode.SUCCESS, ''
 
     def check_watchdog(self, now):
         """Trip to HOLDING when commands stop for longer than the timeout; True when it trips."""
