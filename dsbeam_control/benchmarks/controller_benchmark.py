@@ -228,12 +228,15 @@ def main(argv=None):
     lines += ['', 'Trades at the simulator tip (ground truth):', '',
               '| knob | value | max final tip error [m] | max tip error while moving [m] |',
               '|---|---|---|---|']
+    trades = []
     for speed in ((0.25, 1.0) if args.quick else (0.1, 0.25, 0.5, 1.0)):
         r = node_run(250.0, targets, speed=speed)
+        trades.append(dict(knob='speed scaling', value=speed, **r))
         lines.append('| speed scaling | %g | %.1e | %.1e |' % (speed, r['max_tip_error_m'],
                                                             r['max_tracking_tip_error_m']))
     for tier in ('first_order', 'planar', 'exact_3d'):
         r = node_run(250.0, targets, ik_tier=tier)
+        trades.append(dict(knob='controller IK tier', value=tier, **r))
         lines.append('| controller IK tier | %s | %.1e | %.1e |' % (
             tier, r['max_tip_error_m'], r['max_tracking_tip_error_m']))
     for row in rows:
@@ -241,6 +244,7 @@ def main(argv=None):
             row['rate'], row['max_tip_error_m'], row['max_tracking_tip_error_m']))
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'controller', text, rows)
+    write_results(RESULTS, 'controller_trades', text, trades)   # for trade_figure.py
     print(text)
     if not args.quick:
         update_readme_section('controller-benchmark', text)
