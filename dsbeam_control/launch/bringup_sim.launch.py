@@ -1,10 +1,14 @@
-"""Launch file for full ROS 2 installs, mirroring ``dsbeam bringup --sim``."""
+"""Launch file for full ROS 2 installs, mirroring ``dsbeam bringup --sim``.
+
+``ros2 launch dsbeam_control bringup_sim.launch.py namespace:=left record:=runs/left view:=true``
+"""
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
+from launch.conditions import IfCondition, LaunchConfigurationNotEquals
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
@@ -17,13 +21,24 @@ def generate_launch_description():
                               'controller.yaml')
     scene = LaunchConfiguration('scene')
     namespace = LaunchConfiguration('namespace')
+    record = LaunchConfiguration('record')
     return LaunchDescription([
         DeclareLaunchArgument('scene', default_value='', description='scene YAML file'),
         DeclareLaunchArgument('namespace', default_value='',
                               description="the arm's namespace (dsbeam bringup --namespace)"),
+        DeclareLaunchArgument('record', default_value='',
+                              description='bag folder to record the run to (empty: none)'),
+        DeclareLaunchArgument('view', default_value='false',
+                              description='serve the live view for Foxglove (true/false)'),
+        Node(package='dsbeam_control', executable='recorder', name='recorder',
+             namespace=namespace, parameters=[{'bag_path': record}], output='screen',
+             condition=LaunchConfigurationNotEquals('record', '')),
         Node(package='dsbeam_sim_node', executable='sim_node', name='sim_node',
              namespace=namespace, parameters=[sim_params, {'scene_file': scene}],
              output='screen'),
         Node(package='dsbeam_control', executable='controller', name='controller',
              namespace=namespace, parameters=[ctl_params], output='screen'),
+        Node(package='dsbeam_control', executable='viewer', name='viewer',
+             namespace=namespace, output='screen',
+             condition=IfCondition(LaunchConfiguration('view'))),
     ])
