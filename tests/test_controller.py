@@ -11,13 +11,16 @@ import pytest
 from ros_helpers import HERE, call_service, spin_until, wait_for_controller_mode
 
 LOADED_MACHINE = ('tracking_tolerance:=0.01', 'feedback_timeout:=1.0', 'drive_status_timeout:=2.0')
+# The simulator's watchdog on a loaded machine: a whole-machine stall of 1.5 s was seen here
+# (controller and simulator both), and the watchdog judges the commands it has taken.
+LOADED_WATCHDOG = 'watchdog_timeout:=3.0'
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
 
 class Stack:
     """sim_node and controller as child processes, plus the test's client node."""
 
-    def __init__(self, context, controller_params=(), driver_params=('watchdog_timeout:=1.0',),
+    def __init__(self, context, controller_params=(), driver_params=(LOADED_WATCHDOG,),
                  namespace='/'):
         import rclpy
         from dsbeam_control.bringup import Stack as ChildStack

@@ -381,7 +381,7 @@ def test_kill_9_of_the_simulator_mid_motion_holds_and_resumes_without_a_jump(ros
 @pytest.mark.ros
 def test_kill_9_of_the_controller_mid_motion_brakes_the_racks(ros_context):
     from dsbeam_msgs.msg import DriveStatus
-    s = Stack(ros_context)
+    s = Stack(ros_context, driver_params=('watchdog_timeout:=1.0',))   # the bound below
     try:
         s.enable()
         status = []

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 from ros_helpers import HERE
-from test_controller import LOADED_MACHINE
+from test_controller import LOADED_MACHINE, LOADED_WATCHDOG
 
 SOAK = os.path.join(os.path.dirname(HERE), 'dsbeam_control', 'benchmarks', 'soak.py')
 
@@ -20,7 +20,7 @@ def test_two_minute_soak_keeps_every_node_up_and_flat(tmp_path):
     # machine must not turn this into a test of the tracking abort or the watchdog.
     proc = subprocess.run([sys.executable, SOAK, '--minutes', '2', '--out', str(tmp_path),
                            *[a for p in LOADED_MACHINE for a in ('--controller-param', p)],
-                           '--driver-param', 'watchdog_timeout:=1.0'],
+                           '--driver-param', LOADED_WATCHDOG],
                           capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     with open(tmp_path / 'soak.json') as stream:

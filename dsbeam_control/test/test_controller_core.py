@@ -119,3 +119,57 @@ def test_follow_segments_use_the_cores_planning_limits():
     assert c.planning_limits(1.0) == pytest.approx((0.05 * 0.97, 0.5 * 0.9, 10.0 * 0.7))
     c.strategy = 'rack'
     assert c.planning_limits(0.5) == pytest.approx((0.025, 0.25, 5.0))
+
+
+def test_tracking_is_judged_on_fresh_feedback_only():
+    """A pause in the feedback is not a tracking error; a stalled rack that reports is."""
+    from dsbeam_control.controller.core import TRACKING_GRACE
+    c = ControllerCore(G, 250.0, Limits(0.05, 0.5, 10.0), tracking_tolerance=2e-3,
+                       feedback_timeout=1.0)
+    c.on_drive_status(DRIVE_ENABLED, False, '', 0.0)
+    c.on_feedback(START, 0.0)
+    assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0).success
+    t, _ = run(c, 0.5)                         # moving at speed, ideal feedback
+    held = c.command_position.copy()
+    # 0.4 s without feedback (the drive's process starved): the command runs 20 mm ahead of
+    # the last measurement, and nothing is judged on it.
+    for _ in range(100):
+        t += c.dt
+        c.on_drive_status(DRIVE_ENABLED, False, '', t)
+        c.step(t)
+    assert np.max(np.abs(c.command_position - held)) > 0.01
+    assert c.mode == Mode.MOVING and c.abort_reason == ''
+    # Fresh measurements of a rack that did not move: aborted once they span the grace.
+    aborted_at = None
+    while aborted_at is None and t < 10.0:
+        t += c.dt
+        c.on_drive_status(DRIVE_ENABLED, False, '', t)
+        c.step(t)
+        c.on_feedback(held, t)
+        if 'tracking error' in c.abort_reason:
+            aborted_at = t
+    assert aborted_at is not None and c.mode == Mode.STOPPING
+    assert aborted_at - 0.9 >= TRACKING_GRACE - 2 * c.dt          # not on the first sample
+
+
+def test_a_late_cycle_judges_no_timeout_and_the_next_one_does():
+    """The controller's own stall is not lost feedback; feedback still missing after it is."""
+    c = ControllerCore(G, 250.0, Limits(0.05, 0.5, 10.0), feedback_timeout=0.25)
+    c.on_drive_status(DRIVE_ENABLED, False, '', 0.0)
+    c.on_feedback(START, 0.0)
+    assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0).success
+    t, _ = run(c, 0.2)
+    t += 0.6                                   # this process did not run for 0.6 s
+    c.step(t)                                  # the feedback of those 0.6 s is still queued
+    assert c.mode == Mode.MOVING
+    c.on_feedback(c.command_position, t)       # ... and taken: all is well
+    c.on_drive_status(DRIVE_ENABLED, False, '', t)
+    t += c.dt
+    c.step(t)
+    assert c.mode == Mode.MOVING
+    t += 0.6                                   # late again, and then no feedback came
+    c.step(t)
+    c.on_drive_status(DRIVE_ENABLED, False, '', t)
+    t += c.dt
+    c.step(t)
+    assert c.mode == Mode.FEEDBACK_LOST and 'no joint_states' in c.message

@@ -59,6 +59,11 @@ class RealTimeSteps:
         self._owed = min(late - 1, self.max_owed)
         return steps
 
+    @property
+    def late(self):
+        """Whether the last tick came late (it owes steps to the next)."""
+        return self._owed > 0
+
 
 class ServoBank:
     """Six rack servos stepped together."""

@@ -46,7 +46,7 @@ from .markers import arm_markers
 from .scene import Scene, SceneError, load_scene_file, parse_scene
 from .servo import RealTimeSteps, ServoBank, ServoParameters
 
-MAX_CATCH_UP = 0.5   # [s] of servo steps a late tick may owe (their cost stays bounded)
+MAX_CATCH_UP = 2.0   # [s] of servo steps a late tick may owe (their cost stays bounded)
 
 class SimNode(GuardedNode):
     """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
@@ -173,11 +173,14 @@ class SimNode(GuardedNode):
         if msg is not None:
             self._apply_command(msg)
         now = self._now()
-        if self.drive.check_watchdog(now) or not self.drive.moving:
-            self.servos.hold()
         # The drives run in real time: the steps a late tick missed are taken one tick later,
         # towards the newest command (RealTimeSteps), so simulated racks do not lag the clock.
-        for _ in range(self._real_time.steps(now)):
+        # A late tick judges no watchdog either: the commands that came meanwhile wait in the
+        # queue until the executor takes them, after this tick.
+        steps = self._real_time.steps(now)
+        if (not self._real_time.late and self.drive.check_watchdog(now)) or not self.drive.moving:
+            self.servos.hold()
+        for _ in range(steps):
             self.servos.step(self.dt)
         msg = self._joint_msg
         msg.header.stamp = self.get_clock().now().to_msg()

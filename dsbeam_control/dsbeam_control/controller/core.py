@@ -43,6 +43,7 @@ DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_HOLDING, DRIVE_FAULT = 0, 1, 2, 3
 STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
 TRACKING_GRACE = 0.05   # [s] a tracking error must persist this long to abort
+LATE_CYCLE = 0.1        # [s] a cycle this long after the previous one judges no timeout
 _JACOBIAN_REFRESH = 10  # cycles between Jacobian refreshes of the consistency projection
 # The task strategy bends the Ruckig rack path onto the consistent rack sets; that projection
 # adds a little velocity, acceleration and jerk, so it plans inside the limits by these factors
@@ -129,6 +130,8 @@ class ControllerCore:
         self._projector = None
         self._projector_age = 0
         self._tracking_since = None
+        self._tracked_time = None     # receive time of the measurement last judged
+        self._last_cycle = None
 
     # --------------------------------------------------------------------------------- feedback
     def on_feedback(self, racks, now):
@@ -342,6 +345,28 @@ class ControllerCore:
         self._brake('stopped by request')
         return Outcome(True, ErrorCode.SUCCESS, 'stopping: braking to rest within the jerk limit')
 
+    def _check_tracking(self):
+        """Brake on a tracking error that persists over TRACKING_GRACE of fresh measurements.
+
+        Judged only on a measurement that came since the last check: while the feedback pauses
+        (the drive's process starved on a loaded machine), the last measurement ages against a
+        command that moves on, which says nothing about the drive; feedback missing for
+        ``feedback_timeout`` holds instead. A drive that stalls still reports, and is caught.
+        """
+        if self._measured_time == self._tracked_time:
+            return
+        self._tracked_time = self._measured_time
+        error = np.max(np.abs(self.measured - self.command_position))
+        if error <= self.tracking_tolerance or self.mode != Mode.MOVING:
+            self._tracking_since = None
+        elif self._tracking_since is None:
+            self._tracking_since = self._measured_time
+        elif self._measured_time - self._tracking_since >= TRACKING_GRACE:
+            # Persistent, not one late sample (a scheduling hiccup of the drive's process).
+            self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m for %.3g s:'
+                                 ' aborted' % (error, self.tracking_tolerance, TRACKING_GRACE))
+            self._brake(self.abort_reason)
+
     def _brake(self, reason):
         inp = self._inp
         inp.control_interface = ruckig.ControlInterface.Velocity
@@ -360,6 +385,13 @@ class ControllerCore:
         """One control cycle: the rack command (q, v, a) to send, or None when waiting."""
         if self.mode == Mode.WAITING:
             return None
+        # A cycle that comes late (this process was not running, on a loaded machine) judges
+        # no timeout: the feedback and drive status that came meanwhile are still queued and
+        # are taken after it; the next cycle judges them.
+        late = self._last_cycle is not None and now - self._last_cycle > LATE_CYCLE
+        self._last_cycle = now
+        if late and self.mode not in (Mode.FEEDBACK_LOST, Mode.DRIVES_OFF):
+            return self._advance()
         if self.mode != Mode.FEEDBACK_LOST and (
                 self._measured_time is None or now - self._measured_time > self.feedback_timeout):
             self.mode, self.message = Mode.FEEDBACK_LOST, (
@@ -374,18 +406,13 @@ class ControllerCore:
                 return self._follow_measured(problem[1])
             if self.mode == Mode.DRIVES_OFF:
                 self._reanchor()
+        self._check_tracking()
+        return self._advance()
+
+    def _advance(self):
+        """The next set-point: held, or one cycle further along the trajectory."""
         if self.mode in (Mode.HOLDING, Mode.FEEDBACK_LOST):
             return self.command_position, self.command_velocity, self.command_acceleration
-        error = np.max(np.abs(self.measured - self.command_position))
-        if error <= self.tracking_tolerance or self.mode != Mode.MOVING:
-            self._tracking_since = None
-        elif self._tracking_since is None:
-            self._tracking_since = now
-        elif now - self._tracking_since >= TRACKING_GRACE:
-            # Persistent, not one late sample (a scheduling hiccup of the drive's process).
-            self.abort_reason = ('tracking error %.3g m exceeds the tolerance %.3g m for %.3g s:'
-                                 ' aborted' % (error, self.tracking_tolerance, TRACKING_GRACE))
-            self._brake(self.abort_reason)
         try:
             result = self._otg.update(self._inp, self._out)
         except (ValueError, RuntimeError):
