@@ -34,12 +34,15 @@ def main():
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    kinematics = [r for r in read_csv('kinematics') if r['quantity'].startswith('tip (all')]
+    kinematics = read_csv('kinematics')
     trades = read_csv('controller_trades')
     fig, (compute, motion) = plt.subplots(1, 2, figsize=(12, 4.8))
     tiers = {}
     for r in kinematics:
-        tiers.setdefault(r['tier'], []).append(r)
+        if r['quantity'] == 'tip (all configurations)' and r['tier'] != 'planar':
+            tiers.setdefault(r['tier'], []).append(r)
+        elif r['quantity'] == 'tip (planar configurations)':   # planar is exact only there
+            tiers.setdefault('planar (on planar shapes)', []).append(r)
     for tier, group in tiers.items():
         t = [float(g['time_per_call_s']) * 1e6 for g in group]
         e = [max(float(g['tip_error_m']), 1e-12) for g in group]
@@ -56,11 +59,14 @@ def main():
                     label='after arriving')
     for r in trades:
         if r['knob'] == 'controller IK tier':
-            motion.semilogy([1.0], [float(r['max_tracking_tip_error_m'])], 'x', ms=9,
-                            label='while moving, IK tier %s' % r['value'])
+            drawn, = motion.semilogy([1.0], [float(r['max_tracking_tip_error_m'])], 'x', ms=9,
+                                     label='IK tier %s: while moving (x), after (o)'
+                                     % r['value'])
+            motion.semilogy([1.0], [max(float(r['max_tip_error_m']), 1e-12)], 'o', ms=9,
+                            mfc='none', color=drawn.get_color())
     motion.axhline(ENCODER_TIP_ERROR, color='k', ls=':', lw=1)
     motion.set(xlabel='speed scaling (of the rack limits)', ylabel='max tip error [m]',
-               title='motion: tip error at the ground truth against speed')
+               title='motion: tip error at the ground truth (one run per point)')
     for ax in (compute, motion):
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=7)
