@@ -88,6 +88,13 @@ def test_the_live_view_draws_the_arm_state_for_a_foxglove_client(ros_context, ch
         with connect(info['view'], subprotocols=[PROTOCOL], open_timeout=30) as ws:
             client = FoxgloveClient(ws)
             payloads = client.collect([info['scene'], info['markers']])
+            decode = scene_class(client.channels[info['scene']]).FromString
+            # The latched goal reaches the viewer once its subscription matched the
+            # controller's publisher (discovery): the scenes carry it from then on.
+            deadline = time.monotonic() + 30.0
+            while (not any(e.id == 'goal' for e in decode(payloads[info['scene']]).entities)
+                   and time.monotonic() < deadline):
+                payloads.update(client.collect([info['scene']]))
         scene_channel = client.channels[info['scene']]
         assert scene_channel['encoding'] == 'protobuf'
         assert scene_channel['schemaName'] == 'foxglove.SceneUpdate'
@@ -98,7 +105,7 @@ def test_the_live_view_draws_the_arm_state_for_a_foxglove_client(ros_context, ch
 
         scene = scene_class(scene_channel).FromString(payloads[info['scene']])
         entities = {e.id: e for e in scene.entities}
-        assert {'backbone', 'disks', 'racks', 'tip', 'mean_angle'} <= set(entities)
+        assert {'backbone', 'disks', 'racks', 'tip', 'mean_angle', 'goal'} <= set(entities)
         assert all(e.frame_id == 'dsbeam_base' for e in scene.entities)
         tip = np.array([state.tip_pose.position.x, state.tip_pose.position.y,
                         state.tip_pose.position.z])
@@ -118,6 +125,9 @@ def test_the_live_view_draws_the_arm_state_for_a_foxglove_client(ros_context, ch
         for arrow in arrows:
             np.testing.assert_allclose([arrow.pose.position.x, arrow.pose.position.y,
                                         arrow.pose.position.z], tip, atol=1e-12)
+        # The goal the controller accepted (latched on controller/goal): the move's tip target.
+        goal = entities['goal'].arrows[0].pose.position
+        np.testing.assert_allclose([goal.x, goal.y, goal.z], [0.04, 0.0, 0.22], atol=1e-6)
         offset = entities['mean_angle'].lines[1].points
         drawn_offset = np.linalg.norm(np.subtract([offset[1].x, offset[1].y, offset[1].z],
                                                   [offset[0].x, offset[0].y, offset[0].z]))

@@ -15,9 +15,11 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import JointState
 
 from dsbeam_msgs.action import FollowTaskTrajectory
@@ -132,6 +134,9 @@ class ControllerNode(GuardedNode):
 
         self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
+        # The tip pose of the newest accepted goal, latched: a viewer that starts later sees it.
+        self.goal_pub = self.create_publisher(PoseStamped, '~/goal', QoSProfile(
+            depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10)
         # The callbacks that await the solver process share a reentrant group: in the default
@@ -292,9 +297,16 @@ class ControllerNode(GuardedNode):
             response.target = configuration_msg(outcome.target)
             response.rack_target = outcome.rack_target.tolist()
             response.planned_duration = outcome.duration
-            response.target_tip_pose = pose_msg(*self.state_tier.tip_pose(self.geometry,
-                                                                          outcome.target))
+            response.target_tip_pose = self._publish_goal(outcome.target)
         return response
+
+    def _publish_goal(self, x):
+        """Publish the tip pose of an accepted goal configuration on ``~/goal``; return it."""
+        goal = PoseStamped(pose=pose_msg(*self.state_tier.tip_pose(self.geometry, x)))
+        goal.header.stamp = self.get_clock().now().to_msg()
+        goal.header.frame_id = 'dsbeam_base'
+        self.goal_pub.publish(goal)
+        return goal.pose
 
     async def _on_target(self, msg):
         # Latest wins: while one target is being solved, newer ones replace each other and
@@ -308,6 +320,7 @@ class ControllerNode(GuardedNode):
                 outcome = await self._plan_goal(msg)
                 if outcome.success:
                     self._streamed = (msg, time.monotonic())
+                    self._publish_goal(outcome.target)
                 elif outcome.error_code != ErrorCode.PREEMPTED:
                     self.get_logger().warning('streamed target refused: %s' % outcome.message,
                                               throttle_duration_sec=1.0)

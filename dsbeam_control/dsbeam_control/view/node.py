@@ -7,7 +7,8 @@ Channels (names in the node's namespace, so two arms' viewers do not mix):
 
 - ``arm_scene`` (foxglove.SceneUpdate, protobuf): backbone, disks, racks, tip frame, the
   mean-angle line and the tip's offset from it, from ``controller/arm_state`` (the estimate;
-  ``source:=sim_node`` draws the simulator's truth), at most ``rate`` times a second;
+  ``source:=sim_node`` draws the simulator's truth), and the goal from ``controller/goal``
+  (latched), at most ``rate`` times a second;
 - ``sim_node/markers`` (visualization_msgs/MarkerArray, CDR with its ``ros2msg`` schema): the
   simulator's markers (obstacles and loads of the scene too) passed through unchanged, the
   bytes a full install's RViz shows.
@@ -21,7 +22,9 @@ import json
 import foxglove
 import numpy as np
 from foxglove.channels import SceneUpdateChannel
+from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from visualization_msgs.msg import MarkerArray
 
 from dsbeam_msgs.msg import ArmState
@@ -35,15 +38,20 @@ from .scene import ArmScene, ArmView
 SOURCES = ('controller', 'sim_node')
 
 
-def arm_view(msg):
-    """An :class:`ArmView` of an ArmState message."""
+def arm_view(msg, goal=None):
+    """An :class:`ArmView` of an ArmState message (and a goal PoseStamped, if any)."""
     c, p, q = msg.configuration, msg.tip_pose.position, msg.tip_pose.orientation
     rotation = matrix_from_quaternion(q.x, q.y, q.z, q.w)
     line = msg.mean_angle_line
+    target = None
+    if goal is not None:
+        g, o = goal.pose.position, goal.pose.orientation
+        target = (np.array([g.x, g.y, g.z]), matrix_from_quaternion(o.x, o.y, o.z, o.w)[:, 2])
     return ArmView(x=np.array([c.length, *c.a, *c.b], dtype=float),
                    tip_position=np.array([p.x, p.y, p.z]), tip_rotation=rotation,
                    mean_angle_line=np.array([line.x, line.y, line.z]),
-                   stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+                   stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                   goal=target)
 
 
 class ViewNode(GuardedNode):
@@ -83,9 +91,11 @@ class ViewNode(GuardedNode):
             prefix + 'sim_node/markers', message_encoding='cdr', schema=foxglove.Schema(
                 name='visualization_msgs/msg/MarkerArray', encoding='ros2msg',
                 data=text.encode('utf-8')))
-        self._latest, self._drawn = None, None
+        self._latest, self._drawn, self._goal = None, None, None
         self.scenes = 0
         self.create_subscription(ArmState, source + '/arm_state', self._on_state, 10)
+        self.create_subscription(PoseStamped, 'controller/goal', self._on_goal, QoSProfile(
+            depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.create_subscription(MarkerArray, 'sim_node/markers', self._on_markers, 10,
                                  raw=True)
         self.create_timer(1.0 / self.get_parameter('rate').value, self._draw)
@@ -96,6 +106,9 @@ class ViewNode(GuardedNode):
     def _on_state(self, msg):
         self._latest = msg
 
+    def _on_goal(self, msg):
+        self._goal = msg
+
     def _on_markers(self, data):
         if self.marker_channel.has_sinks():
             self.marker_channel.log(data, log_time=self.get_clock().now().nanoseconds)
@@ -105,7 +118,7 @@ class ViewNode(GuardedNode):
         if msg is None or msg is self._drawn or not self.scene_channel.has_sinks():
             return                        # nothing new, or nobody looks: no work
         self._drawn = msg
-        self.scene_channel.log(self.scene.update(arm_view(msg)),
+        self.scene_channel.log(self.scene.update(arm_view(msg, self._goal)),
                                log_time=self.get_clock().now().nanoseconds)
         self.scenes += 1
 
