@@ -34,12 +34,13 @@ def call_service(executor, client, request, timeout, resend=3.0):
     deadline = time.monotonic() + timeout
     if not spin_until(executor, client.service_is_ready, timeout):
         return None
+    from dsbeam_control.cli.ros_commands import final_answer
     futures = []
     while time.monotonic() < deadline:
         futures.append(client.call_async(request))
-        if spin_until(executor, lambda: any(f.done() for f in futures),
+        if spin_until(executor, lambda: final_answer(futures) is not None,
                       min(resend, deadline - time.monotonic())):
-            return next(f for f in futures if f.done()).result()   # the first answer
+            return final_answer(futures)     # the first, unless its own resend preempted it
     return None
 
 

@@ -343,7 +343,10 @@ def test_kill_9_of_the_simulator_mid_motion_holds_and_resumes_without_a_jump(ros
         sim = s.children.children[0]
         os.killpg(sim.pid, signal.SIGKILL)
         sim.wait(timeout=10)
-        s.spin_for(1.0)
+        # The controller holds once the feedback timeout (1 s) ran out: wait for it, not for
+        # the wall clock (a loaded machine is late by a cycle or more).
+        assert s.controller_mode('FEEDBACK_LOST', timeout=10.0)
+        s.spin_for(0.2)
         s.commands.clear()
         s.spin_for(0.5)
         held = np.array(s.commands[-1].position)

@@ -19,6 +19,23 @@ from .files import InputFileError, read_trajectory
 RESEND_PERIOD = 3.0   # [s] an unanswered service request is sent again after this
 
 
+def final_answer(futures):
+    """The answer of a request sent as several copies (``futures``, in sending order), or None.
+
+    The first copy answered wins, unless it was preempted by a later copy of itself (a goal
+    that took longer than the resend period to plan is replaced by its own resend): then the
+    later copy's answer is the one, once it came.
+    """
+    for k, future in enumerate(futures):
+        if not future.done():
+            continue
+        answer = future.result()
+        if getattr(answer, 'error_code', None) == ErrorCode.PREEMPTED and k + 1 < len(futures):
+            continue
+        return answer
+    return None
+
+
 class RosClient:
     """A node and an executor of its own; every wait has a deadline.
 
@@ -67,9 +84,9 @@ class RosClient:
         futures = []
         while time.monotonic() < deadline:
             futures.append(client.call_async(request))
-            if self.spin_until(lambda: any(f.done() for f in futures),
+            if self.spin_until(lambda: final_answer(futures) is not None,
                                min(resend, deadline - time.monotonic())):
-                return next(f for f in futures if f.done()).result(), ''   # the first answer
+                return final_answer(futures), ''
         return None, 'service %s did not answer within %g s' % (name, timeout)
 
     def latest(self, msg_type, topic, timeout):
