@@ -6,42 +6,22 @@ import subprocess
 import time
 
 import numpy as np
+from dsbeam_control.spinning import (  # noqa: F401 (spin_until: re-exported to the tests)
+    call_with_resend,
+    spin_for,
+    spin_until,
+)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
 
 
-def spin_until(executor, predicate, timeout, step=0.02, on_wait=None):
-    """Spin ``executor`` until ``predicate()`` is true or ``timeout`` seconds pass; return it."""
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        if on_wait is not None:
-            on_wait()
-        executor.spin_once(timeout_sec=step)
-    return True
-
-
 def call_service(executor, client, request, timeout, resend=3.0):
-    """Call a service, sending the request again every ``resend`` s until ``timeout``.
+    """Call a service with resends (dsbeam_control.spinning.call_with_resend); the response or None.
 
-    Right after discovery a response can be lost (the server answers before it has matched the
-    client's response reader; seen on a loaded 2-core machine), so an unanswered request is sent
-    again. Only for requests that may run twice (idempotent, or a goal that replaces itself).
-    Returns the response, or None.
+    Only for requests that may run twice (idempotent, or a goal that replaces itself).
     """
-    deadline = time.monotonic() + timeout
-    if not spin_until(executor, client.service_is_ready, timeout):
-        return None
-    from dsbeam_control.cli.ros_commands import final_answer
-    futures = []
-    while time.monotonic() < deadline:
-        futures.append(client.call_async(request))
-        if spin_until(executor, lambda: final_answer(futures) is not None,
-                      min(resend, deadline - time.monotonic())):
-            return final_answer(futures)     # the first, unless its own resend preempted it
-    return None
+    return call_with_resend(executor, client, request, timeout, resend)[0]
 
 
 def controller_diagnostic_name(node):
@@ -136,10 +116,8 @@ class DriveClient:
         self.RackCommand, self.LoadScene = RackCommand, LoadScene
 
     def spin_for(self, seconds):
-        """Spin for ``seconds``."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
+        """Spin for ``seconds`` of awake time."""
+        spin_for(self.executor, seconds, step=0.01)
 
     def call(self, client, request, timeout=10.0):
         """Call a service and return its response (asserts on timeout)."""

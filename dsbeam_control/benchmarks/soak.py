@@ -20,6 +20,7 @@ import sys
 import time
 
 import numpy as np
+from dsbeam_control.spinning import AwakeDeadline, call_with_resend, spin_for
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
@@ -84,46 +85,32 @@ class SoakClient:
                 self.residuals.append(float('inf'))
 
     def spin_for(self, seconds):
-        """Spin for ``seconds``."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
+        """Spin for ``seconds`` of awake time."""
+        spin_for(self.executor, seconds, step=0.01)
 
     def call(self, name, request, timeout=10.0):
-        """Call a service; None when it does not answer within ``timeout``."""
-        client = self.clients[name]
-        end = time.monotonic() + timeout
-        while not client.service_is_ready():
-            if time.monotonic() > end:
-                return None
-            self.executor.spin_once(timeout_sec=0.05)
-        future = client.call_async(request)
-        while not future.done():
-            if time.monotonic() > end:
-                return None
-            self.executor.spin_once(timeout_sec=0.01)
-        return future.result()
+        """Call a service (resent after 3 s unanswered); None when no answer in ``timeout``."""
+        return call_with_resend(self.executor, self.clients[name], request, timeout, 3.0)[0]
 
     def follow_to_end(self, response, mark):
         """Whether a started goal ends with every rack within 3 counts of its target.
 
         The end is the controller's word, not a wall clock: its mode leaves MOVING (reported on
         /diagnostics at every change; ``mark`` is how many reports came before the request), no
-        sooner than the planned duration. A late control cycle slows the motion (one trajectory
-        step per tick), so on a loaded machine a move takes longer than planned. Then the servos
-        get a second to settle.
+        sooner than the planned duration. Then the servos get a second to settle. Both waits are
+        in awake time (dsbeam_control.spinning): a stall of the machine is no one's fault.
         """
         start = time.monotonic()
-        deadline = start + 10.0 * response.planned_duration + 10.0    # a hang guard
+        deadline = AwakeDeadline(10.0 * response.planned_duration + 10.0)    # a hang guard
         ended = False
-        while not ended and time.monotonic() < deadline:
+        while not ended and not deadline.expired():
             self.spin_for(0.05)
             later = self.diagnostics[mark:]
             ended = (time.monotonic() - start >= response.planned_duration and bool(later)
                      and later[-1].get('mode') != 'MOVING')
         target = np.array(response.rack_target)
-        settle = time.monotonic() + 1.0
-        while time.monotonic() < settle:
+        settle = AwakeDeadline(1.0)
+        while not settle.expired():
             if np.max(np.abs(self.joints - target)) <= 3 * self.geometry.encoder_step:
                 return ended
             self.spin_for(0.05)

@@ -2,8 +2,8 @@
 
 from types import SimpleNamespace
 
-from dsbeam_control.cli.ros_commands import final_answer
 from dsbeam_control.error_codes import ErrorCode
+from dsbeam_control.spinning import final_answer
 from rclpy.task import Future
 
 

@@ -7,33 +7,16 @@ the controller or the simulator with a timeout, prints one JSON object with ``su
 
 import json
 import math
-import time
 
 import numpy as np
 
 from ..error_codes import ErrorCode
 from ..kinematics import RACK_NAMES
 from ..kinematics.so3 import matrix_from_quaternion
+from ..spinning import AwakeDeadline, call_with_resend, spin_until
 from .files import InputFileError, read_trajectory
 
 RESEND_PERIOD = 3.0   # [s] an unanswered service request is sent again after this
-
-
-def final_answer(futures):
-    """The answer of a request sent as several copies (``futures``, in sending order), or None.
-
-    The first copy answered wins, unless it was preempted by a later copy of itself (a goal
-    that took longer than the resend period to plan is replaced by its own resend): then the
-    later copy's answer is the one, once it came.
-    """
-    for k, future in enumerate(futures):
-        if not future.done():
-            continue
-        answer = future.result()
-        if getattr(answer, 'error_code', None) == ErrorCode.PREEMPTED and k + 1 < len(futures):
-            continue
-        return answer
-    return None
 
 
 class RosClient:
@@ -60,13 +43,8 @@ class RosClient:
         self.context.try_shutdown()
 
     def spin_until(self, predicate, timeout):
-        """Spin until ``predicate()`` or ``timeout`` seconds; return whether it held."""
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            if time.monotonic() > deadline:
-                return False
-            self.executor.spin_once(timeout_sec=0.02)
-        return True
+        """Spin until ``predicate()`` or ``timeout`` s of awake time; return whether it held."""
+        return spin_until(self.executor, predicate, timeout)
 
     def call(self, srv_type, name, request, timeout, resend=RESEND_PERIOD):
         """Call a service; return (response or None, error text).
@@ -77,16 +55,12 @@ class RosClient:
         idempotent and a repeated goal replaces itself.
         """
         client = self.node.create_client(srv_type, name)
-        deadline = time.monotonic() + timeout
-        if not self.spin_until(client.service_is_ready, timeout):
+        response, ready = call_with_resend(self.executor, client, request, timeout, resend)
+        if response is not None:
+            return response, ''
+        if not ready:
             return None, 'service %s is not available (is the stack up? dsbeam bringup --sim)' % (
                 name)
-        futures = []
-        while time.monotonic() < deadline:
-            futures.append(client.call_async(request))
-            if self.spin_until(lambda: final_answer(futures) is not None,
-                               min(resend, deadline - time.monotonic())):
-                return final_answer(futures), ''
         return None, 'service %s did not answer within %g s' % (name, timeout)
 
     def latest(self, msg_type, topic, timeout):
@@ -204,10 +178,10 @@ def move(args, client):
     p = response.target_tip_pose.position
     target_tip = np.array([p.x, p.y, p.z])
     tolerance = args.tolerance_counts * args.arm.encoder_step
-    deadline = time.monotonic() + args.timeout + response.planned_duration
+    deadline = AwakeDeadline(args.timeout + response.planned_duration)
     client.spin_until(lambda: False, response.planned_duration)
     rack_error = None
-    while time.monotonic() < deadline:
+    while not deadline.expired():
         racks = _racks_now(client, 1.0)
         if racks is not None:
             rack_error = float(np.max(np.abs(racks - rack_target)))

@@ -19,6 +19,7 @@ from dsbeam_msgs.msg import ErrorCode, TaskGoal
 from ..kinematics import KinematicsError, rack_lengths_exact
 from ..kinematics.configuration import check_configuration
 from ..ros_msgs import configuration_msg, configuration_vector, seconds
+from ..spinning import AwakeDeadline
 from .core import Mode, Outcome, solve_tip_goal
 
 _POLL = 0.02  # [s] feedback and completion checks
@@ -26,6 +27,17 @@ _POLL = 0.02  # [s] feedback and completion checks
 # the thread back to the executor after this long, so the command stream never stalls.
 _CHECK_SLICE = 0.004  # [s]
 _MAX_TOLERANCE = 10.0  # [s] and [m]: far above any meaningful goal tolerance
+# The final tip error is measured after SETTLE_MIN, once every rack is within SETTLE_COUNTS
+# encoder counts of the held command (the CLI's "reached"), or after SETTLE_MAX more.
+SETTLE_MIN, SETTLE_MAX, SETTLE_COUNTS = 0.2, 2.0, 3.0   # [s], [s], [1]
+
+
+def _settled(node):
+    """Whether the newest estimate has every rack within SETTLE_COUNTS of the command."""
+    snapshot = node.latest_snapshot
+    return snapshot is not None and np.max(np.abs(
+        snapshot.racks - node.core.command_position)) <= (
+        SETTLE_COUNTS * node.geometry.encoder_step)
 
 
 def _pause(node):
@@ -102,10 +114,12 @@ def _segment_minimum_times(node, configurations, scaling):
 
 
 def _wait(node, done, on_tick, timeout):
-    """A Future that a timer completes when ``done()`` holds or ``timeout`` [s] passes."""
+    """A Future that a timer completes when ``done()`` holds or ``timeout`` [s] passes.
+
+    The timeout is awake time: a stall of this process (a loaded machine) does not spend it.
+    """
     future = Future()
-    clock = node.get_clock()
-    start = clock.now()
+    deadline = AwakeDeadline(timeout)
 
     def check():
         if future.done():
@@ -113,7 +127,7 @@ def _wait(node, done, on_tick, timeout):
         on_tick()
         if done():
             future.set_result(True)
-        elif (clock.now() - start).nanoseconds * 1e-9 > timeout:
+        elif deadline.expired():
             future.set_result(False)
     timer = node.create_timer(_POLL, check)
     future.add_done_callback(lambda _: node.destroy_timer(timer))
@@ -225,8 +239,11 @@ async def follow_trajectory(node, goal_handle):
             node.core.stop()
             return fail(ErrorCode.TRACKING_ERROR if node.core.abort_reason else ErrorCode.TIMEOUT,
                         'waypoint %d: %s' % (k, node.core.abort_reason or node.core.message))
-    # Settle: the servos lag the command a little; then measure the final tip error.
-    await _wait(node, lambda: False, lambda: None, 0.2)
+    # Settle: the servos lag the command a little. Measure the final tip error once every rack
+    # is within SETTLE_COUNTS of the held command (or after SETTLE_MAX): a measurement from
+    # before a stall of the drive's process would be of a rack still on its way.
+    await _wait(node, lambda: False, lambda: None, SETTLE_MIN)
+    await _wait(node, lambda: _settled(node), lambda: None, SETTLE_MAX)
     target_p, target_r = tier.tip_pose(node.geometry, configurations[-1])
     snapshot = node.latest_snapshot
     if snapshot is not None:
