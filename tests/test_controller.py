@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from dsbeam_control.spinning import AwakeDeadline, spin_for
 from ros_helpers import HERE, call_service, spin_until, wait_for_controller_mode
 
 LOADED_MACHINE = ('tracking_tolerance:=0.01', 'feedback_timeout:=1.0', 'drive_status_timeout:=2.0')
@@ -49,9 +50,7 @@ class Stack:
         self.children.stop()
 
     def spin_for(self, seconds):
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.005)
+        spin_for(self.executor, seconds)
 
     def call(self, srv_type, name, request, timeout=15.0, resend=3.0):
         client = self.node.create_client(srv_type, name)
@@ -105,6 +104,13 @@ class Stack:
         self.truth.clear()
         assert spin_until(self.executor, lambda: self.truth, 5.0)
         return np.array(self.truth[-1].rack_position)
+
+
+def time_steps(commands):
+    """The time [s] between consecutive commands by their stamps, shape (N - 1, 1)."""
+    ns = np.array([c.header.stamp.sec * 1_000_000_000 + c.header.stamp.nanosec
+                   for c in commands], dtype=np.int64)
+    return (np.diff(ns) * 1e-9)[:, None]
 
 
 @pytest.fixture
@@ -165,12 +171,12 @@ def test_preemption_keeps_the_command_stream_continuous(stack):
     velocities = np.array([c.velocity for c in stack.commands])
     accelerations = np.array([c.acceleration for c in stack.commands])
     assert len(positions) > 100
-    dt = 1 / 250.0
-    # Continuity at the preemption and throughout: no jumps beyond the limits.
-    # Position steps within the velocity limit (plus rounding of the 1/250 s cycle).
-    assert np.max(np.abs(np.diff(positions, axis=0))) <= g.rack_max_velocity * dt * 1.001
+    dt = time_steps(stack.commands)
+    # Continuity at the preemption and throughout: no jumps beyond the limits over the time
+    # each command stands for (its stamp step; a late cycle advances by the time that passed).
+    assert np.all(np.abs(np.diff(positions, axis=0)) <= g.rack_max_velocity * dt * 1.001)
     assert np.max(np.abs(velocities)) <= g.rack_max_velocity
-    assert np.max(np.abs(np.diff(velocities, axis=0))) <= g.rack_max_acceleration * dt * 1.001
+    assert np.all(np.abs(np.diff(velocities, axis=0)) <= g.rack_max_acceleration * dt * 1.001)
     jerk = np.abs(np.diff(accelerations, axis=0)) / dt
     assert np.max(jerk) <= g.rack_max_jerk
 
@@ -188,7 +194,7 @@ def test_stop_decelerates_to_a_hold(stack):
     accelerations = np.array([c.acceleration for c in stack.commands])
     assert np.max(np.abs(velocities[0])) > 1e-3          # it was moving
     np.testing.assert_allclose(velocities[-1], 0.0, atol=1e-12)
-    jerk = np.abs(np.diff(accelerations, axis=0)) * 250.0
+    jerk = np.abs(np.diff(accelerations, axis=0)) / time_steps(stack.commands)
     assert np.max(jerk) <= g.rack_max_jerk
     held = stack.racks()
     stack.spin_for(0.3)
@@ -276,12 +282,14 @@ def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
         assert response.success, response.message
         s.commands.clear()
         start = time.monotonic()
+        from dsbeam_control.controller.core import MAX_ADVANCE_PERIODS
         from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
         expected = rack_lengths_exact(ArmGeometry.default(), target)
-        # The trajectory advances one cycle per timer tick: a late cycle slows the motion (it
-        # never jumps), so wait for the arm rather than for the wall clock.
-        reached = False
-        while time.monotonic() - start < 3 * response.planned_duration + 2.0 and not reached:
+        # A cycle advances the trajectory by the time that passed (up to a few periods): late
+        # cycles keep the planned timing, a stall slows the motion, so wait for the arm (in
+        # awake time: a stall of the machine is no one's fault).
+        reached, deadline = False, AwakeDeadline(3 * response.planned_duration + 2.0)
+        while not (reached or deadline.expired()):
             s.spin_for(0.1)
             # Within a tenth of an encoder count: the servo model settles to about 2e-7 m.
             reached = np.max(np.abs(s.racks() - expected)) < 7.7e-7
@@ -294,11 +302,14 @@ def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
             pytest.fail('not reached in %.2f s (planned %.2f s): %s' % (
                 elapsed, response.planned_duration,
                 diags[-1].status[0].message if diags else 'no diagnostics'))
-        # The stream stays within the rack velocity limit at every rate (timing itself is
-        # measured by the controller benchmark, not here).
+        # The stream stays within the rack velocity limit at every rate, over the time each
+        # command stands for, and a command moves a rack at most MAX_ADVANCE_PERIODS periods
+        # at the limit (timing itself is measured by the controller benchmark, not here).
         positions = np.array([c.position for c in s.commands])
         assert len(positions) > 10
-        assert np.max(np.abs(np.diff(positions, axis=0))) <= 0.05 / rate * 1.001
+        steps = np.abs(np.diff(positions, axis=0))
+        assert np.all(steps <= 0.05 * time_steps(s.commands) * 1.001)
+        assert np.max(steps) <= 0.05 * MAX_ADVANCE_PERIODS / rate * 1.001
     finally:
         s.close()
 
@@ -344,8 +355,8 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
         from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
         g = ArmGeometry.default()
         want = rack_lengths_exact(g, [0.24, 0, 2.0, 0, 0])
-        end = time.monotonic() + 6.0        # discovery, then about a second of motion
-        while time.monotonic() < end and np.max(np.abs(s.racks() - want)) > 7.7e-7:
+        deadline = AwakeDeadline(6.0)       # discovery, then about a second of motion
+        while not deadline.expired() and np.max(np.abs(s.racks() - want)) > 7.7e-7:
             for _ in range(4):              # latest wins: the same target, streamed
                 pub.publish(goal)
                 s.spin_for(0.05)

@@ -173,3 +173,39 @@ def test_a_late_cycle_judges_no_timeout_and_the_next_one_does():
     t += c.dt
     c.step(t)
     assert c.mode == Mode.FEEDBACK_LOST and 'no joint_states' in c.message
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_a_motion_takes_its_planned_time_whatever_rate_the_loop_achieves(seed):
+    """Cycles at 0.5 to 2.5 periods (a loop that achieves less than its rate): on time."""
+    rng = np.random.default_rng(seed)
+    c = core(DRIVE_ENABLED)
+    outcome = c.move_to_configuration([0.3, 0.0, 3.0, 0.0, 0.0], now=0.0)
+    assert outcome.success
+    t, longest = 0.0, 0.0
+    while c.mode == Mode.MOVING and t < 3 * outcome.duration:
+        period = rng.uniform(0.5, 2.5) * c.dt
+        longest = max(longest, period)
+        t += period
+        c.on_drive_status(DRIVE_ENABLED, False, '', t)
+        q, _, _ = c.step(t)
+        c.on_feedback(q, t)
+    assert c.mode == Mode.HOLDING
+    # Finished on the first cycle at or after the planned end: within one (long) period of it.
+    assert outcome.duration <= t < outcome.duration + longest
+    np.testing.assert_allclose(c.command_position, outcome.rack_target, atol=1e-12)
+
+
+def test_after_a_stall_the_set_point_advances_at_most_three_periods():
+    """A 0.5 s stall of the loop slows the motion; the set-point never leaps to the drives."""
+    from dsbeam_control.controller.core import MAX_ADVANCE_PERIODS
+    c = core(DRIVE_ENABLED)
+    assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0).success
+    t, _ = run(c, 1.0)                          # at speed: 0.05 m/s on the longest rack
+    before = c.command_position.copy()
+    t += 0.5
+    c.on_drive_status(DRIVE_ENABLED, False, '', t)
+    q, _, _ = c.step(t)
+    step = np.max(np.abs(q - before))
+    assert 0.05 * c.dt < step <= 0.05 * MAX_ADVANCE_PERIODS * c.dt * (1 + 1e-9)
+    assert c.mode == Mode.MOVING

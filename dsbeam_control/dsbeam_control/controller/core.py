@@ -3,7 +3,9 @@
 Each control cycle Ruckig (online, six rack DoF, phase-synchronised, the rack limits scaled by
 the goal's speed) advances the rack set-point from the last commanded state, so a new goal
 preempts and blends with position, velocity and acceleration continuous, and stop brakes to
-rest within the jerk limit (Ruckig's velocity interface, target velocity zero).
+rest within the jerk limit (Ruckig's velocity interface, target velocity zero). A cycle
+advances the trajectory by the time since the previous cycle (up to ``MAX_ADVANCE_PERIODS``),
+so a motion takes its planned time whatever rate the loop achieves.
 
 Interpolation strategies:
 
@@ -36,7 +38,7 @@ from ..kinematics import (
 from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
 from ..kinematics.estimation import consistency_direction
 from ..kinematics.ik import validate_target
-from ..kinematics.racks import _exact, _jacobian_exact
+from ..kinematics.racks import DEFAULT_NODES, ExactRacksFloats, _jacobian_exact
 
 # dsbeam_msgs/DriveStatus states.
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_HOLDING, DRIVE_FAULT = 0, 1, 2, 3
@@ -44,6 +46,12 @@ STRATEGIES = ('task', 'rack')
 _PATH_SAMPLES = 24
 TRACKING_GRACE = 0.05   # [s] a tracking error must persist this long to abort
 LATE_CYCLE = 0.1        # [s] a cycle this long after the previous one judges no timeout
+# A cycle advances the trajectory by the time since the previous one, so that a motion keeps
+# its planned timing when cycles come late (a loop that achieves 700 Hz of 1 kHz); at most by
+# this many periods, so that after a stall of the process the set-point never leaps ahead of
+# the drives (the motion slows instead): a command moves a rack at most this many periods at
+# the velocity limit.
+MAX_ADVANCE_PERIODS = 3.0
 _JACOBIAN_REFRESH = 10  # cycles between Jacobian refreshes of the consistency projection
 # The task strategy bends the Ruckig rack path onto the consistent rack sets; that projection
 # adds a little velocity, acceleration and jerk, so it plans inside the limits by these factors
@@ -129,6 +137,8 @@ class ControllerCore:
         self._measured_time = None
         self._projector = None
         self._projector_age = 0
+        # The exact rack map in float arithmetic, as the simulator's stream evaluates it.
+        self._racks = ExactRacksFloats(geometry, DEFAULT_NODES)
         self._tracking_since = None
         self._tracked_time = None     # receive time of the measurement last judged
         self._last_cycle = None
@@ -388,9 +398,10 @@ class ControllerCore:
         # A cycle that comes late (this process was not running, on a loaded machine) judges
         # no timeout: the feedback and drive status that came meanwhile are still queued and
         # are taken after it; the next cycle judges them.
-        late = self._last_cycle is not None and now - self._last_cycle > LATE_CYCLE
+        elapsed = self.dt if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
-        if late and self.mode not in (Mode.FEEDBACK_LOST, Mode.DRIVES_OFF):
+        self._otg.delta_time = min(max(elapsed, 0.0), MAX_ADVANCE_PERIODS * self.dt)
+        if elapsed > LATE_CYCLE and self.mode not in (Mode.FEEDBACK_LOST, Mode.DRIVES_OFF):
             return self._advance()
         if self.mode != Mode.FEEDBACK_LOST and (
                 self._measured_time is None or now - self._measured_time > self.feedback_timeout):
@@ -410,7 +421,7 @@ class ControllerCore:
         return self._advance()
 
     def _advance(self):
-        """The next set-point: held, or one cycle further along the trajectory."""
+        """The next set-point: held, or ``delta_time`` further along the trajectory."""
         if self.mode in (Mode.HOLDING, Mode.FEEDBACK_LOST):
             return self.command_position, self.command_velocity, self.command_acceleration
         try:
@@ -468,11 +479,11 @@ class ControllerCore:
             self._projector_age = 0
         self._projector_age += 1
         pinv, n = self._projector
-        x = x + pinv @ (q - _exact(self.geometry, x))
+        x = x + pinv @ (q - self._racks(x))
         if configuration_problem(self.geometry, x):
             return q, v, a
         self.config = x
-        return _exact(self.geometry, x), v - n * (n @ v), a - n * (n @ a)
+        return self._racks(x), v - n * (n @ v), a - n * (n @ a)
 
 
 def solve_tip_goal(geometry, tier, position, direction, seed):

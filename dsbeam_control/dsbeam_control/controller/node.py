@@ -128,6 +128,11 @@ class ControllerNode(GuardedNode):
         self.state_tier = make_tier('exact_3d')
         self._command = RackCommand(name=list(RACK_NAMES))
         self._command.header.frame_id = 'dsbeam_base'
+        # A command is stamped with the cycle time its set-point is for (the monotonic clock
+        # the trajectory advances on, shifted onto ROS time once): stamp differences are the
+        # exact time steps of the stream.
+        self._stamp_offset_ns = (self.get_clock().now().nanoseconds
+                                 - int(time.monotonic() * 1e9))
         self._streamed = None
         self._action = None
         self._target_timeout = self.get_parameter('target_timeout').value
@@ -232,7 +237,8 @@ class ControllerNode(GuardedNode):
             return
         q, v, a = command
         msg = self._command
-        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
+            self._stamp_offset_ns + int(now * 1e9), 1_000_000_000)
         msg.position, msg.velocity, msg.acceleration = q.tolist(), v.tolist(), a.tolist()
         self.command_pub.publish(msg)
         self.stats.work_done(time.monotonic())
