@@ -121,3 +121,50 @@ def test_state_machine_and_watchdog():
     assert sm.accept_command(2.0)[0] is False
     assert sm.recover()[0] and sm.state == DriveState.DISABLED
     assert sm.enable()[0] and sm.disable()[0] and sm.state == DriveState.DISABLED
+
+
+def test_the_stream_check_decides_like_the_full_check_along_paths_across_the_limits(
+        geometry, rng):
+    """Streams out of the arm and back: the stream check decides as the cold full check.
+
+    Smooth command streams run out past the bend limit (and an end of the length range) and
+    back, with encoder-sized noise, moving a rack by up to 0.1 mm per command (the rack speed
+    limit at 500 Hz); the paths follow each other, so the stream jumps between them. Every
+    command is accepted or refused as the cold full check decides, with the same words, and the
+    cheap chord steps accept most of the good ones.
+    """
+    from dsbeam_control.kinematics.racks import ExactRacksFloats
+    from kin_helpers import random_configurations
+    racks = ExactRacksFloats(geometry)        # also beyond the limits (no check)
+    validate = RackCommandValidator(geometry)
+    commands = refused = 0
+    for k, start in enumerate(random_configurations(geometry, rng, 3, bend=0.8)):
+        # Out past the bend limit, and past either end of the length range or at one length.
+        outward = start.copy()
+        outward[1:] *= 1.3 * geometry.bend_limit / max(1e-9, _peak(geometry, start))
+        outward[0] = [start[0] + 0.004, geometry.length_min - 0.004,
+                      geometry.length_max + 0.004][k]
+        start[0] = [start[0], geometry.length_min + 0.02, geometry.length_max - 0.02][k]
+        count = int(np.max(np.abs(racks(outward) - racks(start))) / 1e-4) + 1
+        for t in np.concatenate([np.linspace(0, 1, count), np.linspace(1, 0, count)]):
+            q = racks(start + t * (outward - start)) + rng.uniform(-0.5, 0.5, 6) * (
+                geometry.encoder_step)
+            commands += 1
+            try:
+                cold = validate_rack_command(geometry, RACK_NAMES, q)[0]
+            except CommandError as exc:
+                refused += 1
+                with pytest.raises(CommandError) as caught:
+                    validate(RACK_NAMES, q)
+                assert str(caught.value).split(':')[0] == str(exc).split(':')[0]
+                continue
+            np.testing.assert_array_equal(validate(RACK_NAMES, q)[0], cold)
+    assert 0.2 * commands < refused < 0.8 * commands
+    # Every refusal is the full check's; of the accepted commands, only those near a limit,
+    # after a refusal or at a periodic anchor get one.
+    assert validate.full_checks - refused < 0.1 * (commands - refused)
+
+
+def _peak(geometry, x):
+    from dsbeam_control.kinematics.configuration import bend_ratio
+    return float(bend_ratio(geometry, np.asarray(x)))

@@ -8,6 +8,8 @@ last good command and state.
 import numpy as np
 
 from ..kinematics import RACK_NAMES, KinematicsError, configuration_from_racks
+from ..kinematics.configuration import limit_clearance
+from ..kinematics.stream import RackStream
 
 _VELOCITY_SLACK = 1.05  # commands may exceed the velocity limit by rounding, not more
 # [m] how far a command may lie from every consistent rack set (the sixth condition). The
@@ -46,6 +48,16 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
         the rack limit, rack positions outside the arm (L range, bend limit), or a rack set
         further than ``max_inconsistency`` from every consistent one.
     """
+    positions, velocities = checked_fields(geometry, names, position, velocity, acceleration)
+    return positions, velocities, _check_configuration(geometry, positions, initial,
+                                                       max_inconsistency)
+
+
+def checked_fields(geometry, names, position, velocity=(), acceleration=()):
+    """The cheap part of :func:`validate_rack_command`: names, sizes, finite, the velocity limit.
+
+    Returns (positions (6,), velocities (6,)) in rack order; raises CommandError.
+    """
     names = list(names)
     if any(not isinstance(n, str) for n in names):
         raise CommandError('rack command names must be strings, got %r' % (names[:8],))
@@ -70,8 +82,7 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
     if np.max(np.abs(arrays['velocity'])) > vmax * _VELOCITY_SLACK:
         raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s'
                            % (np.max(np.abs(arrays['velocity'])), vmax))
-    return arrays['position'], arrays['velocity'], _check_configuration(
-        geometry, arrays['position'], initial, max_inconsistency)
+    return arrays['position'], arrays['velocity']
 
 
 def _check_configuration(geometry, q, initial, max_inconsistency):
@@ -92,21 +103,56 @@ def _check_configuration(geometry, q, initial, max_inconsistency):
 
 
 class RackCommandValidator:
-    """validate_rack_command for a stream: each check starts from the last accepted command.
+    """validate_rack_command for a stream, in tens of microseconds per command.
+
+    Each command is tried with chord steps of a :class:`RackStream` from the last accepted
+    one (two or three rack evaluations), converged to ``CONVERGE`` of rack. They accept it when
+    their estimate lies clear of every limit (``LENGTH_CLEARANCE``, ``BEND_CLEARANCE``: over
+    twenty times what ``CONVERGE`` can move L or rho |u| at the shortest L) and the command is
+    within half of ``max_inconsistency`` of the consistent rack sets. Anything
+    else (the first command, a jump, a command near a limit or off the consistent sets, and
+    periodically) gets the full check of :func:`validate_rack_command` from the last accepted
+    configuration, which decides and words every refusal: the refusals are the full check's.
 
     Calling it returns (positions (6,), velocities (6,)) in rack order or raises CommandError;
-    a refused command leaves the warm start as it was.
+    a refused command leaves the warm start as it was. ``full_checks`` counts the full checks.
     """
+
+    CONVERGE = 1e-7           # [m] of rack: the full check's own tolerance
+    LENGTH_CLEARANCE = 1e-5   # [m] of L from either end of its range
+    BEND_CLEARANCE = 1e-4     # of rho |u| below the bend limit
 
     def __init__(self, geometry, max_inconsistency=MAX_INCONSISTENCY):
         self.geometry = geometry
         self.max_inconsistency = max_inconsistency
-        self._last = None
+        self._stream = RackStream(geometry, nodes=8, reanchor_step=2e-3)
+        self.full_checks = 0
 
     def __call__(self, names, position, velocity=(), acceleration=()):
         """Check one command of the stream (see validate_rack_command)."""
-        positions, velocities, x = validate_rack_command(
-            self.geometry, names, position, velocity, acceleration, self._last,
-            self.max_inconsistency)
-        self._last = x
+        positions, velocities = checked_fields(self.geometry, names, position, velocity,
+                                               acceleration)
+        if self._clear(self._stream.propose(positions, self.CONVERGE)):
+            self._stream.accept()
+            return positions, velocities
+        self.full_checks += 1
+        try:
+            x = _check_configuration(self.geometry, positions, self._stream.x,
+                                     self.max_inconsistency)
+        except CommandError:
+            if self._stream.x is None:
+                raise
+            # After a jump the warm start can lead the solve into another minimum, outside
+            # the arm: a refusal is decided from the cold start, as the one-off check does.
+            x = _check_configuration(self.geometry, positions, None, self.max_inconsistency)
+        self._stream.anchor(positions, initial=x)
         return positions, velocities
+
+    def _clear(self, proposed):
+        """Whether a chord step's estimate decides acceptance with margin."""
+        if proposed is None:
+            return False
+        x, _, vector = proposed
+        length, bend = limit_clearance(self.geometry, x)
+        return (length > self.LENGTH_CLEARANCE and bend > self.BEND_CLEARANCE
+                and float(np.max(np.abs(vector))) <= 0.5 * self.max_inconsistency)

@@ -147,6 +147,24 @@ def check_configuration(geometry, x):
 _LIMIT_SLACK = 1e-12
 
 
+def _peak_bend_ratio(geometry, length, ax, ay, bx, by):
+    """The largest rho |u(s)| over [0, L] (at an end: |a + b s| is convex); pure Python."""
+    return geometry.rack_circumradius * max(math.hypot(ax, ay),
+                                            math.hypot(ax + bx * length, ay + by * length))
+
+
+def limit_clearance(geometry, x):
+    """How far ``x`` (5,) lies inside the arm's limits: (length [m], bend ratio [1]).
+
+    The distance of L from the nearer end of [length_min, length_max], and ``bend_limit``
+    minus rho max |u(s)|; negative outside. Pure-Python arithmetic, like
+    :func:`configuration_problem`; a caller with an approximate ``x`` decides with a margin.
+    """
+    length, ax, ay, bx, by = x.tolist() if hasattr(x, 'tolist') else x
+    return (min(length - geometry.length_min, geometry.length_max - length),
+            geometry.bend_limit - _peak_bend_ratio(geometry, length, ax, ay, bx, by))
+
+
 def configuration_problem(geometry, x):
     """Return why ``x`` (shape (5,)) is invalid, or an empty string when it is valid.
 
@@ -157,8 +175,7 @@ def configuration_problem(geometry, x):
             1 + _LIMIT_SLACK):
         return ('exposed length L = %.9g m is outside [%g, %g] m'
                 % (length, geometry.length_min, geometry.length_max))
-    ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
-                                             math.hypot(ax + bx * length, ay + by * length))
+    ratio = _peak_bend_ratio(geometry, length, ax, ay, bx, by)
     if ratio > geometry.bend_limit * (1 + _LIMIT_SLACK):
         return ('bend too strong: rho |u(s)| reaches %.6g, the limit is %g (|u| <= %.6g 1/m; '
                 'a = [%.6g, %.6g] 1/m, b = [%.6g, %.6g] 1/m^2)'

@@ -16,13 +16,17 @@ step moved any rack by more than ``reanchor_step`` (the chord is then too far fr
 Jacobian), or after ``reanchor_every`` updates; a full solve also checks the arm's limits.
 """
 
-import math
 
 import numpy as np
 
 from .estimation import COLUMN_SCALE, configuration_from_racks, consistency_direction
 from .racks import ExactRacksFloats, _jacobian_exact
 from .validation import finite_array
+
+# [m] Rack positions beyond this are not stepped to (their squares would overflow); the full
+# solve of a new anchor refuses them with the reason.
+_FAR = 1e3
+REFINE_STEPS = 2   # chord steps after the first one when an estimate must converge
 
 
 class RackStream:
@@ -48,10 +52,16 @@ class RackStream:
         self.x = None
         self.anchors = 0          # full solves so far (for the benchmark)
         self._since = 0
+        self._proposed = None
 
-    def _anchor(self, q):
-        est = configuration_from_racks(self.geometry, q, nodes=self.nodes, tol=1e-10,
-                                       initial=self.x)
+    def anchor(self, racks, initial=None):
+        """Restart the stream at ``racks`` (6,) with a full solve; (residual, residual_vector).
+
+        The solve starts from ``initial`` or the last estimate. Raises KinematicsError outside
+        the arm.
+        """
+        est = configuration_from_racks(self.geometry, racks, nodes=self.nodes, tol=1e-10,
+                                       initial=self.x if initial is None else initial)
         self._velocity = np.zeros(5)
         self.x = est.x
         self._jac = _jacobian_exact(self.geometry, self.x, self.nodes)
@@ -59,7 +69,58 @@ class RackStream:
         self._direction = consistency_direction(self._jac)
         self._since = 0
         self.anchors += 1
+        self._proposed = None
         return est.residual, est.residual_vector
+
+    def propose(self, racks, converge=None):
+        """One chord step towards ``racks`` (6,) [m], not yet taken (:meth:`accept` takes it).
+
+        With ``converge`` [m], up to ``REFINE_STEPS`` more chord steps (one rack evaluation
+        each) follow until the last one moves no rack by more than ``converge``: the estimate
+        is then the least-squares solution to about that much of rack (a caller that decides
+        limits on it needs this; a step alone can lag a full solve by counts where the rack
+        map is ill-conditioned, at short L).
+
+        Returns (x, residual, residual_vector) as :meth:`update`, or None when the stream needs
+        a new anchor instead (the first rack set, a large move, ``reanchor_every`` steps, or
+        no convergence). Raises KinematicsError for non-finite or wrongly shaped racks.
+        """
+        self._proposed = None
+        q = np.asarray(racks, dtype=float)
+        if q.shape != (6,) or not np.abs(q).max() < _FAR:      # NaN compares False
+            finite_array('racks', racks, (6,))    # raises with the reason, or: finite but far
+            return None                           # off (1e300): the full solve judges it
+        if self.x is None or self._since >= self.reanchor_every:
+            return None
+        # Predict from the last move (the racks move smoothly), then correct by one chord step.
+        start = self.x + self._velocity
+        error = q - self._racks(start)
+        step = self._solve @ error
+        moved = self._jac @ step
+        if moved @ moved > self._reanchor_sq:
+            return None
+        x = start + step
+        vector = error - moved
+        if converge is not None:
+            for _ in range(REFINE_STEPS):
+                error = q - self._racks(x)
+                step = self._solve @ error
+                moved = self._jac @ step
+                x = x + step
+                vector = error - moved
+                if np.abs(moved).max() <= converge:
+                    break
+            else:
+                return None
+        self._proposed = x
+        return x, float(self._direction @ vector), vector
+
+    def accept(self):
+        """Take the step of the last :meth:`propose`."""
+        x, self._proposed = self._proposed, None
+        self._velocity = x - self.x
+        self.x = x
+        self._since += 1
 
     def update(self, racks):
         """Advance to rack set ``racks`` (6,) [m].
@@ -74,23 +135,9 @@ class RackStream:
 
         Raises KinematicsError (from the full solve) for a rack set outside the arm.
         """
-        q = np.asarray(racks, dtype=float)
-        if q.shape != (6,) or not math.isfinite(q @ q):
-            q = finite_array('racks', racks, (6,))      # raises with the reason
-        if self.x is None or self._since >= self.reanchor_every:
-            residual, vector = self._anchor(q)
+        proposed = self.propose(racks)
+        if proposed is None:
+            residual, vector = self.anchor(racks)
             return self.x, residual, vector
-        # Predict from the last move (the racks move smoothly), then correct by one chord step.
-        start = self.x + self._velocity
-        error = q - self._racks(start)
-        step = self._solve @ error
-        moved = self._jac @ step
-        if moved @ moved > self._reanchor_sq:
-            residual, vector = self._anchor(q)
-            return self.x, residual, vector
-        x = start + step
-        self._velocity = x - self.x
-        self.x = x
-        self._since += 1
-        vector = error - moved
-        return self.x, float(self._direction @ vector), vector
+        self.accept()
+        return proposed
