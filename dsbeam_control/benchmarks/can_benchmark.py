@@ -16,9 +16,14 @@ CiA 402 drives on python-can's ``virtual`` bus, in one process as with ``emulate
   load the master counted, SYNC-to-feedback latency (SYNC sent to the sixth TPDO in), the time
   from a new command to the first feedback that moves with it, and CPU per cycle (the cycle
   thread alone, and the whole process with the receive and emulation threads).
+- **end to end**: the controller node streaming to the can_driver node (six emulated drives
+  in its process, ``emulate:=true``) at the 50 % bus ceiling, both as processes over DDS: the
+  driver's achieved cycle rate as a ratio of it, counted by a separate process, and the CPU of
+  each process.
 """
 
 import argparse
+import math
 import os
 import platform
 import sys
@@ -26,7 +31,14 @@ import time
 
 import can
 import numpy as np
-from dsbeam_control.benchmarking import update_readme_section, write_results
+from dsbeam_control.benchmarking import (
+    move_back_and_forth,
+    probe_summary,
+    process_cpu_seconds,
+    start_probe,
+    update_readme_section,
+    write_results,
+)
 from dsbeam_control.can.driver import CanDrive
 from dsbeam_control.can.emulator import DriveEmulation
 from dsbeam_control.can.master import GIL_SWITCH_INTERVAL, CanMaster, MasterConfig
@@ -160,6 +172,44 @@ def paced(geometry, rate, seconds):
         emulation.close()
 
 
+def stack_run(rate, seconds):
+    """The controller streaming to can_driver (six emulated drives), both as processes.
+
+    Both at ``rate``; the controller moves between two goals all along. The driver's achieved
+    cycle rate is its joint_states rate, counted by a separate process (loop_probe.py) over
+    ``seconds``; the CPU of each process is its share of one core over the same time.
+    """
+    from dsbeam_control.bringup import Stack
+    from dsbeam_control.cli.ros_commands import RosClient
+
+    from dsbeam_msgs.srv import Command, MoveTo
+    stack = Stack(sim=False, can=True, emulate=True, quiet=True, params=['rate:=%.1f' % rate],
+                  driver_params=['rate:=%.1f' % rate])
+    client = RosClient('can_benchmark')
+    try:
+        response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
+        if response is None or not response.success:
+            raise RuntimeError(error or response.message)
+        counter = start_probe('count', 'joint_states', str(seconds))
+        pids = {name: child.pid for name, child in zip(stack.names, stack.children,
+                                                       strict=True)}
+        pids['counter'] = counter.pid
+        start = time.monotonic()
+        cpu_start = {name: process_cpu_seconds(pid) for name, pid in pids.items()}
+        goals = move_back_and_forth(client, MoveTo, lambda: counter.poll() is not None)
+        wall = time.monotonic() - start
+        cpu = {name: (process_cpu_seconds(pid) - cpu_start[name]) / wall
+               for name, pid in pids.items() if name != 'counter'}
+        summary = probe_summary(counter, 10.0)
+    finally:
+        client.close()
+        stack.stop()
+    return {'rate_hz': rate, 'achieved_hz': summary['rate_hz'],
+            'ratio': summary['rate_hz'] / rate, 'interval_p99_ms': summary['interval_p99_ms'],
+            'interval_max_ms': summary['interval_max_ms'], 'goals': goals,
+            **{'cpu_%s' % name: share for name, share in cpu.items()}}
+
+
 def main(argv=None):
     """Run the benchmark, print and save the table."""
     parser = argparse.ArgumentParser(description=__doc__)
@@ -198,7 +248,19 @@ def main(argv=None):
                          r['feedback_lost_cycles'], r['command_to_motion_ms'],
                          r['command_check_cpu_us'], r['cycle_cpu_us'],
                          r['process_cpu_per_cycle_us'], r['final_error_counts']))
+    ceiling = math.floor(budget.max_rate(0.5))
+    e2e = stack_run(float(ceiling), 10.0 if args.quick else 60.0)
+    lines += [
+        '', 'End to end at the 50 %% bus ceiling: the controller streaming at %d Hz to '
+        'can_driver (six emulated drives in its process) at %d Hz, both as processes, moving '
+        'between two goals for %s s: the driver achieved **%.1f cycles/s = %.3f of %d** '
+        '(joint_states counted by a separate process; interval p99 %.3g ms, max %.3g ms); CPU '
+        'of one core: can_driver %.0f %%, controller %.0f %%.' % (
+            ceiling, ceiling, '10' if args.quick else '60', e2e['achieved_hz'], e2e['ratio'],
+            ceiling, e2e['interval_p99_ms'], e2e['interval_max_ms'],
+            100 * e2e['cpu_can_driver'], 100 * e2e['cpu_controller'])]
     text = '\n'.join(lines) + '\n'
+    write_results(RESULTS, 'can_end_to_end', text, [e2e])
     write_results(RESULTS, 'can', text, rows + [{
         'rate_hz': 'closed loop', 'achieved_hz': achieved, 'budget_bus_load': achieved / limit}])
     print(text)

@@ -24,7 +24,13 @@ import sys
 import time
 
 import numpy as np
-from dsbeam_control.benchmarking import update_readme_section, write_results
+from dsbeam_control.benchmarking import (
+    move_back_and_forth,
+    probe_summary,
+    start_probe,
+    update_readme_section,
+    write_results,
+)
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
@@ -168,6 +174,49 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             'max_tracking_tip_error_m': dynamic}
 
 
+def loop_ceiling(rate, seconds):
+    """Delivered command rate of a bare publisher (the ceiling) and of the controller.
+
+    One after the other, each next to a running sim_node, counted by a separate process over
+    ``seconds``: first ``loop_probe.py publish`` alone; then the controller at the same rate,
+    moving between two goals all along (the drives enabled). Returns (ceiling, controller)
+    summaries; the controller's adds its own diagnostics (cycle periods, busy time).
+    """
+    from diagnostic_msgs.msg import DiagnosticArray
+    from dsbeam_control.bringup import Stack
+    from dsbeam_control.cli.ros_commands import RosClient
+
+    from dsbeam_msgs.srv import Command, MoveTo
+    stack = Stack(sim=True, quiet=True, controller=False)
+    try:
+        counter = start_probe('count', 'rack_command', str(seconds))
+        publisher = start_probe('publish', str(rate), str(seconds + 30.0))
+        ceiling = probe_summary(counter, seconds + 90.0)
+        probe_summary(publisher, 60.0)
+    finally:
+        stack.stop()
+    stack = Stack(sim=True, quiet=True, params=['rate:=%.1f' % rate])
+    client = RosClient('loop_ceiling')
+    try:
+        response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
+        if response is None:
+            raise RuntimeError(error)
+        counter = start_probe('count', 'rack_command', str(seconds))
+        k = move_back_and_forth(client, MoveTo, lambda: counter.poll() is not None)
+        controller = probe_summary(counter, 10.0)
+        diag = client.latest(DiagnosticArray, 'diagnostics', 3.0)
+        values = {v.key: v.value for v in diag.status[0].values} if diag else {}
+        controller.update({
+            'goals': k, 'own_rate_hz': float(values.get('achieved_rate_hz', 'nan')),
+            'own_period_p99_ms': 1e3 * float(values.get('period_p99_s', 'nan')),
+            'own_period_max_ms': 1e3 * float(values.get('period_max_s', 'nan')),
+            'busy_ms': 1e3 * float(values.get('busy_mean_s', 'nan'))})
+    finally:
+        client.close()
+        stack.stop()
+    return ceiling, controller
+
+
 def _dynamic_error(commands, truth):
     """Max distance, while moving, of the simulated tip from the commanded tip at the same time.
 
@@ -195,6 +244,8 @@ def main(argv=None):
     """Run the benchmark, print and save the tables."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--ceiling-only', action='store_true',
+                        help='only the ceiling comparison (results/controller_ceiling.*)')
     args = parser.parse_args(argv)
     targets = TARGETS[:2] if args.quick else TARGETS
     lines = ['Controller benchmark (%s, Python %s, %s); controller and sim_node as separate '
@@ -204,13 +255,38 @@ def main(argv=None):
     lines += ['| configured rate [Hz] | achieved [Hz] | period p50 [ms] | p99 [ms] | max [ms] '
               '| busy per cycle [ms] | goal to first command [ms] | max tip error [m] |',
               '|---|---|---|---|---|---|---|---|']
-    for rate in (250.0, 500.0, 1000.0):
+    for rate in () if args.ceiling_only else (250.0, 500.0, 1000.0):
         r = node_run(rate, targets)
         rows.append(r)
         lines.append('| %d | %.0f | %.3g | %.3g | %.3g | %.3g | %.3g | %.1e |' % (
             rate, r['achieved_rate_hz'], r['period_p50_ms'], r['period_p99_ms'],
             r['period_max_ms'], r['busy_ms'], r['latency_ms'], r['max_tip_error_m']))
         print(lines[-1], file=sys.stderr)
+    window = 10.0 if args.quick else 60.0
+    section = len(lines)
+    lines += ['', 'Against the ceiling (a bare rclpy node that only publishes a RackCommand from a '
+              'timer, next to a running sim_node; then the controller at the same rate, moving '
+              'between two goals; each counted by a separate process over %g s):' % window, '',
+              '| rate [Hz] | ceiling delivered [Hz] | controller delivered [Hz] | ratio | '
+              'arrival interval p99 / max [ms] | intervals over 5 ms | controller period p99 '
+              '[periods] / max [ms] | busy per cycle [ms] |', '|---|---|---|---|---|---|---|---|']
+    ceilings = []
+    for rate in (500.0, 1000.0):
+        ceiling, ctrl = loop_ceiling(rate, window)
+        ratio = ctrl['rate_hz'] / ceiling['rate_hz'] if ceiling['rate_hz'] else float('nan')
+        ceilings.append({'rate': rate, 'ratio': ratio,
+                         **{'ceiling_' + k: v for k, v in ceiling.items()},
+                         **{'controller_' + k: v for k, v in ctrl.items()}})
+        lines.append('| %d | %.0f | %.0f | **%.3f** | %.3g / %.3g | %d | %.2f / %.3g | %.3g |' % (
+            rate, ceiling['rate_hz'], ctrl['rate_hz'], ratio, ctrl['interval_p99_ms'],
+            ctrl['interval_max_ms'], ctrl['gaps_over_5ms'], ctrl['own_period_p99_ms'] * rate
+            / 1e3, ctrl['own_period_max_ms'], ctrl['busy_ms']))
+        print(lines[-1], file=sys.stderr)
+    write_results(RESULTS, 'controller_ceiling', '\n'.join(lines[section + 1:]) + '\n',
+                  ceilings)
+    if args.ceiling_only:
+        print('\n'.join(lines[section:]))
+        return 0
     core = core_timing(200 if args.quick else 2000)
     lines += ['', 'Core, per call (medians): Ruckig update %.3g us; consistency projection %.3g us;'
               ' IK of the benchmark targets from the current configuration (a cold start, not '

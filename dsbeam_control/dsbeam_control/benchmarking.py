@@ -1,7 +1,15 @@
-"""Shared output of the benchmark scripts: result files and the README section they quote."""
+"""Shared parts of the benchmark scripts (result files, README sections, probes, goals).
+
+Result files and the README section they quote; the loop probe processes; a goal loop; the CPU
+time of a process.
+"""
 
 import csv
+import json
 import os
+import signal
+import subprocess
+import sys
 
 # realpath: the package may be imported through the colcon build tree's symlinks.
 REPO_README = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
@@ -30,3 +38,54 @@ def update_readme_section(name, text, readme=REPO_README):
     start, end = content.index(start_marker), content.index(end_marker)
     with open(readme, 'w') as stream:
         stream.write(content[:start] + start_marker + '\n' + text + content[end:])
+
+
+LOOP_PROBE = os.path.join(os.path.dirname(REPO_README), 'dsbeam_control', 'benchmarks',
+                          'loop_probe.py')
+
+
+def start_probe(*argv):
+    """Start benchmarks/loop_probe.py ARGV in its own session; its stdout is piped."""
+    return subprocess.Popen([sys.executable, LOOP_PROBE, *argv], stdout=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def probe_summary(proc, timeout):
+    """The JSON line a probe prints at its end (it ends by itself; SIGINT after ``timeout``)."""
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGINT)
+        out, _ = proc.communicate(timeout=10.0)
+    return json.loads(out.strip().splitlines()[-1])
+
+
+GOALS = ([0.3, 0.0, 4.0, 0.0, 0.0], [0.15, -3.0, 0.0, 0.0, 20.0])   # configurations
+
+
+def move_back_and_forth(client, move_type, done, goals=GOALS):
+    """Send configuration goals in turn (each followed to its planned end) until ``done()``.
+
+    ``client`` is a cli.ros_commands.RosClient, ``move_type`` dsbeam_msgs/srv/MoveTo. Returns
+    how many goals were sent.
+    """
+    sent = 0
+    while not done():
+        x = goals[sent % len(goals)]
+        request = move_type.Request()
+        request.goal.type = 0
+        request.goal.configuration.length = float(x[0])
+        request.goal.configuration.a = [float(v) for v in x[1:3]]
+        request.goal.configuration.b = [float(v) for v in x[3:5]]
+        answer, _ = client.call(move_type, 'controller/move_to', request, 15.0)
+        wait = answer.planned_duration + 0.2 if answer is not None and answer.success else 1.0
+        client.spin_until(done, wait)
+        sent += 1
+    return sent
+
+
+def process_cpu_seconds(pid):
+    """User plus system CPU time of process ``pid`` so far [s] (from /proc)."""
+    with open('/proc/%d/stat' % pid) as stream:
+        fields = stream.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')

@@ -53,7 +53,7 @@ class Stack:
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
-                 driver_params=(), namespace='/', record=None, view=None):
+                 driver_params=(), namespace='/', record=None, view=None, controller=True):
         self.children = []
         self.names = []
         self.reported = set()
@@ -69,7 +69,8 @@ class Stack:
         if can:
             extra = ['emulate:=true'] if emulate else []
             self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
-        self._start('dsbeam_control', 'controller', list(params))
+        if controller:      # False: the benchmarks' ceiling, a bare publisher in its place
+            self._start('dsbeam_control', 'controller', list(params))
         if view is not None and view is not False:
             port = [] if view is True else ['port:=%d' % view]
             self._start('dsbeam_control', 'viewer', port, params_file=False)

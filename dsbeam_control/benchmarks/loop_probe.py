@@ -1,0 +1,115 @@
+#!/usr/bin/env python3
+"""The two helper processes of the control loop's ceiling (controller_benchmark.py).
+
+``loop_probe.py publish RATE SECONDS``: a bare rclpy node that only publishes one prefilled
+RackCommand (the racks of the home configuration) from a timer at RATE [Hz] for SECONDS: the
+most a Python timer loop on this executor delivers, the ceiling the controller is held to.
+
+``loop_probe.py count TOPIC SECONDS``: counts the arrivals on TOPIC (``rack_command``, or
+``joint_states``: a driver's cycles) for SECONDS from the first one, in a process of its own,
+and prints one JSON line: count, rate, the arrival intervals (p50, p99, max) and how many
+exceed 5 ms.
+"""
+
+import json
+import sys
+import time
+
+import numpy as np
+
+
+def publish(rate, seconds):
+    """Publish the home racks at ``rate`` for ``seconds``; print how many were published."""
+    import rclpy
+    from dsbeam_control.kinematics import RACK_NAMES, ArmGeometry, rack_lengths_exact
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from dsbeam_msgs.msg import RackCommand
+    rclpy.init()
+    node = rclpy.create_node('loop_ceiling_publisher')
+    publisher = node.create_publisher(RackCommand, 'rack_command', 100)
+    msg = RackCommand(name=list(RACK_NAMES))
+    msg.header.frame_id = 'dsbeam_base'
+    msg.position = rack_lengths_exact(ArmGeometry.default(), [0.2, 0, 0, 0, 0]).tolist()
+    msg.velocity = [0.0] * 6
+    msg.acceleration = [0.0] * 6
+    sent = [0]
+
+    def cycle():
+        msg.header.stamp = node.get_clock().now().to_msg()
+        publisher.publish(msg)
+        sent[0] += 1
+    node.create_timer(1.0 / rate, cycle)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        print(json.dumps({'published': sent[0]}), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def count(topic, seconds):
+    """Count ``topic`` arrivals for ``seconds`` from the first; print the JSON summary."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from dsbeam_msgs.msg import RackCommand
+    msg_type = {'rack_command': RackCommand, 'joint_states': JointState}[topic]
+    rclpy.init()
+    node = rclpy.create_node('loop_ceiling_counter')
+    arrivals = np.zeros(int(seconds * 2000) + 10)   # preallocated: up to 2 kHz
+    n = [0]
+
+    def arrived(_msg):
+        if n[0] < len(arrivals):
+            arrivals[n[0]] = time.monotonic()
+        n[0] += 1
+    node.create_subscription(msg_type, topic, arrived, 1000)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + 60.0 + seconds      # discovery, then the window
+        while time.monotonic() < deadline and (n[0] == 0 or
+                                               time.monotonic() - arrivals[0] < seconds):
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        times = arrivals[:min(n[0], len(arrivals))]
+        times = times[times - times[0] <= seconds] if times.size else times
+        gaps = np.diff(times)
+        print(json.dumps({
+            'count': int(times.size),
+            'rate_hz': float((times.size - 1) / (times[-1] - times[0])) if times.size > 1
+            else 0.0,
+            'interval_p50_ms': 1e3 * float(np.percentile(gaps, 50)) if gaps.size else None,
+            'interval_p99_ms': 1e3 * float(np.percentile(gaps, 99)) if gaps.size else None,
+            'interval_max_ms': 1e3 * float(gaps.max()) if gaps.size else None,
+            'gaps_over_5ms': int(np.sum(gaps > 5e-3))}), flush=True)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv=None):
+    """``publish RATE SECONDS`` or ``count TOPIC SECONDS``."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) == 3 and argv[0] == 'publish':
+        publish(float(argv[1]), float(argv[2]))
+    elif len(argv) == 3 and argv[0] == 'count' and argv[1] in ('rack_command', 'joint_states'):
+        count(argv[1], float(argv[2]))
+    else:
+        print('usage: loop_probe.py publish RATE SECONDS | count rack_command|joint_states '
+              'SECONDS', file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
