@@ -11,6 +11,7 @@ and prints one JSON line: count, rate, the arrival intervals (p50, p99, max) and
 exceed 5 ms.
 """
 
+import gc
 import json
 import sys
 import time
@@ -42,6 +43,7 @@ def publish(rate, seconds):
     node.create_timer(1.0 / rate, cycle)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    gc.freeze()          # as the stack's nodes do (node_tools.run_node)
     end = time.monotonic() + seconds
     try:
         while time.monotonic() < end:
@@ -74,6 +76,7 @@ def count(topic, seconds):
     node.create_subscription(msg_type, topic, arrived, 1000)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    gc.freeze()          # a full collection over the start-up objects would stall the count
     try:
         deadline = time.monotonic() + 60.0 + seconds      # discovery, then the window
         while time.monotonic() < deadline and (n[0] == 0 or

@@ -1,6 +1,7 @@
 """Helpers shared by the stack's nodes: parameters, guarded callbacks and the Jazzy main pattern."""
 
 import functools
+import gc
 import inspect
 import signal
 import threading
@@ -241,6 +242,11 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
                              daemon=True).start()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        # Everything built so far (modules, the node, its entities) lives as long as the
+        # process: out of the cyclic collector with it. A full collection over those ~70k
+        # objects took 11 to 20 ms here, a stall of any fixed-rate loop; what is allocated from
+        # now on is still collected.
+        gc.freeze()
         while not stop.is_set() and not (until is not None and until(node)):
             executor.spin_once(timeout_sec=0.1)
         if on_stop is not None:

@@ -209,3 +209,40 @@ def test_after_a_stall_the_set_point_advances_at_most_three_periods():
     step = np.max(np.abs(q - before))
     assert 0.05 * c.dt < step <= 0.05 * MAX_ADVANCE_PERIODS * c.dt * (1 + 1e-9)
     assert c.mode == Mode.MOVING
+
+
+@pytest.mark.parametrize('refused_goal', [
+    dict(x=[0.15, 0.0, 0.0, 0.0, 0.0], duration=0.05),          # faster than the limits allow
+    dict(x=[0.06, -12.0, 5.0, 200.0, -100.0]),                   # a path out of the arm
+])
+def test_a_goal_refused_while_moving_does_not_redirect_the_motion(refused_goal):
+    c = core(DRIVE_ENABLED)
+    first = c.move_to_configuration([0.33, 10.0, -8.0, -30.0, 20.0], now=0.0)
+    assert first.success
+    t, _ = run(c, 3.0)
+    outcome = c.move_to_configuration(refused_goal['x'], duration=refused_goal.get(
+        'duration', 0.0), now=t)
+    assert not outcome.success, outcome
+    t, _ = run(c, first.duration + 0.5, t)
+    assert c.mode == Mode.HOLDING
+    np.testing.assert_allclose(c.command_position, first.rack_target, atol=1e-12)
+
+
+def test_a_plan_checked_elsewhere_starts_as_planned_or_again_from_the_new_state():
+    """Prepare / path_problem / start: the node checks the path in its worker meanwhile."""
+    from dsbeam_control.controller.core import path_problem
+    c = core(DRIVE_ENABLED)
+    plan = c.prepare([0.3, 0.0, 3.0, 0.0, 0.0], now=0.0)
+    outcome = c.start(plan, path_problem(G, plan.samples, plan.times, plan.guess))
+    assert outcome.success and outcome.duration == plan.duration_planned
+    t, _ = run(c, 0.3)
+    plan = c.prepare([0.25, 0.0, -3.0, 0.0, 0.0], now=t)
+    t, _ = run(c, 0.1, t)                      # the motion went on while the worker checked
+    outcome = c.start(plan, '')
+    assert outcome.success and outcome.duration != plan.duration_planned   # planned again
+    t, _ = run(c, outcome.duration + 0.5, t)
+    np.testing.assert_allclose(c.command_position, outcome.rack_target, atol=1e-12)
+    refused = c.start(c.prepare([0.2, 0, 0, 0, 0], now=t), 'leaves the arm at t = 1 s: ...')
+    assert not refused.success and refused.error_code == -2 and 'leaves the arm' in (
+        refused.message)
+    assert c.mode == Mode.HOLDING

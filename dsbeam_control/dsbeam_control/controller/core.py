@@ -127,6 +127,9 @@ class ControllerCore:
         self._inp = ruckig.InputParameter(6)
         self._out = ruckig.OutputParameter(6)
         self._inp.synchronization = ruckig.Synchronization.Phase
+        self._planner = ruckig.Ruckig(6, self.dt)        # goals are planned offline on these
+        self._plan_inp = ruckig.InputParameter(6)
+        self._plan_inp.synchronization = ruckig.Synchronization.Phase
         self.command_position = None
         self.command_velocity = np.zeros(6)
         self.command_acceleration = np.zeros(6)
@@ -235,8 +238,18 @@ class ControllerCore:
 
         ``now`` [s] (the feedback clock) is when the drives' status is judged; None: the time
         of the last feedback. What is wrong with the goal itself is said first, then whether the
-        arm can move now.
+        arm can move now. The three steps are public so that a node can run the middle one, the
+        slow one (8 ms), away from its control loop: :meth:`prepare`, :func:`path_problem`,
+        :meth:`start`.
         """
+        plan = self.prepare(x, speed_scaling, duration, now)
+        if isinstance(plan, Outcome):
+            return plan
+        return self.start(plan, path_problem(self.geometry, plan.samples, plan.times,
+                                             plan.guess))
+
+    def prepare(self, x, speed_scaling=1.0, duration=0.0, now=None):
+        """The checks and the Ruckig plan of a configuration goal: a Plan, or the refusal."""
         try:
             x = as_config_vector(x)
             check_configuration(self.geometry, x)
@@ -246,7 +259,34 @@ class ControllerCore:
         if isinstance(scaling, Outcome):
             return scaling
         target = rack_lengths_exact(self.geometry, x)
-        return self._plan(x, target, scaling, float(duration))
+        return self._trajectory(x, target, scaling, float(duration))
+
+    def start(self, plan, problem):
+        """Start a prepared plan whose path check said ``problem`` ('' when it is clear).
+
+        The check holds for the state the plan started from; when the command state moved
+        since (a goal that preempts a motion), the plan is made again from the present state
+        and its path checked here.
+        """
+        if problem:
+            return Outcome(False, ErrorCode.OUT_OF_LIMITS, 'goal refused: the path %s' % problem)
+        if not self._state_is(plan.state):
+            again = self._trajectory(plan.x, plan.target, plan.scaling, plan.duration)
+            if isinstance(again, Outcome):
+                return again
+            problem = path_problem(self.geometry, again.samples, again.times, again.guess)
+            if problem:
+                return Outcome(False, ErrorCode.OUT_OF_LIMITS,
+                               'goal refused: the path %s' % problem)
+            plan = again
+        self._set_target(plan)
+        self._otg.reset()
+        self.goal = (plan.x, plan.target, plan.duration_planned)
+        self.abort_reason = ''
+        self.mode, self.message = Mode.MOVING, 'moving to the goal'
+        return Outcome(True, ErrorCode.SUCCESS,
+                       'moving: %.3g s planned' % plan.duration_planned, plan.x, plan.target,
+                       plan.duration_planned)
 
     def move_to_tip(self, position, direction, speed_scaling=1.0, duration=0.0, now=None):
         """Inverse kinematics (warm start from the current configuration), then plan.
@@ -275,28 +315,46 @@ class ControllerCore:
 
     def plan_tip(self, result, speed_scaling, duration, now):
         """Plan the move to a solved tip goal (the IKResult or Outcome of :meth:`solve_tip`)."""
-        if isinstance(result, Outcome):
-            return result
-        if not result.converged:
-            return Outcome(False, ErrorCode.UNREACHABLE,
-                           'tip target unreachable: %s' % result.message,
-                           target=result.x)
-        return self.move_to_configuration(result.x, speed_scaling, duration, now)
+        x = tip_goal_configuration(result)
+        if isinstance(x, Outcome):
+            return x
+        return self.move_to_configuration(x, speed_scaling, duration, now)
 
-    def _plan(self, x, target, scaling, duration):
-        inp = self._inp
+    def _set_target(self, plan, inp=None):
+        """Aim ``inp`` (the live input) at the plan's goal with its limits."""
+        inp = self._inp if inp is None else inp
         inp.control_interface = ruckig.ControlInterface.Position
-        inp.target_position = target.tolist()
+        inp.target_position = plan.target.tolist()
         inp.target_velocity = [0.0] * 6
         inp.target_acceleration = [0.0] * 6
-        velocity, acceleration, jerk = self.planning_limits(scaling)
+        velocity, acceleration, jerk = self.planning_limits(plan.scaling)
         inp.max_velocity = [velocity] * 6
         inp.max_acceleration = [acceleration] * 6
         inp.max_jerk = [jerk] * 6
-        inp.minimum_duration = duration if duration > 0 else None
+        inp.minimum_duration = plan.duration if plan.duration > 0 else None
+
+    def _live_state(self):
+        """The state online Ruckig continues from: (position, velocity, acceleration) lists."""
+        inp = self._inp
+        return (list(inp.current_position), list(inp.current_velocity),
+                list(inp.current_acceleration))
+
+    def _state_is(self, state):
+        return self._live_state() == state
+
+    def _trajectory(self, x, target, scaling, duration):
+        """The Ruckig plan from the present state, and its path samples: a Plan.
+
+        Planned on an input of its own: the live one keeps the running motion until
+        :meth:`start` (a goal refused meanwhile must not redirect it).
+        """
+        plan = Plan(x, target, scaling, duration, self._live_state())
+        inp = self._plan_inp
+        inp.current_position, inp.current_velocity, inp.current_acceleration = plan.state
+        self._set_target(plan, inp)
         trajectory = ruckig.Trajectory(6)
         try:
-            result = self._otg.calculate(inp, trajectory)
+            result = self._planner.calculate(inp, trajectory)
         except (ValueError, RuntimeError) as exc:
             # Ruckig reports some input errors as codes its Python enum does not know.
             return Outcome(False, ErrorCode.INVALID_INPUT,
@@ -309,16 +367,11 @@ class ControllerCore:
                            'duration %.3g s is shorter than the rack '
                            'limits allow (%.3g s at speed scaling %g)'
                            % (duration, trajectory.duration, scaling))
-        problem = self._path_problem(trajectory)
-        if problem:
-            return Outcome(False, ErrorCode.OUT_OF_LIMITS, 'goal refused: the path %s' % problem)
-        self._otg.reset()
-        self.goal = (x, target, trajectory.duration)
-        self.abort_reason = ''
-        self.mode, self.message = Mode.MOVING, 'moving to the goal'
-        return Outcome(True, ErrorCode.SUCCESS,
-                       'moving: %.3g s planned' % trajectory.duration, x, target,
-                       trajectory.duration)
+        plan.duration_planned = trajectory.duration
+        plan.times = np.linspace(0.0, trajectory.duration, _PATH_SAMPLES)
+        plan.samples = np.array([trajectory.at_time(t)[0] for t in plan.times])
+        plan.guess = self.config
+        return plan
 
     def planning_limits(self, scaling):
         """Rack (velocity, acceleration, jerk) limits a motion is planned with at ``scaling``.
@@ -331,17 +384,6 @@ class ControllerCore:
         lim = self.limits
         return lim.velocity * scaling * mv, lim.acceleration * scaling * ma, (
             lim.jerk * scaling * mj)
-
-    def _path_problem(self, trajectory):
-        """Why the planned rack path leaves the arm's limits, or ''."""
-        guess = self.config
-        for t in np.linspace(0.0, trajectory.duration, _PATH_SAMPLES):
-            q = np.array(trajectory.at_time(t)[0])
-            try:
-                guess = configuration_from_racks(self.geometry, q, initial=guess, tol=1e-9).x
-            except ConfigurationError as exc:
-                return 'leaves the arm at t = %.3g s: %s' % (t, exc)
-        return ''
 
     def stop(self):
         """Brake to rest within the jerk limit, then hold."""
@@ -486,6 +528,36 @@ class ControllerCore:
         return self._racks(x), v - n * (n @ v), a - n * (n @ a)
 
 
+@dataclasses.dataclass
+class Plan:
+    """A prepared move: the goal, the state it starts from, its path samples (ControllerCore)."""
+
+    x: np.ndarray                  # goal configuration (5,)
+    target: np.ndarray             # goal racks (6,) [m]
+    scaling: float
+    duration: float                # requested [s] (0: as fast as the limits allow)
+    state: tuple                   # command (q, v, a) the plan starts from
+    duration_planned: float = 0.0  # [s]
+    times: np.ndarray = None       # (_PATH_SAMPLES,) [s]
+    samples: np.ndarray = None     # (_PATH_SAMPLES, 6) rack sets along the path [m]
+    guess: np.ndarray = None       # configuration near the first sample (or None)
+
+
+def path_problem(geometry, samples, times, guess):
+    """Why a planned rack path leaves the arm's limits, or ''.
+
+    ``samples`` (N, 6) rack sets at ``times`` (N,) [s], each estimated from the one before
+    (``guess`` for the first). A module-level function of picklable arguments: the controller
+    node runs it in its worker process (8 ms for 24 samples).
+    """
+    for t, q in zip(times, samples, strict=True):
+        try:
+            guess = configuration_from_racks(geometry, q, initial=guess, tol=1e-9).x
+        except ConfigurationError as exc:
+            return 'leaves the arm at t = %.3g s: %s' % (t, exc)
+    return ''
+
+
 def solve_tip_goal(geometry, tier, position, direction, seed):
     """Inverse kinematics of a tip goal: an IKResult, or the refusing Outcome.
 
@@ -497,6 +569,19 @@ def solve_tip_goal(geometry, tier, position, direction, seed):
                         direction_tol=1e-7)
     except KinematicsError as exc:
         return Outcome(False, ErrorCode.INVALID_INPUT, 'tip target refused: %s' % exc)
+
+
+def tip_goal_configuration(result):
+    """The configuration (5,) of a solved tip goal, or the refusing Outcome.
+
+    ``result`` is what :func:`solve_tip_goal` returned: an IKResult or an Outcome.
+    """
+    if isinstance(result, Outcome):
+        return result
+    if not result.converged:
+        return Outcome(False, ErrorCode.UNREACHABLE, 'tip target unreachable: %s'
+                       % result.message, target=result.x)
+    return result.x
 
 
 def _check_scaling(speed_scaling, minimum):

@@ -45,7 +45,9 @@ from .core import (
     Limits,
     Mode,
     Outcome,
+    path_problem,
     solve_tip_goal,
+    tip_goal_configuration,
 )
 from .follow import follow_trajectory
 from .offload import Offload
@@ -62,6 +64,11 @@ def diagnostic_name(node_name):
     ``diagnostics`` topics are remapped onto one aggregator.
     """
     return '%s: %s' % (node_name, DIAGNOSTIC_TASK)
+
+
+def _dropped():
+    return Outcome(False, ErrorCode.PREEMPTED, 'a newer goal arrived while this one was being '
+                   'solved: dropped')
 
 
 class ControllerNode(GuardedNode):
@@ -152,7 +159,7 @@ class ControllerNode(GuardedNode):
         self.create_subscription(DriveStatus, 'drive_status', self._on_drive_status, 10)
         self.create_service(MoveTo, '~/move_to', self._on_move_to, callback_group=solving)
         self.create_service(Command, '~/stop', self._on_stop)
-        self.create_service(Command, '~/home', self._on_home)
+        self.create_service(Command, '~/home', self._on_home, callback_group=solving)
         self.create_service(ForwardKinematics, '~/forward_kinematics', self._on_fk,
                             callback_group=solving)
         self.create_service(InverseKinematics, '~/inverse_kinematics', self._on_ik,
@@ -249,10 +256,10 @@ class ControllerNode(GuardedNode):
         return response
 
     async def _plan_goal(self, goal):
-        """Plan a TaskGoal; inverse kinematics runs on the worker, planning here.
+        """Plan a TaskGoal; inverse kinematics and the path check run on the worker.
 
-        The newest goal wins: one whose inverse kinematics finishes after a newer goal was
-        requested is dropped as PREEMPTED, never planned over the newer one.
+        The newest goal wins: one whose worker jobs finish after a newer goal was requested is
+        dropped as PREEMPTED, never planned over the newer one.
         """
         now = time.monotonic()
         self._goal_serial += 1
@@ -262,7 +269,8 @@ class ControllerNode(GuardedNode):
                 x = configuration_vector(goal.configuration)
             except KinematicsError as exc:
                 return Outcome(False, ErrorCode.INVALID_INPUT, 'goal refused: %s' % exc)
-            return self.core.move_to_configuration(x, goal.speed_scaling, goal.duration, now)
+            return await self._start_configuration(x, goal.speed_scaling, goal.duration,
+                                                   serial)
         if goal.type != TaskGoal.TYPE_TIP_TARGET:
             return Outcome(False, ErrorCode.INVALID_INPUT,
                            'goal type must be %d (configuration) or %d (tip target), got %d'
@@ -277,10 +285,34 @@ class ControllerNode(GuardedNode):
                                             position, direction, self.core.config)
         if isinstance(result, Outcome):
             return result
+        x = tip_goal_configuration(result)
+        if isinstance(x, Outcome):
+            return x
+        return await self._start_configuration(x, goal.speed_scaling, goal.duration, serial)
+
+    async def _start_configuration(self, x, speed_scaling, duration, serial):
+        """Plan a move to configuration ``x``; its path is checked on the worker (8 ms).
+
+        Started if no newer goal came meanwhile and the drives still can follow. A goal that
+        preempts a motion is checked here (the plan must start from the state of the cycle
+        that starts it, which moves on while the worker checks).
+        """
         if serial != self._goal_serial:
-            return Outcome(False, ErrorCode.PREEMPTED, 'a newer goal arrived while this one '
-                           'was being solved: dropped')
-        return self.core.plan_tip(result, goal.speed_scaling, goal.duration, time.monotonic())
+            return _dropped()
+        if self.core.mode == Mode.MOVING:
+            return self.core.move_to_configuration(x, speed_scaling, duration,
+                                                   time.monotonic())
+        plan = self.core.prepare(x, speed_scaling, duration, time.monotonic())
+        if isinstance(plan, Outcome):
+            return plan
+        problem = await self.solve_on_worker(path_problem, self.geometry, plan.samples,
+                                             plan.times, plan.guess)
+        if isinstance(problem, Outcome):
+            return problem
+        if serial != self._goal_serial:
+            return _dropped()
+        refused = self.core.refusal(time.monotonic())   # the drives may have changed meanwhile
+        return refused if refused is not None else self.core.start(plan, problem)
 
     async def solve_on_worker(self, fn, *args):
         """``fn(*args)`` in the worker process; a BUSY Outcome when too many wait already."""
@@ -338,9 +370,10 @@ class ControllerNode(GuardedNode):
         self._streamed = None
         return self._outcome_to(response, self.core.stop())
 
-    def _on_home(self, request, response):
+    async def _on_home(self, request, response):
         home = [self.get_parameter('home_length').value, 0.0, 0.0, 0.0, 0.0]
-        outcome = self.core.move_to_configuration(home, now=time.monotonic())
+        self._goal_serial += 1
+        outcome = await self._start_configuration(home, 1.0, 0.0, self._goal_serial)
         if outcome.success:
             self._streamed = None
         return self._outcome_to(response, outcome)
