@@ -130,3 +130,20 @@ def test_ctrl_c_to_the_process_group_leaves_the_worker_to_the_controller(tmp_pat
         assert _wait_gone(worker)
     finally:
         _end(proc, worker)
+
+
+def _imported(name):
+    return name in sys.modules
+
+
+def test_preloaded_modules_are_imported_at_start_up_and_a_bad_one_breaks_nothing():
+    o = Offload(preload=('dsbeam_control.controller.core', 'no_such_module_here'))
+    try:
+        future = o.submit(_imported, 'dsbeam_control.controller.core')
+        _wait(future)
+        assert future.result() is True          # before any request needed it
+        future = o.submit(os.getpid)
+        _wait(future)
+        assert future.result() != os.getpid()
+    finally:
+        o.close()

@@ -35,6 +35,7 @@ class RosClient:
         self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._clients = {}     # one client per service: a new one waits for discovery again
 
     def close(self):
         """Destroy the node and shut its context down."""
@@ -54,7 +55,9 @@ class RosClient:
         response reader). Every dsbeam service may run twice: the drive and scene services are
         idempotent and a repeated goal replaces itself.
         """
-        client = self.node.create_client(srv_type, name)
+        client = self._clients.get(name)
+        if client is None:
+            client = self._clients[name] = self.node.create_client(srv_type, name)
         response, ready = call_with_resend(self.executor, client, request, timeout, resend)
         if response is not None:
             return response, ''

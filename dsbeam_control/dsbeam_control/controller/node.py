@@ -128,7 +128,7 @@ class ControllerNode(GuardedNode):
             self.get_parameter('drive_status_timeout').value)
         self.max_waypoints = self.get_parameter('max_waypoints').value
         self._diagnosed_mode = None
-        self._offload = Offload()
+        self._offload = Offload(preload=('dsbeam_control.controller.core',))
         self._goal_serial = 0            # goals requested so far (the newest wins)
         self._target_busy, self._target_next = False, None
         self.stats = CycleStats(1.0 / rate)

@@ -16,6 +16,7 @@ would otherwise wait on its queue forever, an orphan).
 """
 
 import concurrent.futures
+import importlib
 import multiprocessing
 import os
 import signal
@@ -40,11 +41,22 @@ def _worker_start(parent):
                      name='parent_watch').start()
 
 
-class Offload:
-    """Run functions in one worker process; results come back as rclpy Futures."""
+def _import(modules):
+    for name in modules:
+        importlib.import_module(name)
+    return os.getpid()
 
-    def __init__(self, max_pending=4):
+
+class Offload:
+    """Run functions in one worker process; results come back as rclpy Futures.
+
+    ``preload``: modules the worker imports at start-up, so that the first request does not
+    wait for them (the controller's solvers: 0.6 s for the first tip goal otherwise).
+    """
+
+    def __init__(self, max_pending=4, preload=()):
         self.max_pending = max_pending
+        self._preload = tuple(preload)
         self._lock = threading.Lock()
         self._pending = 0
         self._pool = None
@@ -54,7 +66,8 @@ class Offload:
         self._pool = concurrent.futures.ProcessPoolExecutor(
             max_workers=1, mp_context=multiprocessing.get_context('spawn'),
             initializer=_worker_start, initargs=(os.getpid(),))
-        self._pool.submit(os.getpid)     # spawn the worker now, not at the first request
+        # Spawn the worker and import its modules now, not at the first request.
+        self._pool.submit(_import, self._preload)
 
     def submit(self, fn, *args):
         """An rclpy Future of ``fn(*args)``, or None when ``max_pending`` jobs already wait."""
