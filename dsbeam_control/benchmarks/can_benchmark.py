@@ -126,6 +126,17 @@ def paced(geometry, rate, seconds):
         s = (1 - np.cos(np.linspace(0, np.pi, steps))) / 2
         targets = q0[None] + s[:, None] * (goal - q0)[None]
         latency, thread_cpu, command_cpu, motion_latency = [], [], [], []
+        check_cpu = []
+        check = drive.validate
+
+        def timed_check(*args):
+            # The command check alone, inside the real command path (CPU of this thread).
+            c0 = time.thread_time()
+            try:
+                return check(*args)
+            finally:
+                check_cpu.append(time.thread_time() - c0)
+        drive.validate = timed_check
         bits0, process0 = master.bits_on_bus, time.process_time()
         deadline = start = time.monotonic()
         step_at = None
@@ -161,7 +172,9 @@ def paced(geometry, rate, seconds):
             'latency_p99_ms': 1e3 * float(np.percentile(latency, 99)),
             'feedback_lost_cycles': steps - len(latency),
             'command_to_motion_ms': 1e3 * motion_latency[0] if motion_latency else float('nan'),
-            'command_check_cpu_us': 1e6 * float(np.mean(command_cpu)),
+            'command_check_cpu_us': 1e6 * float(np.mean(check_cpu)),
+            'command_cpu_us': 1e6 * float(np.mean(command_cpu)),
+            'full_checks': check.full_checks,
             'cycle_cpu_us': 1e6 * float(np.mean(thread_cpu)),
             'process_cpu_per_cycle_us': 1e6 * process_cpu / steps,
             'final_error_counts': float(np.max(np.abs(drive.master.position - drive.scaling
@@ -170,6 +183,37 @@ def paced(geometry, rate, seconds):
     finally:
         master.close()
         emulation.close()
+
+
+def check_side_by_side(geometry, rate=500.0):
+    """The stream command check against the full one on the same stream, one thread.
+
+    A smooth 3D move at the rack speed limit sampled at ``rate`` (0.1 mm per command at 500 Hz),
+    each command checked by RackCommandValidator (as the drivers do) and by the full
+    validate_rack_command warm-started from the last result, alternately, so both see the same
+    machine. Returns per-command means [us], the number of full checks and whether every
+    decision agreed.
+    """
+    from dsbeam_control.drive.commands import RackCommandValidator, validate_rack_command
+    x0 = np.array([0.2, 5.0, -3.0, 20.0, 10.0])
+    x1 = np.array([0.3, -10.0, 8.0, -40.0, 30.0])
+    q0, q1 = rack_lengths_exact(geometry, x0), rack_lengths_exact(geometry, x1)
+    count = int(np.max(np.abs(q1 - q0)) / (geometry.rack_max_velocity / rate)) + 1
+    stream = [rack_lengths_exact(geometry, x0 + t * (x1 - x0)) for t in np.linspace(0, 1, count)]
+    validate = RackCommandValidator(geometry)
+    stream_times, full_times, last, agreed = [], [], None, True
+    for q in stream:
+        c0 = time.perf_counter()
+        fast = validate(RACK_NAMES, q)[0]
+        c1 = time.perf_counter()
+        full, _, last = validate_rack_command(geometry, RACK_NAMES, q, initial=last)
+        c2 = time.perf_counter()
+        stream_times.append(c1 - c0)
+        full_times.append(c2 - c1)
+        agreed &= bool(np.array_equal(fast, full))
+    return {'commands': count, 'stream_check_us': 1e6 * float(np.mean(stream_times)),
+            'full_check_us': 1e6 * float(np.mean(full_times)),
+            'full_checks': validate.full_checks, 'agreed': agreed}
 
 
 def stack_run(rate, seconds):
@@ -187,8 +231,16 @@ def stack_run(rate, seconds):
                   driver_params=['rate:=%.1f' % rate])
     client = RosClient('can_benchmark')
     try:
-        response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
-        if response is None or not response.success:
+        # The emulated drives share can_driver's process: while it starts up (imports, the
+        # first solves) a heartbeat can come late and fault a drive. As a user would: recover,
+        # then enable again.
+        for _ in range(3):
+            response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
+            if response is not None and response.success:
+                break
+            client.call(Command, 'drive/recover', Command.Request(), 30.0)
+            client.spin_until(lambda: False, 1.0)
+        else:
             raise RuntimeError(error or response.message)
         counter = start_probe('count', 'joint_states', str(seconds))
         pids = {name: child.pid for name, child in zip(stack.names, stack.children,
@@ -214,9 +266,20 @@ def main(argv=None):
     """Run the benchmark, print and save the table."""
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--check-only', action='store_true',
+                        help='only the command checks side by side (results/command_check.*)')
     args = parser.parse_args(argv)
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL)     # as can_driver does
     geometry = ArmGeometry.default()
+    side = check_side_by_side(geometry)
+    check_text = ('Command check side by side on one thread, %(commands)d commands of a 3D move at '
+                  'the rack speed limit at 500 Hz: stream check **%(stream_check_us).0f us**, '
+                  'full check %(full_check_us).0f us per command (%(full_checks)d full checks '
+                  'inside the stream check; every decision agreed: %(agreed)s).' % side)
+    write_results(RESULTS, 'command_check', check_text + '\n', [side])
+    print(check_text)
+    if args.check_only:
+        return 0
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)     # as can_driver does
     seconds = 1.0 if args.quick else 4.0
     budget = driver_budget(BITRATE, 0.05)
     limit = budget.max_rate(1.0)
@@ -226,7 +289,7 @@ def main(argv=None):
         'CAN driver benchmark (%s, Python %s, %s): CanMaster + CanDrive against six emulated '
         'CiA 402 drives on the python-can virtual bus, %g s per case' % (
             platform.machine(), platform.python_version(), time.strftime('%Y-%m-%d'), seconds),
-        '',
+        '', check_text, '',
         'PDO mapping: %d frames and %d bits per cycle with worst-case stuffing, plus %.0f bit/s '
         'of heartbeats and status; at %d bit/s the bus carries at most **%.0f cycles/s** '
         '(100 %% load), %.0f at the 50 %% ceiling.' % (
@@ -238,16 +301,18 @@ def main(argv=None):
         '',
         '| rate [Hz] | achieved [Hz] | bus load measured / budget | SYNC to feedback median / '
         'p99 [ms] | cycles without feedback in time | command to motion [ms] | CPU per cycle: '
-        'command check / cycle / whole process [us] | final error [counts] |',
-        '|---|---|---|---|---|---|---|---|']
+        'command check / whole command (check, units, RPDO frames) / cycle / whole process '
+        '[us] | full checks | final error [counts] |',
+        '|---|---|---|---|---|---|---|---|---|']
     for r in rows:
         lines.append('| %.0f | %.1f | %.1f %% / %.1f %% | %.3f / %.3f | %d | %.2f | %.0f / %.0f / '
-                     '%.0f | %.0f |' % (
+                     '%.0f / %.0f | %d of %d | %.0f |' % (
                          r['rate_hz'], r['achieved_hz'], 100 * r['measured_bus_load'],
                          100 * r['budget_bus_load'], r['latency_median_ms'], r['latency_p99_ms'],
                          r['feedback_lost_cycles'], r['command_to_motion_ms'],
-                         r['command_check_cpu_us'], r['cycle_cpu_us'],
-                         r['process_cpu_per_cycle_us'], r['final_error_counts']))
+                         r['command_check_cpu_us'], r['command_cpu_us'], r['cycle_cpu_us'],
+                         r['process_cpu_per_cycle_us'], r['full_checks'],
+                         int(r['rate_hz'] * seconds), r['final_error_counts']))
     ceiling = math.floor(budget.max_rate(0.5))
     e2e = stack_run(float(ceiling), 10.0 if args.quick else 60.0)
     lines += [

@@ -7,7 +7,7 @@ table into README.md between the controller-benchmark markers.
 
 1. Node timing (controller and sim_node as separate processes): achieved rate and period jitter
    (p50, p99, max, from the controller's /diagnostics), controller busy time per cycle, and the
-   latency from a move_to request to the first rack command of the new motion, at 250, 500 and
+   latency from a move_to request to the first rack command that moves, at 250, 500 and
    1000 Hz.
 2. Core timing (no ROS, same process): Ruckig update, consistency projection and IK per call.
 3. Interpolation: the consistency residual of the command stream, ``rack`` (straight line in
@@ -135,6 +135,9 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
         response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
         if response is None:
             raise RuntimeError(error)
+        if not client.spin_until(lambda: truth, 30.0) or not stack.alive():
+            raise RuntimeError('no arm state from sim_node (children alive: %s)'
+                               % stack.alive())
         # Discovery first, so that the latency below is the controller's, not DDS matching.
         client.call(MoveTo, 'controller/move_to', MoveTo.Request(), 15.0)
         for position, direction in targets:
@@ -144,17 +147,20 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             t.position.x, t.position.y, t.position.z = (float(v) for v in position)
             t.direction.x, t.direction.y, t.direction.z = (float(v) for v in direction)
             request.goal.speed_scaling = float(speed)
+            held = len(commands)             # the arm holds: every command so far is the same
             sent = time.monotonic()
             response, error = client.call(MoveTo, 'controller/move_to', request, 15.0)
             if response is None or not response.success:
                 errors.append(float('nan'))
                 continue
-            # Latency: from sending the request to the first command after the answer.
-            client.spin_until(lambda s=sent: any(x > s for x in stamps), 2.0)
-            first = min((x for x in stamps if x > sent), default=float('nan'))
-            latencies.append(first - sent)
-            # A late cycle slows the motion (one Ruckig step per tick): allow for it.
-            client.spin_until(lambda: False, response.planned_duration * 2.0 + 0.5)
+            # Latency: from sending the request to the first command that moves (inverse
+            # kinematics and the path check run in the controller's worker meanwhile).
+            def moved(start=held):
+                return next((stamps[k] for k in range(start, len(commands)) if np.any(
+                    commands[k][1] != commands[start - 1][1])), None)
+            client.spin_until(lambda: moved() is not None, 2.0)
+            latencies.append((moved() or float('nan')) - sent)
+            client.spin_until(lambda: False, response.planned_duration + 0.5)
             msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
             p = msg.tip_pose.position
             errors.append(float(np.linalg.norm(np.array([p.x, p.y, p.z]) - position)))
@@ -253,7 +259,7 @@ def main(argv=None):
                                                   time.strftime('%Y-%m-%d')), '']
     rows = []
     lines += ['| configured rate [Hz] | achieved [Hz] | period p50 [ms] | p99 [ms] | max [ms] '
-              '| busy per cycle [ms] | goal to first command [ms] | max tip error [m] |',
+              '| busy per cycle [ms] | goal to first moving command [ms] | max tip error [m] |',
               '|---|---|---|---|---|---|---|---|']
     for rate in () if args.ceiling_only else (250.0, 500.0, 1000.0):
         r = node_run(rate, targets)
