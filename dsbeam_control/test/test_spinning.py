@@ -31,20 +31,24 @@ def advance(clock, watch, seconds, stalled_at=None):
         clock.now += stalled_at
 
 
-def test_without_a_stall_it_is_a_wall_clock_deadline():
+@pytest.fixture
+def one_second():
+    """A fake clock, a watch on it and a deadline of 1 s."""
     clock = FakeClock()
     watch = StallWatch(clock)
-    deadline = AwakeDeadline(1.0, watch)
+    return clock, watch, AwakeDeadline(1.0, watch)
+
+
+def test_without_a_stall_it_is_a_wall_clock_deadline(one_second):
+    clock, watch, deadline = one_second
     advance(clock, watch, 0.95)
     assert not deadline.expired()
     advance(clock, watch, 0.1)
     assert deadline.expired()
 
 
-def test_a_stall_pushes_the_deadline_back_even_before_the_watch_wakes():
-    clock = FakeClock()
-    watch = StallWatch(clock)
-    deadline = AwakeDeadline(1.0, watch)
+def test_a_stall_pushes_the_deadline_back_even_before_the_watch_wakes(one_second):
+    clock, watch, deadline = one_second
     advance(clock, watch, 0.5, stalled_at=2.2)      # the whole machine stalled (recorded: 2.2 s)
     # Polled before the watch's thread woke up from the stall: the pending stall counts.
     assert deadline.remaining() == pytest.approx(0.5, abs=PERIOD + 1e-9)
@@ -55,10 +59,8 @@ def test_a_stall_pushes_the_deadline_back_even_before_the_watch_wakes():
     assert deadline.expired()
 
 
-def test_late_wake_ups_below_the_stall_threshold_are_time_spent():
-    clock = FakeClock()
-    watch = StallWatch(clock)
-    deadline = AwakeDeadline(1.0, watch)
+def test_late_wake_ups_below_the_stall_threshold_are_time_spent(one_second):
+    clock, watch, deadline = one_second
     for _ in range(10):
         clock.now += PERIOD + 0.9 * STALL         # a busy process, not a stalled one
         watch.tick()
