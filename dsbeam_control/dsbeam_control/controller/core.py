@@ -536,7 +536,7 @@ class Plan:
     target: np.ndarray             # goal racks (6,) [m]
     scaling: float
     duration: float                # requested [s] (0: as fast as the limits allow)
-    state: tuple                   # command (q, v, a) the plan starts from
+    state: tuple                   # Ruckig's (position, velocity, acceleration) it starts from
     duration_planned: float = 0.0  # [s]
     times: np.ndarray = None       # (_PATH_SAMPLES,) [s]
     samples: np.ndarray = None     # (_PATH_SAMPLES, 6) rack sets along the path [m]
