@@ -58,6 +58,37 @@ def checked_fields(geometry, names, position, velocity=(), acceleration=()):
 
     Returns (positions (6,), velocities (6,)) in rack order; raises CommandError.
     """
+    order = _rack_order(names)
+    arrays = []
+    for label, values, optional in (('position', position, False), ('velocity', velocity, True),
+                                    ('acceleration', acceleration, True)):
+        values = np.array(values, dtype=float)    # a copy: the caller keeps its own
+        if optional and values.size == 0:
+            arrays.append(np.zeros(6))
+            continue
+        if values.shape != (6,):
+            raise CommandError('rack command %s needs 6 entries (one per name), got %d'
+                               % (label, values.size))
+        if not np.isfinite(values).all():
+            raise CommandError('rack command %s must be finite, got %s' % (label, values))
+        arrays.append(values if order is None else values[order])
+    speed, vmax = float(np.abs(arrays[1]).max()), geometry.rack_max_velocity
+    if speed > vmax * _VELOCITY_SLACK:
+        raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s' % (speed, vmax))
+    return arrays[0], arrays[1]
+
+
+# The rack order of each valid name sequence seen so far (None: already in rack order). Only
+# valid sequences are kept, so at most 6! = 720: a stream sends the same one every cycle.
+_ORDERS = {}
+
+
+def _rack_order(names):
+    try:
+        key = tuple(names)
+        return _ORDERS[key]
+    except (TypeError, KeyError):
+        pass
     names = list(names)
     if any(not isinstance(n, str) for n in names):
         raise CommandError('rack command names must be strings, got %r' % (names[:8],))
@@ -65,24 +96,8 @@ def checked_fields(geometry, names, position, velocity=(), acceleration=()):
         raise CommandError('rack command names must be exactly %s (any order), got %s'
                            % (', '.join(RACK_NAMES), names))
     order = [names.index(n) for n in RACK_NAMES]
-    arrays = {}
-    for label, values, optional in (('position', position, False), ('velocity', velocity, True),
-                                    ('acceleration', acceleration, True)):
-        values = np.asarray(values, dtype=float)
-        if optional and values.size == 0:
-            arrays[label] = np.zeros(6)
-            continue
-        if values.shape != (6,):
-            raise CommandError('rack command %s needs 6 entries (one per name), got %d'
-                               % (label, values.size))
-        if not np.all(np.isfinite(values)):
-            raise CommandError('rack command %s must be finite, got %s' % (label, values))
-        arrays[label] = values[order]
-    vmax = geometry.rack_max_velocity
-    if np.max(np.abs(arrays['velocity'])) > vmax * _VELOCITY_SLACK:
-        raise CommandError('rack velocity %.4g m/s exceeds the limit %.4g m/s'
-                           % (np.max(np.abs(arrays['velocity'])), vmax))
-    return arrays['position'], arrays['velocity']
+    _ORDERS[tuple(names)] = None if order == list(range(6)) else order
+    return _ORDERS[tuple(names)]
 
 
 def _check_configuration(geometry, q, initial, max_inconsistency):
@@ -155,4 +170,4 @@ class RackCommandValidator:
         x, _, vector = proposed
         length, bend = limit_clearance(self.geometry, x)
         return (length > self.LENGTH_CLEARANCE and bend > self.BEND_CLEARANCE
-                and float(np.max(np.abs(vector))) <= 0.5 * self.max_inconsistency)
+                and float(np.abs(vector).max()) <= 0.5 * self.max_inconsistency)

@@ -138,7 +138,7 @@ class ExactRacksFloats:
 
     def __call__(self, x):
         """Rack lengths (6,) [m] of configuration ``x`` (5,)."""
-        length, ax, ay, bx, by = (float(v) for v in x)
+        length, ax, ay, bx, by = x.tolist() if hasattr(x, 'tolist') else (float(v) for v in x)
         ux, uy = ax * length + bx * length * length / 2, ay * length + by * length * length / 2
         out = [length + px * ux + py * uy for px, py in self._parallel]
         free = self._body - length
