@@ -168,3 +168,17 @@ def test_the_stream_check_decides_like_the_full_check_along_paths_across_the_lim
 def _peak(geometry, x):
     from dsbeam_control.kinematics.configuration import bend_ratio
     return float(bend_ratio(geometry, np.asarray(x)))
+
+
+def test_the_stream_check_keeps_each_name_order_apart(geometry):
+    validate = RackCommandValidator(geometry)
+    q = rack_lengths_exact(geometry, [0.2, 1.0, 2.0, 0, 0])
+    names = list(RACK_NAMES)
+    for _ in range(2):
+        np.testing.assert_array_equal(validate(names[::-1], q[::-1])[0], q)
+        np.testing.assert_array_equal(validate(names, q)[0], q)
+        swapped = [names[1], names[0], *names[2:]]
+        np.testing.assert_array_equal(validate(swapped, [q[1], q[0], *q[2:]])[0], q)
+    for bad in ([['rack_p0'], *names[1:]], [*names[:5], 7], names[:5]):
+        with pytest.raises(CommandError, match='names must be'):
+            validate(bad, q[:len(bad)])

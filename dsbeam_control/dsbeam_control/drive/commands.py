@@ -53,12 +53,14 @@ def validate_rack_command(geometry, names, position, velocity=(), acceleration=(
                                                        max_inconsistency)
 
 
-def checked_fields(geometry, names, position, velocity=(), acceleration=()):
+def checked_fields(geometry, names, position, velocity=(), acceleration=(), orders=None):
     """The cheap part of :func:`validate_rack_command`: names, sizes, finite, the velocity limit.
 
+    ``orders``, a dict the caller keeps (a stream's validator), remembers the rack order of each
+    valid name sequence seen (at most 6! = 720; a stream sends the same one every cycle).
     Returns (positions (6,), velocities (6,)) in rack order; raises CommandError.
     """
-    order = _rack_order(names)
+    order = _rack_order(names, {} if orders is None else orders)
     arrays = []
     for label, values, optional in (('position', position, False), ('velocity', velocity, True),
                                     ('acceleration', acceleration, True)):
@@ -78,15 +80,10 @@ def checked_fields(geometry, names, position, velocity=(), acceleration=()):
     return arrays[0], arrays[1]
 
 
-# The rack order of each valid name sequence seen so far (None: already in rack order). Only
-# valid sequences are kept, so at most 6! = 720: a stream sends the same one every cycle.
-_ORDERS = {}
-
-
-def _rack_order(names):
+def _rack_order(names, orders):
+    """Indices that put ``names`` in rack order (None: already in it); kept in ``orders``."""
     try:
-        key = tuple(names)
-        return _ORDERS[key]
+        return orders[tuple(names)]
     except (TypeError, KeyError):
         pass
     names = list(names)
@@ -96,8 +93,8 @@ def _rack_order(names):
         raise CommandError('rack command names must be exactly %s (any order), got %s'
                            % (', '.join(RACK_NAMES), names))
     order = [names.index(n) for n in RACK_NAMES]
-    _ORDERS[tuple(names)] = None if order == list(range(6)) else order
-    return _ORDERS[tuple(names)]
+    orders[tuple(names)] = order = None if order == list(range(6)) else order
+    return order
 
 
 def _check_configuration(geometry, q, initial, max_inconsistency):
@@ -141,12 +138,13 @@ class RackCommandValidator:
         self.geometry = geometry
         self.max_inconsistency = max_inconsistency
         self._stream = RackStream(geometry, nodes=8, reanchor_step=2e-3)
+        self._orders = {}
         self.full_checks = 0
 
     def __call__(self, names, position, velocity=(), acceleration=()):
         """Check one command of the stream (see validate_rack_command)."""
         positions, velocities = checked_fields(self.geometry, names, position, velocity,
-                                               acceleration)
+                                               acceleration, self._orders)
         if self._clear(self._stream.propose(positions, self.CONVERGE)):
             self._stream.accept()
             return positions, velocities
