@@ -258,3 +258,23 @@ def test_default_software_limits_contain_every_reachable_rack_length(geometry, r
         for x in random_configurations(geometry, rng, 2000, bend=bend):
             q = rack_lengths_exact(geometry, x)
             assert np.all(q >= limits[:, 0]) and np.all(q <= limits[:, 1])
+
+
+def test_the_named_objects_and_codes_are_the_standards():
+    """The one source of CANopen numbers (protocol.py, cia402.py) against CiA 301 and 402."""
+    assert co.DEVICE_TYPE == (0x1000, 0, 4, False)
+    assert co.ERROR_REGISTER == (0x1001, 0, 1, False)
+    assert co.PRODUCER_HEARTBEAT_TIME == (0x1017, 0, 2, False)
+    assert (co.RPDO_COMMUNICATION, co.RPDO_MAPPING, co.TPDO_COMMUNICATION, co.TPDO_MAPPING,
+            co.PDO_PARAMETERS_END) == (0x1400, 0x1600, 0x1800, 0x1A00, 0x1C00)
+    assert (co.PDO_COB_ID, co.PDO_TRANSMISSION_TYPE, co.PDO_EVENT_TIMER) == (1, 2, 5)
+    assert co.TPDO_BASE == (0x180, 0x280, 0x380, 0x480)
+    assert co.RPDO_BASE == (0x200, 0x300, 0x400, 0x500)
+    assert (co.EMCY_BASE, co.SDO_TX_BASE, co.SDO_RX_BASE, co.HEARTBEAT_BASE) == (
+        0x080, 0x580, 0x600, 0x700)
+    assert p402.ERROR_CODE == (0x603F, 0, 2, False)
+    assert (co.EMCY_ERROR_RESET, co.EMCY_OVER_CURRENT, co.EMCY_PDO_LENGTH) == (
+        0x0000, 0x2310, 0x8210)
+    assert co.CAN_ERR_BUSOFF == 0x40      # linux/can/error.h
+    for base in (*co.TPDO_BASE, *co.RPDO_BASE, co.EMCY_BASE, co.SDO_TX_BASE, co.HEARTBEAT_BASE):
+        assert base & co.COB_FUNCTION_MASK == base and (base + 127) & co.COB_NODE_MASK == 127

@@ -8,6 +8,7 @@ CiA 402 (IEC 61800-7-201).
 import enum
 
 # Objects of the drive profile used here (index, subindex, size [bytes], signed).
+ERROR_CODE = (0x603F, 0, 2, False)
 CONTROLWORD = (0x6040, 0, 2, False)
 STATUSWORD = (0x6041, 0, 2, False)
 MODES_OF_OPERATION = (0x6060, 0, 1, True)

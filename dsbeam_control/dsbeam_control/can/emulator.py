@@ -21,30 +21,30 @@ from . import protocol as co
 from .pdo import COB_ID_INVALID, ON_CHANGE, SYNCHRONOUS, pdo_struct, unpack_mapping_entry
 
 # Objects the master may not write.
-_READ_ONLY = {(0x1000, 0), (0x1001, 0), (0x603F, 0), p402.STATUSWORD[:2],
+_READ_ONLY = {co.DEVICE_TYPE[:2], co.ERROR_REGISTER[:2], p402.ERROR_CODE[:2], p402.STATUSWORD[:2],
               p402.MODES_DISPLAY[:2], p402.POSITION_ACTUAL[:2], p402.VELOCITY_ACTUAL[:2]}
 _DEVICE_TYPE_SERVO = 0x00020192   # CiA 402, servo drive
 
 
 def _object_table():
     """(index, subindex) -> (size, signed) of every object of the emulated dictionary."""
-    table = {(0x1000, 0): (4, False), (0x1001, 0): (1, False), (0x1017, 0): (2, False),
-             (0x603F, 0): (2, False)}
-    for obj in (p402.CONTROLWORD, p402.STATUSWORD, p402.MODES_OF_OPERATION, p402.MODES_DISPLAY,
+    table = {}
+    for obj in (co.DEVICE_TYPE, co.ERROR_REGISTER, co.PRODUCER_HEARTBEAT_TIME, p402.ERROR_CODE,
+                p402.CONTROLWORD, p402.STATUSWORD, p402.MODES_OF_OPERATION, p402.MODES_DISPLAY,
                 p402.POSITION_ACTUAL, p402.VELOCITY_ACTUAL, p402.TARGET_POSITION,
                 p402.HOME_OFFSET, p402.SOFT_LIMIT_MIN, p402.SOFT_LIMIT_MAX,
                 p402.MAX_PROFILE_VELOCITY, p402.PROFILE_VELOCITY, p402.PROFILE_ACCELERATION,
                 p402.QUICK_STOP_DECELERATION, p402.HOMING_METHOD, p402.INTERPOLATION_PERIOD,
                 p402.INTERPOLATION_EXPONENT):
         table[obj[:2]] = obj[2:]
-    for base in (0x1400, 0x1800):           # PDO communication: COB-ID, transmission type
-        for n in range(4):
-            table[(base + n, 1)] = (4, False)
-            table[(base + n, 2)] = (1, False)
-            if base == 0x1800:
-                table[(base + n, 5)] = (2, False)   # event timer [ms]
-    for base in (0x1600, 0x1A00):           # PDO mapping: count, up to 8 entries
-        for n in range(4):
+    for base in (co.RPDO_COMMUNICATION, co.TPDO_COMMUNICATION):   # COB-ID, transmission type
+        for n in range(co.PDO_RECORDS):
+            table[(base + n, co.PDO_COB_ID)] = (4, False)
+            table[(base + n, co.PDO_TRANSMISSION_TYPE)] = (1, False)
+            if base == co.TPDO_COMMUNICATION:
+                table[(base + n, co.PDO_EVENT_TIMER)] = (2, False)   # [ms]
+    for base in (co.RPDO_MAPPING, co.TPDO_MAPPING):           # PDO mapping: count, up to 8
+        for n in range(co.PDO_RECORDS):
             table[(base + n, 0)] = (1, False)
             for sub in range(1, 9):
                 table[(base + n, sub)] = (4, False)
@@ -64,7 +64,7 @@ class EmulatedDrive:
         self.position = float(position)        # motor position [counts]
         self.velocity = 0.0                    # [counts/s]
         self.od = {key: 0 for key in _TABLE}
-        self.od.update({(0x1000, 0): _DEVICE_TYPE_SERVO, p402.MAX_PROFILE_VELOCITY[:2]:
+        self.od.update({co.DEVICE_TYPE[:2]: _DEVICE_TYPE_SERVO, p402.MAX_PROFILE_VELOCITY[:2]:
                         int(max_velocity), p402.PROFILE_VELOCITY[:2]: int(max_velocity / 4),
                         p402.PROFILE_ACCELERATION[:2]: int(max_velocity * 10),
                         p402.QUICK_STOP_DECELERATION[:2]: int(max_velocity * 50),
@@ -87,10 +87,12 @@ class EmulatedDrive:
     # ---------------------------------------------------------------------------- NMT and SDO
     def reset_communication(self):
         """Default PDO set, pre-operational, boot-up message (NMT reset communication)."""
-        for n in range(4):
-            self.od[(0x1400 + n, 1)] = (0x200 + 0x100 * n + self.node_id) | COB_ID_INVALID
-            self.od[(0x1800 + n, 1)] = (0x180 + 0x100 * n + self.node_id) | COB_ID_INVALID
-            self.od[(0x1600 + n, 0)] = self.od[(0x1A00 + n, 0)] = 0
+        for n in range(co.PDO_RECORDS):
+            self.od[(co.RPDO_COMMUNICATION + n, co.PDO_COB_ID)] = (
+                co.RPDO_BASE[n] + self.node_id) | COB_ID_INVALID
+            self.od[(co.TPDO_COMMUNICATION + n, co.PDO_COB_ID)] = (
+                co.TPDO_BASE[n] + self.node_id) | COB_ID_INVALID
+            self.od[(co.RPDO_MAPPING + n, 0)] = self.od[(co.TPDO_MAPPING + n, 0)] = 0
         self._pending_rpdo.clear()
         self._event_sent.clear()
         self._tpdos = self._rpdos = None
@@ -140,7 +142,7 @@ class EmulatedDrive:
         if problem:
             return self._emit(reply, co.sdo_abort(index, subindex, problem))
         self.od[key] = value
-        if 0x1400 <= index < 0x1C00:
+        if co.RPDO_COMMUNICATION <= index < co.PDO_PARAMETERS_END:
             self._tpdos = self._rpdos = None
         if key == p402.MODES_OF_OPERATION[:2]:
             self.od[p402.MODES_DISPLAY[:2]] = value      # the switch is immediate here
@@ -155,10 +157,12 @@ class EmulatedDrive:
             return co.ABORT_RANGE
         if key == p402.HOMING_METHOD[:2] and value not in (0, p402.HOMING_CURRENT_POSITION):
             return co.ABORT_RANGE
-        if 0x1600 <= index < 0x1604 or 0x1A00 <= index < 0x1A04:
+        rpdo_map = co.RPDO_MAPPING <= index < co.RPDO_MAPPING + co.PDO_RECORDS
+        if rpdo_map or co.TPDO_MAPPING <= index < co.TPDO_MAPPING + co.PDO_RECORDS:
             # Mapping may change only while the PDO is disabled (CiA 301).
-            comm = (0x1400 if index < 0x1A00 else 0x1800) + (index & 0xF)
-            if not self.od[(comm, 1)] & COB_ID_INVALID:
+            comm = (co.RPDO_COMMUNICATION if rpdo_map else co.TPDO_COMMUNICATION) + (
+                index & 0xF)
+            if not self.od[(comm, co.PDO_COB_ID)] & COB_ID_INVALID:
                 return co.ABORT_STATE
             if subindex == 0:
                 entries = [unpack_mapping_entry(self.od[(index, s)]) for s in range(1, value + 1)]
@@ -182,15 +186,16 @@ class EmulatedDrive:
         """Store an RPDO: synchronous, it takes effect at the next SYNC."""
         if self._rpdos is None:
             self._rpdos = {}
-            for k in range(4):
-                objects = self._mapping(0x1600, k)
-                if not self.od[(0x1400 + k, 1)] & COB_ID_INVALID and objects:
+            for k in range(co.PDO_RECORDS):
+                objects = self._mapping(co.RPDO_MAPPING, k)
+                if not self.od[(co.RPDO_COMMUNICATION + k, co.PDO_COB_ID)] & COB_ID_INVALID and (
+                        objects):
                     self._rpdos[k] = (objects, pdo_struct(objects))
         if self.nmt_state != co.OPERATIONAL or n not in self._rpdos:
             return      # not operational, or not a configured PDO: CiA 301 ignores it
         objects, layout = self._rpdos[n]
         if len(data) != layout.size:
-            return      # a real drive would send EMCY 0x8210 (PDO length) here
+            return      # a real drive would send EMCY_PDO_LENGTH here
         for obj, value in zip(objects, layout.unpack(bytes(data)), strict=True):
             self._pending_rpdo[obj[:2]] = value
 
@@ -216,13 +221,14 @@ class EmulatedDrive:
         """
         if self._tpdos is None:
             self._tpdos = []
-            for n in range(4):
-                cob = self.od[(0x1800 + n, 1)]
-                objects = self._mapping(0x1A00, n)
+            for n in range(co.PDO_RECORDS):
+                comm = co.TPDO_COMMUNICATION + n
+                cob = self.od[(comm, co.PDO_COB_ID)]
+                objects = self._mapping(co.TPDO_MAPPING, n)
                 if not cob & COB_ID_INVALID and objects:
-                    self._tpdos.append((n, cob & 0x7FF, objects, pdo_struct(objects),
-                                        self.od[(0x1800 + n, 2)],
-                                        self.od[(0x1800 + n, 5)] / 1000.0))
+                    self._tpdos.append((n, cob & co.COB_ID_MASK, objects, pdo_struct(objects),
+                                        self.od[(comm, co.PDO_TRANSMISSION_TYPE)],
+                                        self.od[(comm, co.PDO_EVENT_TIMER)] / 1000.0))
         return self._tpdos
 
     def send_tpdos(self, now, transmission):
@@ -255,8 +261,8 @@ class EmulatedDrive:
         before = self.power
         self.power = p402.apply_controlword(self.power, word, self._last_controlword)
         if before == p402.PowerState.FAULT and self.power != before:
-            self.od[(0x603F, 0)] = self.od[(0x1001, 0)] = 0
-            self._emit(co.EMCY_BASE + self.node_id, co.emcy(0x0000, 0))   # error reset
+            self.od[p402.ERROR_CODE[:2]] = self.od[co.ERROR_REGISTER[:2]] = 0
+            self._emit(co.EMCY_BASE + self.node_id, co.emcy(co.EMCY_ERROR_RESET, 0))
         if self.power == p402.PowerState.OPERATION_ENABLED and (
                 before != p402.PowerState.OPERATION_ENABLED):
             # Enabling holds where the motor is: no jump to a stale target.
@@ -336,17 +342,17 @@ class EmulatedDrive:
         self.od[p402.STATUSWORD[:2]] = p402.statusword(self.power, extra)
 
     # ------------------------------------------------------------------ faults and heartbeat
-    def inject_fault(self, error_code=0x2310, register=0x03):
+    def inject_fault(self, error_code=co.EMCY_OVER_CURRENT, register=co.ERROR_REGISTER_CURRENT):
         """A drive fault: fault reaction, then FAULT, with an EMCY frame carrying the code."""
         self.power = p402.PowerState.FAULT_REACTION_ACTIVE
-        self.od[(0x603F, 0)], self.od[(0x1001, 0)] = error_code, register
+        self.od[p402.ERROR_CODE[:2]], self.od[co.ERROR_REGISTER[:2]] = error_code, register
         self._publish_statusword()
         self._emit(co.EMCY_BASE + self.node_id, co.emcy(error_code, register))
         self.send_tpdos(time.monotonic(), ON_CHANGE)
 
     def heartbeat_due(self, now):
         """Send the producer heartbeat when its period (0x1017, ms) has passed."""
-        period = self.od[(0x1017, 0)] / 1000.0
+        period = self.od[co.PRODUCER_HEARTBEAT_TIME[:2]] / 1000.0
         if period <= 0 or now < self._next_heartbeat or self.heartbeat_lost:
             return
         self._next_heartbeat = now + period
@@ -417,7 +423,7 @@ class DriveEmulation:
                 if not drive.silent:
                     drive.on_sync(now)
             return
-        function, nid = cob & 0x780, cob & 0x7F
+        function, nid = cob & co.COB_FUNCTION_MASK, cob & co.COB_NODE_MASK
         drive = self.drives.get(nid)
         if drive is None or drive.silent:
             return          # not ours (another node's traffic, or our own replies)
@@ -426,7 +432,7 @@ class DriveEmulation:
         elif function in co.RPDO_BASE:
             drive.on_rpdo(co.RPDO_BASE.index(function), msg.data)
 
-    def inject_fault(self, node_id, error_code=0x2310):
+    def inject_fault(self, node_id, error_code=co.EMCY_OVER_CURRENT):
         """Fault one drive (thread-safe)."""
         with self._lock:
             self.drives[node_id].inject_fault(error_code)

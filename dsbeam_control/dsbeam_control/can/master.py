@@ -31,9 +31,8 @@ from .pdo import (
     mapping_entry,
     pdo_struct,
 )
+from .protocol import CAN_ERR_BUSOFF, CAN_ERR_TX_TIMEOUT
 
-# SocketCAN error-frame classes (linux/can/error.h), carried in the identifier of error frames.
-CAN_ERR_TX_TIMEOUT, CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x1, 0x4, 0x40, 0x100
 # A process running the master has receive (and emulation) threads besides its executor; numpy's
 # linalg releases the GIL and getting it back can wait a whole switch interval (5 ms by default,
 # longer than a cycle; the command check's small SVD was seen an order of magnitude slower in
@@ -184,7 +183,7 @@ class CanMaster:
         if msg.is_extended_id or msg.is_remote_frame or msg.is_fd:
             self.counters['unexpected'] += 1
             return
-        function, nid = cob & 0x780, cob & 0x7F
+        function, nid = cob & co.COB_FUNCTION_MASK, cob & co.COB_NODE_MASK
         i = self._index.get(nid)
         if i is None or cob in (co.NMT_ID, co.SYNC_ID):
             self.counters['unexpected'] += 1
@@ -291,20 +290,22 @@ class CanMaster:
 
     def _configure(self, nid, i):
         cfg = self.config
-        device_type = self.sdo_read(nid, (0x1000, 0, 4, False))
-        if device_type & 0xFFFF != 402:
+        device_type = self.sdo_read(nid, co.DEVICE_TYPE)
+        if device_type & co.DEVICE_PROFILE_MASK != co.CIA402_PROFILE:
             raise CanStartupError('node %d is not a CiA 402 drive (device type 0x%08X)'
                                   % (nid, device_type))
-        self.sdo_write(nid, (0x1017, 0, 2, False), round(cfg.heartbeat_period * 1000))
-        for n in range(4):
-            self._map_pdo(nid, 0x1400 + n, 0x1600 + n, co.RPDO_BASE[n] + nid,
-                          RPDOS[n] if n < len(RPDOS) else (), SYNCHRONOUS)
-        for n in range(4):
+        self.sdo_write(nid, co.PRODUCER_HEARTBEAT_TIME, round(cfg.heartbeat_period * 1000))
+        for n in range(co.PDO_RECORDS):
+            self._map_pdo(nid, co.RPDO_COMMUNICATION + n, co.RPDO_MAPPING + n,
+                          co.RPDO_BASE[n] + nid, RPDOS[n] if n < len(RPDOS) else (), SYNCHRONOUS)
+        for n in range(co.PDO_RECORDS):
+            comm, mapping, cob = (co.TPDO_COMMUNICATION + n, co.TPDO_MAPPING + n,
+                                  co.TPDO_BASE[n] + nid)
             if n < len(TPDOS):
-                self._map_pdo(nid, 0x1800 + n, 0x1A00 + n, co.TPDO_BASE[n] + nid, TPDOS[n],
-                              TPDO_TRANSMISSION[n], TPDO_EVENT_TIMER[n])
+                self._map_pdo(nid, comm, mapping, cob, TPDOS[n], TPDO_TRANSMISSION[n],
+                              TPDO_EVENT_TIMER[n])
             else:
-                self._map_pdo(nid, 0x1800 + n, 0x1A00 + n, co.TPDO_BASE[n] + nid, ())
+                self._map_pdo(nid, comm, mapping, cob, ())
         self.sdo_write(nid, p402.MODES_OF_OPERATION, cfg.mode)
         mantissa, exponent = interpolation_period(1.0 / cfg.rate)
         self.sdo_write(nid, p402.INTERPOLATION_PERIOD, mantissa)
@@ -323,17 +324,18 @@ class CanMaster:
     def _map_pdo(self, nid, comm, mapping, cob_id, objects, transmission=SYNCHRONOUS,
                  event_timer=0):
         """CiA 301 order: disable the PDO, clear, map, set the count and type, enable."""
-        self.sdo_write(nid, (comm, 1, 4, False), cob_id | COB_ID_INVALID)
+        cob_object = (comm, co.PDO_COB_ID, 4, False)
+        self.sdo_write(nid, cob_object, cob_id | COB_ID_INVALID)
         if not objects:
             return
         self.sdo_write(nid, (mapping, 0, 1, False), 0)
         for sub, obj in enumerate(objects, start=1):
             self.sdo_write(nid, (mapping, sub, 4, False), mapping_entry(obj))
         self.sdo_write(nid, (mapping, 0, 1, False), len(objects))
-        self.sdo_write(nid, (comm, 2, 1, False), transmission)
-        if comm >= 0x1800:
-            self.sdo_write(nid, (comm, 5, 2, False), event_timer)
-        self.sdo_write(nid, (comm, 1, 4, False), cob_id)
+        self.sdo_write(nid, (comm, co.PDO_TRANSMISSION_TYPE, 1, False), transmission)
+        if comm >= co.TPDO_COMMUNICATION:
+            self.sdo_write(nid, (comm, co.PDO_EVENT_TIMER, 2, False), event_timer)
+        self.sdo_write(nid, cob_object, cob_id)
 
     # -------------------------------------------------------------------------------- cycle
     def send_cycle(self, controlwords, targets):

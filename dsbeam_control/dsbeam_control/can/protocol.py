@@ -17,6 +17,23 @@ SDO_TX_BASE = 0x580   # server (drive) to client (master)
 SDO_RX_BASE = 0x600   # client to server
 HEARTBEAT_BASE = 0x700
 
+COB_FUNCTION_MASK, COB_NODE_MASK, COB_ID_MASK = 0x780, 0x07F, 0x7FF   # of an 11-bit identifier
+
+# SocketCAN error-frame classes (linux/can/error.h), carried in the identifier of error frames.
+CAN_ERR_TX_TIMEOUT, CAN_ERR_CRTL, CAN_ERR_BUSOFF, CAN_ERR_RESTARTED = 0x1, 0x4, 0x40, 0x100
+
+# Communication objects (CiA 301) the driver reads, writes or maps: (index, subindex, size
+# [bytes], signed); the PDO parameter records are per PDO number n (0 to 3): base + n.
+DEVICE_TYPE = (0x1000, 0, 4, False)
+ERROR_REGISTER = (0x1001, 0, 1, False)
+PRODUCER_HEARTBEAT_TIME = (0x1017, 0, 2, False)          # [ms]
+RPDO_COMMUNICATION, RPDO_MAPPING = 0x1400, 0x1600        # + n
+TPDO_COMMUNICATION, TPDO_MAPPING = 0x1800, 0x1A00        # + n
+PDO_PARAMETERS_END = 0x1C00                              # the PDO area is 0x1400 to 0x1BFF
+PDO_COB_ID, PDO_TRANSMISSION_TYPE, PDO_EVENT_TIMER = 1, 2, 5   # subindices of a record
+PDO_RECORDS = 4                                          # PDOs per direction
+DEVICE_PROFILE_MASK, CIA402_PROFILE = 0xFFFF, 402        # the device type's low 16 bits
+
 # NMT commands and the node states a heartbeat reports.
 NMT_START, NMT_STOP, NMT_PRE_OPERATIONAL = 0x01, 0x02, 0x80
 NMT_RESET_NODE, NMT_RESET_COMMUNICATION = 0x81, 0x82
@@ -155,12 +172,19 @@ def decode_heartbeat(data):
     return state
 
 
-# EMCY error codes (CiA 301 / CiA 402) the driver names in its messages.
-EMCY_NAMES = {0x0000: 'error reset', 0x1000: 'generic error', 0x2310: 'continuous over-current',
+# EMCY error codes (CiA 301 / CiA 402): the ones the stack itself sends, and the names the
+# driver gives in its messages.
+EMCY_ERROR_RESET = 0x0000
+EMCY_OVER_CURRENT = 0x2310          # the emulated drives' default injected fault
+EMCY_PDO_LENGTH = 0x8210            # PDO not processed due to length error
+ERROR_REGISTER_CURRENT = 0x03       # 0x1001 bits: generic error and current
+EMCY_NAMES = {EMCY_ERROR_RESET: 'error reset', 0x1000: 'generic error',
+              EMCY_OVER_CURRENT: 'continuous over-current',
               0x3210: 'DC link over-voltage', 0x4210: 'excess temperature (device)',
               0x5530: 'EEPROM fault', 0x7121: 'motor blocked', 0x7305: 'incremental encoder 1',
               0x8130: 'life guard or heartbeat error', 0x8140: 'recovered from bus-off',
-              0x8611: 'following error', 0xFF00: 'manufacturer specific'}
+              0x8611: 'following error', EMCY_PDO_LENGTH: 'PDO length error',
+              0xFF00: 'manufacturer specific'}
 
 
 def emcy_name(code):

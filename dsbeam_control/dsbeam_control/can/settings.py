@@ -15,6 +15,7 @@ from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import RACK_NAMES, rack_lengths_exact
 from ..node_tools import declare_drive_guards
 from . import cia402 as p402
+from . import protocol as co
 from .bus_budget import cycle_budget
 from .driver import CanDrive
 from .emulator import DriveEmulation
@@ -222,13 +223,15 @@ class DriverSettings:
         if fault not in FAULTS:
             raise ValueError('fault must be one of %s, got %r' % (', '.join(FAULTS), fault))
         if fault == 'bus_off':
-            emulation.send_raw(0x40, bytes(8), is_error_frame=True)   # CAN_ERR_BUSOFF
+            emulation.send_raw(co.CAN_ERR_BUSOFF, bytes(8), is_error_frame=True)
             return 'bus-off error frame sent'
         if fault == 'malformed':
             nid = self.node_ids[0]
-            for cob, data in ((0x180 + nid, b'\x01\x02'), (0x280 + nid, bytes(7)),
-                              (0x700 + nid, b'\x33'), (0x080 + nid, b'\x01'), (0x123, b'x'),
-                              (0x580 + nid, bytes(3))):
+            no_drive = 0x123           # an identifier of no CANopen object of any drive here
+            for cob, data in ((co.TPDO_BASE[0] + nid, b'\x01\x02'),
+                              (co.TPDO_BASE[1] + nid, bytes(7)),
+                              (co.HEARTBEAT_BASE + nid, b'\x33'), (co.EMCY_BASE + nid, b'\x01'),
+                              (no_drive, b'x'), (co.SDO_TX_BASE + nid, bytes(3))):
                 emulation.send_raw(cob, data, is_extended_id=False)
             emulation.send_raw(0x1ABCDEF, b'\x00', is_extended_id=True)
             return '7 malformed or unexpected frames sent'
@@ -236,7 +239,7 @@ class DriverSettings:
             raise ValueError('rack must be one of %s, got %r' % (', '.join(RACK_NAMES), rack))
         nid = self.node_ids[RACK_NAMES.index(rack)]
         if fault == 'drive_fault':
-            emulation.inject_fault(nid, error_code or 0x2310)
+            emulation.inject_fault(nid, error_code or co.EMCY_OVER_CURRENT)
         elif fault == 'silence':
             emulation.set_silent(nid, True)
         elif fault == 'heartbeat_loss':
