@@ -41,7 +41,8 @@ class CanDriverNode(GuardedNode):
     """Thin ROS glue around CanMaster (protocol) and CanDrive (policy)."""
 
     def __init__(self):
-        self.drive = None      # built once the parameters are read
+        # Built once the parameters are read; destroy_node closes what was built.
+        self.drive = self.master = self.emulation = None
         super().__init__('can_driver')
         self.add_on_set_parameters_callback(self._on_set_parameters)
         declare_parameters(self, float_range, ParameterDescriptor)
@@ -154,9 +155,9 @@ class CanDriverNode(GuardedNode):
 
     def destroy_node(self):
         """Stop the bus threads (and the emulated drives) before the node goes."""
-        if getattr(self, 'master', None) is not None:
+        if self.master is not None:
             self.master.close()
-        if getattr(self, 'emulation', None) is not None:
+        if self.emulation is not None:
             self.emulation.close()
         return super().destroy_node()
 

@@ -368,10 +368,12 @@ class _Problem:
         self.loads, self.distributed, self.steps = loads, distributed, steps
         self.axial_load = axial_load
         self.ei = geometry.ei
+        self._grid = None       # the _RackGrid of the last grid and length
+        self._chord = None      # (grid, Jacobian, its scaled inverse) of the rigid racks' steps
 
     def racks(self, s, u, length, jacobian=False):
         """Rack lengths on grid s (the grid's constant parts cached while it stays)."""
-        grid = getattr(self, '_grid', None)
+        grid = self._grid
         if grid is None or not grid.matches(s, length):
             grid = self._grid = _RackGrid(self.geometry, s, length)
         return grid.lengths(u, jacobian)
@@ -468,7 +470,7 @@ class _RigidRacks(_Problem):
         p[0] = self.q[:3].mean()
         scale = np.array([10.0, 10.0, 100.0, 100.0])
         u = self.profile(p, s, mu)
-        chord = getattr(self, '_chord', None)
+        chord = self._chord
         if chord is None or chord[0] is not s:
             lengths, jac = self.racks(s, u, p[0], True)
             chord = self._chord = (s, jac, np.linalg.pinv(jac / scale) / scale[:, None])
