@@ -205,8 +205,8 @@ async def follow_trajectory(node, goal_handle):
     tier = node.state_tier
     feedback = FollowTaskTrajectory.Feedback()
     total = times[-1]
-    clock = node.get_clock()
-    start = clock.now()
+    clock = node.get_clock()        # stamps only; timing is on the steady clock, as the core's
+    start = time.monotonic()
     for k, x in enumerate(configurations):
         outcome = node.core.move_to_configuration(x, scaling, max(slots[k], needed[k]),
                                                   time.monotonic())
@@ -216,7 +216,7 @@ async def follow_trajectory(node, goal_handle):
         def tick(k=k, x=x):
             feedback.header.stamp = clock.now().to_msg()
             feedback.current_waypoint = k
-            elapsed = (clock.now() - start).nanoseconds * 1e-9
+            elapsed = time.monotonic() - start
             feedback.progress = float(min(1.0, elapsed / total))
             feedback.desired = configuration_msg(node.core.config if node.core.config is not None
                                                  else x)
