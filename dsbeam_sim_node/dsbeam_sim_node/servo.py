@@ -35,6 +35,12 @@ class ServoParameters:
                 raise ValueError('servo %s must be >= 0, got %r' % (name, value))
 
 
+# [s] A tick this long after the previous one is a stall of the process, not jitter (the
+# controller's LATE_CYCLE): only then are the commands that came meanwhile still queued behind
+# it, so only then does the tick judge no watchdog.
+STALL = 0.1
+
+
 class RealTimeSteps:
     """How many servo steps of ``dt`` each tick of the simulator takes, so drives keep real time.
 
@@ -50,10 +56,12 @@ class RealTimeSteps:
         self.dt, self.max_owed = dt, int(max_owed)
         self._last = None
         self._owed = 0
+        self._gap = 0.0
 
     def steps(self, now):
         """The steps to take at time ``now`` [s] (monotonic)."""
-        late = 1 if self._last is None else max(1, int(round((now - self._last) / self.dt)))
+        self._gap = 0.0 if self._last is None else now - self._last
+        late = 1 if self._last is None else max(1, int(round(self._gap / self.dt)))
         self._last = now
         steps = 1 + self._owed
         self._owed = min(late - 1, self.max_owed)
@@ -63,6 +71,11 @@ class RealTimeSteps:
     def late(self):
         """Whether the last tick came late (it owes steps to the next)."""
         return self._owed > 0
+
+    @property
+    def stalled(self):
+        """Whether the last tick came more than ``STALL`` after the one before."""
+        return self._gap > STALL
 
 
 class ServoBank:

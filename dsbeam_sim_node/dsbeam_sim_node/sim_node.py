@@ -175,10 +175,13 @@ class SimNode(GuardedNode):
         now = self._now()
         # The drives run in real time: the steps a late tick missed are taken one tick later,
         # towards the newest command (RealTimeSteps), so simulated racks do not lag the clock.
-        # A late tick judges no watchdog either: the commands that came meanwhile wait in the
-        # queue until the executor takes them, after this tick.
+        # A tick after a stall of this process judges no watchdog: the commands that came
+        # meanwhile wait in the queue until the executor takes them, after this tick. Merely
+        # late ticks (jitter, a loaded machine) do judge it: under sustained load every tick is
+        # a little late, and a dead command source must still trip the watchdog.
         steps = self._real_time.steps(now)
-        if (not self._real_time.late and self.drive.check_watchdog(now)) or not self.drive.moving:
+        if (not self._real_time.stalled and self.drive.check_watchdog(now)) or (
+                not self.drive.moving):
             self.servos.hold()
         for _ in range(steps):
             self.servos.step(self.dt)

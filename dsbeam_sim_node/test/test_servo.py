@@ -107,3 +107,21 @@ def test_real_time_steps_owe_a_late_tick_to_the_next_and_bound_the_debt():
     assert steps.steps(0.052) == 10         # paid with this tick's own step
     assert steps.steps(0.052 + 1.0) == 1    # 250 periods late: the debt stops at 10
     assert steps.steps(1.056) == 11
+
+
+def test_only_a_stall_is_a_stall_not_a_late_tick():
+    """Under sustained load every tick is a little late: the watchdog must still be judged."""
+    from dsbeam_sim_node.servo import STALL
+    steps = RealTimeSteps(0.004, max_owed=500)
+    t = 0.0
+    steps.steps(t)
+    for _ in range(100):
+        t += 0.011                              # every tick almost 3 periods late
+        steps.steps(t)
+        assert steps.late and not steps.stalled
+    t += STALL * 1.5                            # the process stalled
+    steps.steps(t)
+    assert steps.stalled
+    t += 0.004
+    steps.steps(t)
+    assert not steps.stalled
