@@ -2,8 +2,8 @@
 """CAN driver benchmark: achieved cycle rate against the bus limit, latency, CPU per cycle.
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/can_benchmark.py [--quick]``. Writes
-``results/can.md`` and ``results/can.csv`` beside this script and the table into README.md
-between the can-benchmark markers (full runs only).
+``results/can.md`` and ``results/can.csv`` beside this script and the table into
+``dsbeam_control/doc/can_driver.md`` between the can-benchmark markers (full runs only).
 
 The driver's own code (CanMaster and CanDrive, as can_driver runs them) against six emulated
 CiA 402 drives on python-can's ``virtual`` bus, in one process as with ``emulate:=true``:

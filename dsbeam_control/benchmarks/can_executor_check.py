@@ -5,7 +5,7 @@ Run: ``ros2_ws/run python dsbeam_control/benchmarks/can_executor_check.py``. Sta
 controller as a child process (it streams rack commands at 250 Hz), runs CanDriverNode with
 emulated drives in this process under rclpy's SingleThreadedExecutor and then its
 MultiThreadedExecutor, and prints the cycles per second each reached (target 250) and the
-process CPU. README.md quotes the figures.
+process CPU. dsbeam_control/doc/can_driver.md quotes the figures.
 """
 
 import resource

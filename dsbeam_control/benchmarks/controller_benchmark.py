@@ -3,7 +3,7 @@
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/controller_benchmark.py [--quick]``.
 Writes ``results/controller.md`` and ``results/controller.csv`` beside this script and the
-table into README.md between the controller-benchmark markers.
+table into dsbeam_control/doc/controller.md between the controller-benchmark markers.
 
 1. Node timing (controller and sim_node as separate processes): achieved rate and period jitter
    (p50, p99, max, from the controller's /diagnostics), controller busy time per cycle, and the

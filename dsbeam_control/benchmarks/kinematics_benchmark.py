@@ -4,7 +4,7 @@
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/kinematics_benchmark.py [--quick]``.
 Writes ``results/kinematics.md`` (table), ``results/kinematics.csv`` and
 ``results/kinematics_pareto.png`` (log-log error against time) beside this script, and prints
-the table. Every figure in README.md's kinematics section comes from this script.
+the table. Every figure of dsbeam_control/doc/kinematics.md comes from this script.
 
 The configuration set is fixed and seeded: configurations spread over the whole workspace
 (lengths, bends up to the bend limit, planar and 3D) plus the extremes (straight, fully

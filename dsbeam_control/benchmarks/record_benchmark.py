@@ -2,8 +2,8 @@
 """Recording: 1 kHz joint_states plus the 1 kHz rack command stream into a bag, nothing lost.
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/record_benchmark.py [--minutes 10]``.
-Writes ``results/record.md`` and ``results/record.csv`` beside this script and the README
-section ``record`` (with the default ``--out``).
+Writes ``results/record.md`` and ``results/record.csv`` beside this script and the section
+``record`` of ``dsbeam_control/doc/recording.md`` (with the default ``--out``).
 
 1. Lossless run: this process publishes ``joint_states`` (sensor_msgs/JointState) and
    ``rack_command`` (dsbeam_msgs/RackCommand) at 1 kHz each (a timer sends what is due),
@@ -162,7 +162,7 @@ def run(context, seconds, rate, bag, kill_at=None):
 
 
 def report(lossless, killed):
-    """The README text of one benchmark run."""
+    """The doc text of one benchmark run."""
     rows = [
         ('streams, achieved rate', '2 x %.1f Hz for %.0f s' % (
             lossless['publish_rate_hz'], lossless['seconds'])),

@@ -6,7 +6,7 @@ Brings up sim_node, the controller and ``viewer`` (``bringup --sim --view``'s pr
 the arm back and forth so that every state differs, and reads the viewer's CPU time from /proc
 over ``--seconds`` without a client, then over ``--seconds`` with one WebSocket client
 (subprotocol foxglove.sdk.v1) subscribed to every channel, counting what it receives. Writes
-``results/view.md`` and the README section ``view``.
+``results/view.md`` and the section ``view`` of ``dsbeam_control/doc/view.md``.
 """
 
 import argparse

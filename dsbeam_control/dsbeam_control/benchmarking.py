@@ -5,6 +5,7 @@ time of a process.
 """
 
 import csv
+import glob
 import json
 import os
 import signal
@@ -27,17 +28,31 @@ def write_results(directory, stem, text, rows):
         writer.writerows(rows)
 
 
-def update_readme_section(name, text, readme=REPO_README):
-    """Replace the README text between ``<!-- name:start -->`` and ``<!-- name:end -->``.
+def doc_pages(root=None):
+    """README.md and every package's doc page (``<package>/doc/*.md``), absolute paths."""
+    root = root or os.path.dirname(REPO_README)
+    return [os.path.join(root, 'README.md'), os.path.join(root, 'tests', 'README.md'),
+            *sorted(glob.glob(os.path.join(root, '*', 'doc', '*.md')))]
 
-    README.md thus quotes exactly the last full run of the benchmark.
+
+def update_readme_section(name, text, readme=None):
+    """Replace the text between ``<!-- name:start -->`` and ``<!-- name:end -->``.
+
+    In ``readme``, or (None) in whichever of :func:`doc_pages` holds the markers: the docs thus
+    quote exactly the last full run of the benchmark.
     """
     start_marker, end_marker = '<!-- %s:start -->' % name, '<!-- %s:end -->' % name
-    with open(readme) as stream:
-        content = stream.read()
-    start, end = content.index(start_marker), content.index(end_marker)
-    with open(readme, 'w') as stream:
-        stream.write(content[:start] + start_marker + '\n' + text + content[end:])
+    for page in [readme] if readme else doc_pages():
+        if not os.path.exists(page):
+            continue
+        with open(page) as stream:
+            content = stream.read()
+        if start_marker in content:
+            start, end = content.index(start_marker), content.index(end_marker)
+            with open(page, 'w') as stream:
+                stream.write(content[:start] + start_marker + '\n' + text + content[end:])
+            return page
+    raise ValueError('no page holds the markers of %r' % name)
 
 
 LOOP_PROBE = os.path.join(os.path.dirname(REPO_README), 'dsbeam_control', 'benchmarks',

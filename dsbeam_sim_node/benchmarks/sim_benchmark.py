@@ -3,7 +3,7 @@
 
 Run: ``ros2_ws/run python dsbeam_sim_node/benchmarks/sim_benchmark.py [--quick]``. Writes
 ``results/sim.md``, ``results/sim.csv`` and ``results/sim_rtf.png`` beside this script and the
-table into README.md between the sim-benchmark markers.
+table into dsbeam_sim_node/doc/simulator.md between the sim-benchmark markers.
 
 Real-time factor: simulated seconds per wall-clock second of the simulator's compute loop at
 the tier's rate: every period the six servos step and the arm model is evaluated (the full
@@ -92,7 +92,7 @@ def stream_drift(geometry, seconds, rate=500):
 
 
 def shortcut_accuracy(geometry, scene_text, seconds):
-    """What the per-step shortcuts cost in accuracy (the figures README.md quotes).
+    """What the per-step shortcuts cost in accuracy (the figures doc/simulator.md quotes).
 
     Returns a dict: the 6-step float Magnus tip against the reference tier over seeded 3D
     configurations; along the wrap scene's motion at 100 Hz, the warm-started contact stream
