@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 from dsbeam_control.spinning import (  # noqa: F401 (spin_until: re-exported to the tests)
+    AwakeDeadline,
     call_with_resend,
     spin_for,
     spin_until,
@@ -14,6 +15,7 @@ from dsbeam_control.spinning import (  # noqa: F401 (spin_until: re-exported to 
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RACKS = ['rack_p0', 'rack_p1', 'rack_p2', 'rack_c0', 'rack_c1', 'rack_c2']
+STREAM_CATCH_UP = 0.1   # [s] of path a stream makes up after a stall of the test process
 
 
 def call_service(executor, client, request, timeout, resend=3.0):
@@ -139,8 +141,8 @@ class DriveClient:
 
     def repeat(self, positions, seconds, rate=100.0):
         """Publish the same raw rack command at ``rate`` for ``seconds``, spinning in between."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        deadline = AwakeDeadline(seconds)
+        while not deadline.expired():
             self.send(positions)
             self.spin_for(1.0 / rate)
 
@@ -166,11 +168,13 @@ class DriveClient:
         x0 = configuration_from_racks(g, command, validate=False).x
         x1 = configuration_from_racks(g, target, validate=False).x
         fraction, last = 0.0, time.monotonic()
-        end = last + seconds
-        while time.monotonic() < end:
-            # Advance along the path while no rack moves faster than ``speed``.
+        deadline = AwakeDeadline(seconds)
+        while not deadline.expired():
+            # Advance along the path while no rack moves faster than ``speed``; after a stall
+            # of this process by at most STREAM_CATCH_UP of it, as a command source would (the
+            # drives refuse a command further ahead of their racks than any tracking lag).
             now = time.monotonic()
-            allowed, last = speed * (now - last), now
+            allowed, last = speed * min(now - last, STREAM_CATCH_UP), now
             low, high = fraction, 1.0
             for _ in range(30):          # bisection: the furthest point within the budget
                 trial = high if _ == 0 else (low + high) / 2

@@ -14,8 +14,12 @@ SCENES = os.path.join(REPO, 'dsbeam_sim_node', 'scenes')
 
 
 @pytest.fixture
-def sim(ros_context, child_process):
-    proc = child_process([SIM, '--ros-args', '-p', 'watchdog_timeout:=0.3'])
+def sim(request, ros_context, child_process):
+    # The watchdog test runs the drives' watchdog at 0.3 s; the others at the test stacks'
+    # loaded-machine value (tests/test_controller.py): a stall of this test's process on a
+    # loaded machine must not turn them into tests of the watchdog.
+    watchdog = getattr(request, 'param', '3.0')
+    proc = child_process([SIM, '--ros-args', '-p', 'watchdog_timeout:=' + watchdog])
     client = DriveClient(ros_context)
     assert spin_until(client.executor, lambda: client.joints and client.status, 20.0), \
         'sim_node did not come up: ' + proc.stop()
@@ -26,6 +30,7 @@ def sim(ros_context, child_process):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('sim', ['0.3'], indirect=True)
 def test_driver_interface_enable_move_stop_watchdog(sim):
     from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
     client, _ = sim
