@@ -246,3 +246,28 @@ def test_a_plan_checked_elsewhere_starts_as_planned_or_again_from_the_new_state(
     assert not refused.success and refused.error_code == -2 and 'leaves the arm' in (
         refused.message)
     assert c.mode == Mode.HOLDING
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_every_command_step_is_within_the_velocity_limit_of_its_own_time(seed):
+    """Each command moves a rack at most the velocity limit times the time since the last.
+
+    Irregular cycles (late ones of 3 periods, then short ones) through a preemption.
+    """
+    rng = np.random.default_rng(seed)
+    c = core(DRIVE_ENABLED)
+    assert c.move_to_configuration([0.3, 0.0, 0.0, 0.0, 0.0], now=0.0).success
+    t, last = 0.0, c.command_position.copy()
+    worst = 0.0
+    for k in range(800):
+        dt = c.dt * (3.1 if rng.random() < 0.2 else rng.uniform(0.05, 1.0))
+        t += dt
+        c.on_drive_status(DRIVE_ENABLED, False, '', t)
+        q, _, _ = c.step(t)
+        c.on_feedback(q, t)
+        worst = max(worst, float(np.max(np.abs(q - last))) / (0.05 * dt))
+        last = q.copy()
+        if k == 100:
+            assert c.move_to_configuration([0.15, 0.0, 5.0, 0.0, 0.0], now=t).success
+    assert c.mode == Mode.HOLDING
+    assert worst <= 1.001, worst

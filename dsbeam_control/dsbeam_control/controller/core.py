@@ -508,9 +508,9 @@ class ControllerCore:
     def _consistent(self, q, v, a):
         """Map a rack set-point onto the consistent rack sets through the exact rack map.
 
-        One Gauss-Newton step of rack-space least squares from the last configuration, with the
+        Two chord steps of rack-space least squares from the last configuration, with the
         Jacobian's pseudo-inverse refreshed every ``_JACOBIAN_REFRESH`` cycles; the command is
-        the exact rack set of the result, so it is consistent however small the step was.
+        the exact rack set of the result, so it is consistent however small the steps were.
         """
         x = self.config
         if x is None:
@@ -521,6 +521,11 @@ class ControllerCore:
             self._projector_age = 0
         self._projector_age += 1
         pinv, n = self._projector
+        # Two chord steps: one left an error (the Jacobian is up to _JACOBIAN_REFRESH cycles
+        # old) that the next cycle made up; after a late cycle (3 periods of motion) followed
+        # by a short one, that was a step up to 5 % over the velocity limit of its own time
+        # (test_every_command_step_is_within_the_velocity_limit_of_its_own_time).
+        x = x + pinv @ (q - self._racks(x))
         x = x + pinv @ (q - self._racks(x))
         if configuration_problem(self.geometry, x):
             return q, v, a
