@@ -137,6 +137,21 @@ def test_scenes_load_and_a_malformed_one_is_refused(sim):
     assert response.tier == 'statics_rigid'                      # the running scene stays
     both = client.LoadScene.Request(scene_yaml='name: a', scene_file='b.yaml')
     assert not client.call(client.load_scene, both).success
+    # The box (the obstacle type added through the registry) end to end: scene file, physics,
+    # and its marker, turned by the scene's rotation (45 degrees about y).
+    request = client.LoadScene.Request(scene_file=os.path.join(SCENES, 'box_wall.yaml'))
+    response = client.call(client.load_scene, request)
+    assert response.success and response.tier == 'statics_rigid', response.message
+
+    def box_marker():
+        from visualization_msgs.msg import Marker
+        return next((m for m in (client.markers[-1].markers if client.markers else ())
+                     if m.ns == 'obstacles' and m.type == Marker.CUBE), None)
+    assert spin_until(client.executor, lambda: box_marker() is not None, 10.0)
+    box = box_marker()
+    assert (box.scale.x, box.scale.y, box.scale.z) == pytest.approx((0.02, 0.1, 0.02))
+    assert box.pose.orientation.y == pytest.approx(np.sin(np.pi / 8), abs=1e-6)
+    assert client.fresh_state().valid
 
 
 if __name__ == '__main__':

@@ -12,7 +12,8 @@ from dsbeam_control.kinematics import (
     rack_lengths_exact,
     shape,
 )
-from dsbeam_control.kinematics.contact import SETTLE_ARC, Obstacle, PointContact
+from dsbeam_control.kinematics.contact import SETTLE_ARC, PointContact
+from dsbeam_control.kinematics.obstacles import Cylinder
 from dsbeam_control.kinematics.racks import ExactRacksFloats, _exact
 from dsbeam_control.kinematics.statics import solve_statics
 from dsbeam_control.kinematics.stream import RackStream
@@ -99,8 +100,8 @@ def test_rack_stream_refuses_bad_racks_and_keeps_its_state(geometry):
 def test_warm_started_contact_stream_matches_cold_solves(geometry):
     # A post at mid-span, the racks moving a little per step: every warm-started solve meets
     # the contact (no penetration beyond the tolerance) and agrees with a cold solve.
-    contact = PointContact([Obstacle('cylinder', np.array([0.018, 0.0, 0.10]),
-                                     np.array([0.0, 1.0, 0.0]), 0.01)], 100.0, 0.012)
+    contact = PointContact([Cylinder(np.array([0.018, 0.0, 0.10]), np.array([0.0, 1.0, 0.0]),
+                                     0.01)], 100.0, 0.012)
     warm = None
     for k in range(25):
         x = np.array([0.22 + 0.0002 * k, 2.0 + 0.01 * k, 3.0, 0.0, 0.0])

@@ -1,4 +1,4 @@
-# State of the arm: configuration, task-space views, invariants, validity and the model tier.
+# State of the arm: configuration, task-space views, invariants, validity, what computed it.
 # Published by the controller (estimate from /joint_states through the forward map) and by the
 # simulator (ground truth, loads included, on its own topic). Frame: dsbeam_base.
 
@@ -18,6 +18,9 @@ float64 consistency_residual              # rack-space distance of the measured 
                                           # nearest consistent rack set (the sixth condition) [m]
 bool valid                                # the configuration is inside every limit
 string validity_message                   # why not, when valid is false
-string tier                               # model tier that produced this state
-string tier_reason                        # why that tier was used (auto choice, request)
-string[] ignored                          # scene elements the tier does not model
+string tier                               # what produced this state: from the controller its
+                                          # model tier (first_order, planar, exact_3d, ...);
+                                          # from the simulator its scene physics (kinematic,
+                                          # statics_rigid, statics_elastic), not a model tier
+string tier_reason                        # why that tier or physics (auto choice, request)
+string[] ignored                          # scene elements the physics does not model

@@ -1,6 +1,6 @@
 """The simulated arm: from six rack positions and a scene to the shape, with the invariants.
 
-- ``kinematic`` tier (free space): the configuration is the rack-space least-squares estimate
+- ``kinematic`` physics (free space): the configuration is the rack-space least-squares estimate
   (``configuration_from_racks``); the shape is its unloaded shape (3D Magnus tier, or the planar
   tier for planar scenes). An inconsistent rack set (the sixth condition broken) is not refused:
   the rule is least squares with rigid racks, and what is left is reported as rack strain.
@@ -53,11 +53,11 @@ class ArmModel:
     def set_scene(self, scene):
         """Switch to ``scene`` (already validated)."""
         self.scene = scene
-        self.tier, self.tier_reason, self.ignored = scene.choose_tier()
+        self.physics, self.physics_reason, self.ignored = scene.choose_physics()
         self._ignored = tuple(self.ignored)
         self.last_good = None
         self._statics = None   # last statics solution: the warm start of the next
-        self._stream = RackStream(self.geometry)   # the kinematic tier's configuration
+        self._stream = RackStream(self.geometry)   # the kinematic physics' configuration
         self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d')
 
     def backbone(self, snapshot):
@@ -93,15 +93,15 @@ class ArmModel:
         # The racks move little between evaluations: the unloaded configuration by one chord
         # step per rack set, exact to well below an encoder count (kinematics/stream.py).
         x, residual, vector = self._stream.update(racks)
-        if self.tier == 'kinematic':
+        if self.physics == 'kinematic':
             tip_p, tip_r = self._tip_pose(x)
             # The backbone is sampled on demand (visual rate), see backbone().
             return ArmSnapshot(racks, x, tip_p, tip_r, None, None, residual, vector / racks,
-                               _NO_TENSIONS, self.tier, self.tier_reason, self._ignored, True,
+                               _NO_TENSIONS, self.physics, self.physics_reason, self._ignored, True,
                                'ok')
         s = np.linspace(0.0, x[0], BACKBONE_SAMPLES)
         scene = self.scene
-        model = 'elastic' if self.tier == 'statics_elastic' else 'rigid'
+        model = 'elastic' if self.physics == 'statics_elastic' else 'rigid'
         contact = scene.contact() if 'obstacles' not in self.ignored else None
         loads = [] if 'loads' in self.ignored else [
             ld for ld in scene.loads if ld['s'] <= x[0]]
@@ -116,6 +116,6 @@ class ArmModel:
         penetration = contact.max_penetration(result.positions) if contact else 0.0
         return ArmSnapshot(racks, result.linear_part, result.tip_position, result.tip_rotation,
                            result.sample(s), result.sample_frames(s), residual,
-                           result.rack_strain, result.tensions,
-                           self.tier, self.tier_reason, tuple(self.ignored) + beyond, True, 'ok',
+                           result.rack_strain, result.tensions, self.physics,
+                           self.physics_reason, tuple(self.ignored) + beyond, True, 'ok',
                            penetration)

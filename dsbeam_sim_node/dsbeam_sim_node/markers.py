@@ -22,6 +22,20 @@ def _marker(ns, ident, kind, stamp, rgba, scale):
     return m
 
 
+# The primitives an obstacle may be drawn with (obstacles.MarkerShape.shape).
+_PRIMITIVES = {'sphere': Marker.SPHERE, 'cylinder': Marker.CYLINDER, 'cube': Marker.CUBE}
+
+
+def obstacle_marker(shape, ident, stamp):
+    """Marker of an obstacle from its ROS-free :class:`MarkerShape` (namespace ``obstacles``)."""
+    m = _marker('obstacles', ident, _PRIMITIVES[shape.shape], stamp, (0.8, 0.2, 0.2, shape.alpha),
+                shape.scale)
+    m.pose.position = _point(shape.position)
+    q = m.pose.orientation
+    q.x, q.y, q.z, q.w = (float(v) for v in shape.orientation)
+    return m
+
+
 def arm_markers(geometry, x, backbone_points, frames, scene, stamp):
     """MarkerArray of the arm (configuration x, sampled backbone and frames) in ``scene``."""
     out = MarkerArray()
@@ -41,24 +55,7 @@ def arm_markers(geometry, x, backbone_points, frames, scene, stamp):
         rack.points = [_point(p) for p in pts]
         out.markers.append(rack)
     for i, ob in enumerate(scene.obstacles):
-        if ob.kind == 'sphere':
-            m = _marker('obstacles', i, Marker.SPHERE, stamp, (0.8, 0.2, 0.2, 0.5),
-                        (2 * ob.radius,) * 3)
-        elif ob.kind == 'cylinder':
-            m = _marker('obstacles', i, Marker.CYLINDER, stamp, (0.8, 0.2, 0.2, 0.5),
-                        (2 * ob.radius, 2 * ob.radius, 1.0))
-            # Orient the marker's z axis along the cylinder axis.
-            z = np.array([0.0, 0.0, 1.0])
-            axis = np.cross(z, ob.vector)
-            angle = np.arctan2(np.linalg.norm(axis), z @ ob.vector)
-            if np.linalg.norm(axis) > 1e-12:
-                axis = axis / np.linalg.norm(axis) * np.sin(angle / 2)
-                m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z = axis
-                m.pose.orientation.w = float(np.cos(angle / 2))
-        else:
-            m = _marker('obstacles', i, Marker.CUBE, stamp, (0.8, 0.2, 0.2, 0.3), (1.0, 1.0, 1e-3))
-        m.pose.position = _point(ob.point)
-        out.markers.append(m)
+        out.markers.append(obstacle_marker(ob.marker(), i, stamp))
     for i, load in enumerate(scene.loads):
         if load['s'] > length:
             continue

@@ -1,4 +1,4 @@
-"""Simulator scenes: a YAML format, its validation with line numbers, and the tier choice.
+"""Simulator scenes: a YAML format, its validation with line numbers, and the physics choice.
 
 A scene (all keys optional; SI units, frame dsbeam_base)::
 
@@ -7,34 +7,38 @@ A scene (all keys optional; SI units, frame dsbeam_base)::
     gravity: {enabled: false, vector: [0, 0, -9.81], mass_per_length: 0.05}   # [m/s^2], [kg/m]
     loads:                      # point loads on the backbone
       - {s: 0.15, force: [1.0, 0.0, 0.0]}                # s [m] from the guide, force [N]
-    obstacles:                  # contact, penalty stiffness below
+    obstacles:                  # contact, penalty stiffness below; any registered obstacle type
       - {type: sphere, center: [x, y, z], radius: r}
       - {type: cylinder, point: [x, y, z], axis: [ax, ay, az], radius: r}
       - {type: plane, point: [x, y, z], normal: [nx, ny, nz]}   # the arm stays on the normal side
+      - {type: box, center: [x, y, z], size: [sx, sy, sz], rotation: [rx, ry, rz]}  # optional turn
     contact_stiffness: 100.0    # [N/m] gain of the contact iteration (speed, not the answer)
     arm_radius: 0.015           # backbone radius used for contact [m]
     racks: rigid                # rigid | elastic (elastic: finite stiffness, rack strain)
-    tier: auto                  # auto | kinematic | statics_rigid | statics_elastic
+    physics: auto               # auto | kinematic | statics_rigid | statics_elastic
 
-``auto`` picks the cheapest tier that models every element: ``kinematic`` (the unloaded shape
-from the racks) for free space, ``statics_rigid`` once there are loads, gravity or obstacles,
-``statics_elastic`` when the scene asks for elastic racks. An explicit tier overrides; whatever
-it does not model is listed in ``ignored``.
+The scene's **physics** is what the simulator computes; it is not a model tier (the kinematics
+library's rack and tip models, :mod:`dsbeam_control.kinematics.tiers`). ``auto`` picks the
+cheapest physics that models every element: ``kinematic`` (the unloaded shape from the racks) for
+free space, ``statics_rigid`` once there are loads, gravity or obstacles, ``statics_elastic``
+when the scene asks for elastic racks. An explicit choice overrides; whatever it does not model
+is listed in ``ignored``. ``tier`` is the key's former name and is still read.
+
+The obstacle types and their fields come from :data:`~dsbeam_control.kinematics.obstacles.
+OBSTACLE_TYPES`: a new type registered there is a scene type here without a change.
 """
 
 import dataclasses
 
 import numpy as np
 import yaml
-from dsbeam_control.kinematics.contact import Obstacle, PointContact
+from dsbeam_control.kinematics.contact import PointContact
+from dsbeam_control.kinematics.obstacles import OBSTACLE_TYPES
 from dsbeam_control.safe_input import InputError, finite_number, load_yaml, number_list, read_text
 
-TIERS = ('kinematic', 'statics_rigid', 'statics_elastic')
+PHYSICS = ('kinematic', 'statics_rigid', 'statics_elastic')
 _TOP_KEYS = {'name', 'planar', 'gravity', 'loads', 'obstacles', 'contact_stiffness',
-             'arm_radius', 'racks', 'tier'}
-_OBSTACLE_KEYS = {'sphere': {'type', 'center', 'radius'},
-                  'cylinder': {'type', 'point', 'axis', 'radius'},
-                  'plane': {'type', 'point', 'normal'}}
+             'arm_radius', 'racks', 'physics', 'tier'}
 
 
 class SceneError(ValueError):
@@ -55,7 +59,7 @@ class Scene:
     contact_stiffness: float = 100.0
     arm_radius: float = 0.015
     racks: str = 'rigid'
-    tier_request: str = 'auto'
+    physics_request: str = 'auto'
 
     def elements(self):
         """Return what the scene contains: loads, gravity, obstacles, elastic racks."""
@@ -70,8 +74,8 @@ class Scene:
             out.append('elastic racks')
         return out
 
-    def choose_tier(self):
-        """Return (tier, reason, ignored): the tier run for this scene and why."""
+    def choose_physics(self):
+        """Return (physics, reason, ignored): what the simulator computes for this scene, why."""
         elements = self.elements()
         if self.racks == 'elastic':
             needed = 'statics_elastic'
@@ -79,15 +83,15 @@ class Scene:
             needed = 'statics_rigid'
         else:
             needed = 'kinematic'
-        if self.tier_request == 'auto':
+        if self.physics_request == 'auto':
             reason = ('auto: ' + ', '.join(elements) + ' need ' + needed) if elements else (
                 'auto: free space needs only the unloaded shape')
             return needed, reason, []
-        tier = self.tier_request
+        physics = self.physics_request
         models = {'kinematic': set(), 'statics_rigid': {'loads', 'gravity', 'obstacles'},
-                  'statics_elastic': {'loads', 'gravity', 'obstacles', 'elastic racks'}}[tier]
+                  'statics_elastic': {'loads', 'gravity', 'obstacles', 'elastic racks'}}[physics]
         ignored = [e for e in elements if e not in models]
-        return tier, 'requested by the scene', ignored
+        return physics, 'requested by the scene', ignored
 
     def contact(self):
         """Return the obstacles as a point-contact model, or None without obstacles."""
@@ -118,121 +122,153 @@ def _node_for(root, path):
     return node
 
 
+class _Reader:
+    """Values of one scene text, each checked; a failure names its line and the reason."""
+
+    def __init__(self, text, source):
+        self.root = yaml.compose(text)
+        self.source = source
+
+    def fail(self, path, reason):
+        raise SceneError('%s, line %d: %s' % (self.source, _line(_node_for(self.root, path)),
+                                              reason))
+
+    def number(self, path, value, low=-np.inf, high=np.inf):
+        try:
+            value = finite_number(value, str(path[-1]))
+        except InputError as exc:
+            self.fail(path, str(exc))
+        if not low <= value <= high:
+            self.fail(path, '%s = %r is outside [%g, %g]' % (path[-1], value, low, high))
+        return float(value)
+
+    def vector(self, path, value, unit=False):
+        try:
+            v = np.array(number_list(value, 3, str(path[-1])), dtype=float)
+        except InputError as exc:
+            self.fail(path, str(exc))
+        if unit:
+            peak = np.max(np.abs(v))   # scaled first: the norm of 1e300s overflows
+            if not peak > 0 or np.linalg.norm(v / peak) * peak < 1e-12:
+                self.fail(path, '%s must be a non-zero vector' % path[-1])
+            v = v / peak
+            v = v / np.linalg.norm(v)
+        return v
+
+    def field(self, path, field, value):
+        """One obstacle field by its kind (obstacles.FIELD_KINDS)."""
+        if field.kind == 'length':
+            return self.number(path, value, field.low, field.high)
+        v = self.vector(path, value, unit=field.kind == 'direction')
+        if field.kind in ('lengths', 'rotation'):
+            for k, component in enumerate(v):
+                if not field.low <= component <= field.high:
+                    self.fail(path, '%s[%d] = %r is outside [%g, %g]' % (
+                        path[-1], k, float(component), field.low, field.high))
+        return v
+
+    def choice(self, data, key, allowed, what):
+        value = data[key]
+        if not isinstance(value, str) or value not in allowed:
+            self.fail([key], '%s must be %s, got %r' % (what, ' or '.join(
+                ', '.join(allowed).rsplit(', ', 1)), value))
+        return value
+
+
+def _gravity(reader, gravity):
+    if not isinstance(gravity, dict) or set(gravity) - {'enabled', 'vector', 'mass_per_length'}:
+        reader.fail(['gravity'], 'gravity must be a mapping with enabled, vector, mass_per_length')
+    enabled = gravity.get('enabled', True)
+    if not isinstance(enabled, bool):
+        reader.fail(['gravity', 'enabled'], 'gravity.enabled must be true or false')
+    out = {'gravity': enabled}
+    if 'vector' in gravity:
+        out['gravity_vector'] = tuple(reader.vector(['gravity', 'vector'], gravity['vector']))
+    if 'mass_per_length' in gravity:
+        out['mass_per_length'] = reader.number(['gravity', 'mass_per_length'],
+                                               gravity['mass_per_length'], 0.0, 100.0)
+    return out
+
+
+def _loads(reader, loads):
+    if not isinstance(loads, list):
+        reader.fail(['loads'], 'loads must be a list of {s, force}')
+    parsed = []
+    for i, load in enumerate(loads):
+        if not isinstance(load, dict) or set(load) != {'s', 'force'}:
+            reader.fail(['loads', i], 'load %d must have exactly the keys s and force' % i)
+        parsed.append({'s': reader.number(['loads', i, 's'], load['s'], 0.0, 10.0),
+                       'force': reader.vector(['loads', i, 'force'], load['force']).tolist()})
+    return tuple(parsed)
+
+
+def _obstacles(reader, obstacles):
+    if not isinstance(obstacles, list):
+        reader.fail(['obstacles'], 'obstacles must be a list')
+    parsed = []
+    for i, ob in enumerate(obstacles):
+        path = ['obstacles', i]
+        kind = ob.get('type') if isinstance(ob, dict) else None
+        cls = OBSTACLE_TYPES.get(kind) if isinstance(kind, str) else None
+        if cls is None:
+            reader.fail(path, 'obstacle %d needs type %s' % (i, ' or '.join(
+                ', '.join(sorted(OBSTACLE_TYPES)).rsplit(', ', 1))))
+        required = {'type'} | {n for n, f in cls.FIELDS.items() if f.default is None}
+        if not required <= set(ob) <= {'type'} | set(cls.FIELDS):
+            optional = sorted(set(cls.FIELDS) - required)
+            reader.fail(path, 'a %s obstacle has exactly the keys %s%s' % (
+                kind, ', '.join(sorted(required)), ' (optional: %s)' % ', '.join(optional)
+                if optional else ''))
+        parsed.append(cls(**{name: reader.field(path + [name], field, ob.get(
+            name, field.default)) for name, field in cls.FIELDS.items()}))
+    return tuple(parsed)
+
+
+def _physics_request(reader, data):
+    keys = [k for k in ('physics', 'tier') if k in data]
+    if len(keys) == 2:
+        reader.fail(['tier'], 'give physics or its former name tier, not both')
+    return reader.choice(data, keys[0], ('auto',) + PHYSICS, keys[0])
+
+
 def parse_scene(text, source='scene'):
     """Parse and validate scene YAML text; raise SceneError naming the line and the reason."""
     try:
         # Bounded first (size, depth, values, text keys); then composed again for line numbers.
         data = load_yaml(text, source)
-        root = yaml.compose(text)
+        reader = _Reader(text, source)
     except InputError as exc:
         raise SceneError(str(exc)) from None
     if data is None:
         return Scene()
-
-    def fail(path, reason):
-        raise SceneError('%s, line %d: %s' % (source, _line(_node_for(root, path)), reason))
-
     if not isinstance(data, dict):
-        fail([], 'a scene must be a mapping of keys (%s)' % ', '.join(sorted(_TOP_KEYS)))
+        reader.fail([], 'a scene must be a mapping of keys (%s)' % ', '.join(sorted(_TOP_KEYS)))
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
-        fail([unknown[0]], 'unknown key %r; allowed: %s' % (unknown[0], ', '.join(sorted(
+        reader.fail([unknown[0]], 'unknown key %r; allowed: %s' % (unknown[0], ', '.join(sorted(
             _TOP_KEYS))))
-
-    def number(path, value, low=-np.inf, high=np.inf):
-        try:
-            value = finite_number(value, str(path[-1]))
-        except InputError as exc:
-            fail(path, str(exc))
-        if not low <= value <= high:
-            fail(path, '%s = %r is outside [%g, %g]' % (path[-1], value, low, high))
-        return float(value)
-
-    def vector(path, value, unit=False):
-        try:
-            v = np.array(number_list(value, 3, str(path[-1])), dtype=float)
-        except InputError as exc:
-            fail(path, str(exc))
-        if unit:
-            peak = np.max(np.abs(v))   # scaled first: the norm of 1e300s overflows
-            if not peak > 0 or np.linalg.norm(v / peak) * peak < 1e-12:
-                fail(path, '%s must be a non-zero vector' % path[-1])
-            v = v / peak
-            v = v / np.linalg.norm(v)
-        return v
-
     kwargs = {}
     if 'name' in data:
         if not isinstance(data['name'], str) or len(data['name']) > 200:
-            fail(['name'], 'name must be text of at most 200 characters')
+            reader.fail(['name'], 'name must be text of at most 200 characters')
         kwargs['name'] = data['name']
     if 'planar' in data:
         if not isinstance(data['planar'], bool):
-            fail(['planar'], 'planar must be true or false, got %r' % data['planar'])
+            reader.fail(['planar'], 'planar must be true or false, got %r' % data['planar'])
         kwargs['planar'] = data['planar']
-    gravity = data.get('gravity')
-    if gravity is not None:
-        if not isinstance(gravity, dict) or set(gravity) - {'enabled', 'vector',
-                                                            'mass_per_length'}:
-            fail(['gravity'], 'gravity must be a mapping with enabled, vector, mass_per_length')
-        enabled = gravity.get('enabled', True)
-        if not isinstance(enabled, bool):
-            fail(['gravity', 'enabled'], 'gravity.enabled must be true or false')
-        kwargs['gravity'] = enabled
-        if 'vector' in gravity:
-            kwargs['gravity_vector'] = tuple(vector(['gravity', 'vector'], gravity['vector']))
-        if 'mass_per_length' in gravity:
-            kwargs['mass_per_length'] = number(['gravity', 'mass_per_length'],
-                                               gravity['mass_per_length'], 0.0, 100.0)
-    loads = data.get('loads', [])
-    if not isinstance(loads, list):
-        fail(['loads'], 'loads must be a list of {s, force}')
-    parsed = []
-    for i, load in enumerate(loads):
-        if not isinstance(load, dict) or set(load) != {'s', 'force'}:
-            fail(['loads', i], 'load %d must have exactly the keys s and force' % i)
-        parsed.append({'s': number(['loads', i, 's'], load['s'], 0.0, 10.0),
-                       'force': vector(['loads', i, 'force'], load['force']).tolist()})
-    kwargs['loads'] = tuple(parsed)
-    obstacles = data.get('obstacles', [])
-    if not isinstance(obstacles, list):
-        fail(['obstacles'], 'obstacles must be a list')
-    parsed_obstacles = []
-    for i, ob in enumerate(obstacles):
-        kind = ob.get('type') if isinstance(ob, dict) else None
-        if not isinstance(kind, str) or kind not in _OBSTACLE_KEYS:
-            fail(['obstacles', i], 'obstacle %d needs type sphere, cylinder or plane' % i)
-        if set(ob) != _OBSTACLE_KEYS[kind]:
-            fail(['obstacles', i], 'a %s obstacle has exactly the keys %s' % (
-                kind, ', '.join(sorted(_OBSTACLE_KEYS[kind]))))
-        path = ['obstacles', i]
-        if kind == 'sphere':
-            parsed_obstacles.append(Obstacle(kind, vector(path + ['center'], ob['center']),
-                                             np.zeros(3), number(path + ['radius'],
-                                                                 ob['radius'], 1e-4, 10.0)))
-        elif kind == 'cylinder':
-            parsed_obstacles.append(Obstacle(kind, vector(path + ['point'], ob['point']),
-                                             vector(path + ['axis'], ob['axis'], unit=True),
-                                             number(path + ['radius'], ob['radius'], 1e-4, 10.0)))
-        else:
-            parsed_obstacles.append(Obstacle(kind, vector(path + ['point'], ob['point']),
-                                             vector(path + ['normal'], ob['normal'], unit=True),
-                                             0.0))
-    kwargs['obstacles'] = tuple(parsed_obstacles)
+    if data.get('gravity') is not None:
+        kwargs.update(_gravity(reader, data['gravity']))
+    kwargs['loads'] = _loads(reader, data.get('loads', []))
+    kwargs['obstacles'] = _obstacles(reader, data.get('obstacles', []))
     if 'contact_stiffness' in data:
-        kwargs['contact_stiffness'] = number(['contact_stiffness'], data['contact_stiffness'],
-                                             1.0, 1e6)
+        kwargs['contact_stiffness'] = reader.number(['contact_stiffness'],
+                                                    data['contact_stiffness'], 1.0, 1e6)
     if 'arm_radius' in data:
-        kwargs['arm_radius'] = number(['arm_radius'], data['arm_radius'], 0.0, 0.1)
+        kwargs['arm_radius'] = reader.number(['arm_radius'], data['arm_radius'], 0.0, 0.1)
     if 'racks' in data:
-        if not isinstance(data['racks'], str) or data['racks'] not in ('rigid', 'elastic'):
-            fail(['racks'], 'racks must be rigid or elastic, got %r' % data['racks'])
-        kwargs['racks'] = data['racks']
-    if 'tier' in data:
-        if not isinstance(data['tier'], str) or data['tier'] not in ('auto',) + TIERS:
-            fail(['tier'], 'tier must be auto or one of %s, got %r' % (', '.join(TIERS),
-                                                                        data['tier']))
-        kwargs['tier_request'] = data['tier']
+        kwargs['racks'] = reader.choice(data, 'racks', ('rigid', 'elastic'), 'racks')
+    if 'physics' in data or 'tier' in data:
+        kwargs['physics_request'] = _physics_request(reader, data)
     return Scene(**kwargs)
 
 

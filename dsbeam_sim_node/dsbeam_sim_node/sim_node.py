@@ -127,8 +127,8 @@ class SimNode(GuardedNode):
         self.create_timer(1.0 / self.get_parameter('visual_rate').value, self._publish_visuals)
         self.create_timer(0.1, self._publish_status)
         self._joint_msg = JointState(name=list(RACK_NAMES))
-        self.get_logger().info('sim_node ready: scene "%s", tier %s (%s)'
-                               % (scene.name, self.model.tier, self.model.tier_reason))
+        self.get_logger().info('sim_node ready: scene "%s", physics %s (%s)'
+                               % (scene.name, self.model.physics, self.model.physics_reason))
 
     # ------------------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params):
@@ -244,12 +244,12 @@ class SimNode(GuardedNode):
         except SceneError as exc:
             response.success, response.error_code = False, ErrorCode.INVALID_SCENE
             response.message = '%s; the running scene "%s" stays' % (exc, self.model.scene.name)
-            response.tier, response.tier_reason = self.model.tier, self.model.tier_reason
+            response.tier, response.tier_reason = self.model.physics, self.model.physics_reason
             response.ignored = list(self.model.ignored)
             return response
         response.success, response.error_code = True, ErrorCode.SUCCESS
         response.message = 'scene "%s" loaded' % scene.name
-        response.tier, response.tier_reason = self.model.tier, self.model.tier_reason
+        response.tier, response.tier_reason = self.model.physics, self.model.physics_reason
         response.ignored = list(self.model.ignored)
         return response
 

@@ -1,4 +1,4 @@
 # Free space: no loads, no contacts, no gravity. auto -> kinematic (the unloaded shape).
 name: free space
 planar: false
-tier: auto
+physics: auto

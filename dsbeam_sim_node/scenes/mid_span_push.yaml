@@ -4,4 +4,4 @@ name: mid-span push
 loads:
   - {s: 0.10, force: [1.0, 0.0, 0.0]}    # 1 N towards +x at s = 0.10 m
 racks: rigid
-tier: auto
+physics: auto

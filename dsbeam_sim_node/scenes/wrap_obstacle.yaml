@@ -7,4 +7,4 @@ obstacles:
 contact_stiffness: 100.0
 arm_radius: 0.012
 racks: rigid
-tier: auto
+physics: auto

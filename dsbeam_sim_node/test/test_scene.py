@@ -1,4 +1,4 @@
-"""Scenes: the shipped examples, the auto tier choice, overrides, malformed scenes by line."""
+"""Scenes: the shipped examples, the auto physics choice, overrides, malformed scenes by line."""
 
 import os
 
@@ -14,12 +14,19 @@ SCENES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))
 GEOMETRY = ArmGeometry.default()
 
 
-@pytest.mark.parametrize('name,tier', [('free_space', 'kinematic'),
-                                       ('mid_span_push', 'statics_rigid'),
-                                       ('wrap_obstacle', 'statics_rigid')])
-def test_every_example_scene_runs_with_the_documented_tier(name, tier):
+EXAMPLES = [('free_space', 'kinematic'), ('mid_span_push', 'statics_rigid'),
+            ('wrap_obstacle', 'statics_rigid'), ('box_wall', 'statics_rigid')]
+
+
+def test_every_shipped_scene_is_an_example():
+    shipped = {f[:-5] for f in os.listdir(SCENES) if f.endswith('.yaml')}
+    assert shipped == {name for name, _ in EXAMPLES}
+
+
+@pytest.mark.parametrize('name,tier', EXAMPLES)
+def test_every_example_scene_runs_with_the_documented_physics(name, tier):
     scene = load_scene_file(os.path.join(SCENES, name + '.yaml'))
-    assert scene.choose_tier()[0] == tier
+    assert scene.choose_physics()[0] == tier
     model = ArmModel(GEOMETRY, scene)
     # Bends away from the wrap scene's post (at +x): a backbone that starts deep inside an
     # obstacle has no single contact solution.
@@ -41,9 +48,10 @@ def test_mid_span_push_yields_in_the_middle_and_holds_the_tip():
     assert abs(snap.tip_rotation[:, 2] @ free.tip_rotation[:, 2] - 1) < 1e-9
 
 
-def test_wrap_obstacle_pushes_the_middle_out_of_the_post():
+@pytest.mark.parametrize('name', ['wrap_obstacle', 'box_wall'])
+def test_wrap_obstacle_pushes_the_middle_out_of_the_post(name):
     racks = rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0])
-    snap = ArmModel(GEOMETRY, load_scene_file(os.path.join(SCENES, 'wrap_obstacle.yaml'))
+    snap = ArmModel(GEOMETRY, load_scene_file(os.path.join(SCENES, name + '.yaml'))
                     ).evaluate(racks)
     # The straight arm would overlap the post by 4 mm; in contact its surface just touches.
     assert snap.penetration < 1e-6
@@ -51,15 +59,16 @@ def test_wrap_obstacle_pushes_the_middle_out_of_the_post():
     assert np.linalg.norm(snap.tip_position - [0, 0, 0.2]) < 1e-3
 
 
-def test_auto_tier_and_explicit_overrides():
-    assert parse_scene('gravity: {enabled: true}').choose_tier()[0] == 'statics_rigid'
-    assert parse_scene('racks: elastic').choose_tier()[0] == 'statics_elastic'
-    tier, reason, ignored = parse_scene(
-        'loads: [{s: 0.1, force: [1, 0, 0]}]\ntier: kinematic').choose_tier()
-    assert tier == 'kinematic' and reason == 'requested by the scene' and ignored == ['loads']
-    tier, _, ignored = parse_scene('racks: elastic\ntier: statics_rigid').choose_tier()
+@pytest.mark.parametrize('key', ['physics', 'tier'])
+def test_auto_physics_and_explicit_overrides(key):
+    assert parse_scene('gravity: {enabled: true}').choose_physics()[0] == 'statics_rigid'
+    assert parse_scene('racks: elastic').choose_physics()[0] == 'statics_elastic'
+    physics, reason, ignored = parse_scene(
+        'loads: [{s: 0.1, force: [1, 0, 0]}]\n%s: kinematic' % key).choose_physics()
+    assert physics == 'kinematic' and reason == 'requested by the scene' and ignored == ['loads']
+    physics, _, ignored = parse_scene('racks: elastic\n%s: statics_rigid' % key).choose_physics()
     assert ignored == ['elastic racks']
-    scene = parse_scene('loads: [{s: 0.1, force: [1, 0, 0]}]\ntier: kinematic')
+    scene = parse_scene('loads: [{s: 0.1, force: [1, 0, 0]}]\n%s: kinematic' % key)
     snap = ArmModel(GEOMETRY, scene).evaluate(rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0]))
     assert snap.ignored == ('loads',)
 
@@ -78,6 +87,15 @@ def test_load_beyond_the_exposed_length_is_reported_not_dropped():
     ('obstacles:\n  - {type: plane, point: [0, 0, 0], normal: [0, 0, 0]}\n', 2, 'non-zero'),
     ('racks: rubber\n', 1, 'rigid or elastic'),
     ('tier: fastest\n', 1, 'tier must be'),
+    ('physics: fastest\n', 1, 'physics must be auto, kinematic, statics_rigid or statics_'),
+    ('name: x\nphysics: auto\ntier: auto\n', 3, 'not both'),
+    ('obstacles:\n  - {type: box, center: [0, 0, 0]}\n', 2, 'optional: rotation'),
+    ('obstacles:\n  - {type: box, center: [0, 0, 0], size: [0.1, 0, 0.1]}\n', 2,
+     'size[1] = 0.0 is outside'),
+    ('obstacles:\n  - {type: box, center: [0, 0, 0], size: [1, 1, 1], rotation: [0, 9, 0]}\n',
+     2, 'rotation[1] = 9.0 is outside'),
+    ('obstacles:\n  - {type: wall, point: [0, 0, 0]}\n', 2,
+     'needs type box, cylinder, plane or sphere'),
     ('planar: maybe\n', 1, 'true or false'),
     ('loads: [\n', 2, 'not valid YAML'),
     ('- 1\n- 2\n', 1, 'mapping'),
@@ -86,6 +104,19 @@ def test_malformed_scenes_name_the_line_and_reason(text, line, reason):
     with pytest.raises(SceneError) as err:
         parse_scene(text)
     assert 'line %d' % line in str(err.value) and reason in str(err.value)
+
+
+def test_a_box_with_and_without_its_rotation():
+    plain = parse_scene('obstacles: [{type: box, center: [0, 0, 0.1], size: [0.1, 0.2, 0.3]}]')
+    turned = parse_scene('obstacles: [{type: box, center: [0, 0, 0.1], size: [0.1, 0.2, 0.3],'
+                         ' rotation: [0, 0, 1.5707963267948966]}]')
+    np.testing.assert_allclose(plain.obstacles[0].rotation, 0.0)
+    # A quarter turn about z swaps the box's x and y extents in the base frame.
+    point = np.array([[0.0, 0.12, 0.1]])
+    assert plain.obstacles[0].signed_distance(point)[0][0] == pytest.approx(0.02)
+    assert turned.obstacles[0].signed_distance(point)[0][0] == pytest.approx(0.07)
+    assert plain.obstacles[0].fields() == {'type': 'box', 'center': [0, 0, 0.1],
+                                           'size': [0.1, 0.2, 0.3], 'rotation': [0, 0, 0]}
 
 
 def test_unreadable_scene_file(tmp_path):
@@ -111,7 +142,7 @@ def test_unreadable_scene_file(tmp_path):
 def test_hostile_scene_texts_are_refused_with_the_reason(text, reason):
     if reason is None:     # a huge but good normal is a direction
         scene = parse_scene(text)
-        np.testing.assert_allclose(np.linalg.norm(scene.obstacles[0].vector), 1.0, rtol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(scene.obstacles[0].normal), 1.0, rtol=1e-12)
         return
     with pytest.raises(SceneError, match=reason):
         parse_scene(text)
@@ -134,7 +165,8 @@ def test_scene_files_that_must_not_be_read(tmp_path):
     st.one_of(st.none(), st.booleans(), st.floats(), st.integers(), st.text(max_size=5)),
     lambda c: st.lists(c, max_size=4) | st.dictionaries(st.sampled_from(
         ['name', 'loads', 'obstacles', 'type', 'center', 'radius', 's', 'force', 'racks',
-         'tier', 'gravity', 'vector', 'planar']), c, max_size=4), max_leaves=20).map(str))
+         'tier', 'physics', 'gravity', 'vector', 'planar', 'size', 'rotation', 'box']), c,
+        max_size=4), max_leaves=20).map(str))
 def test_any_text_is_a_scene_or_a_scene_error(text):
     try:
         parse_scene(text)

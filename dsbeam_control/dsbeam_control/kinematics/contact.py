@@ -1,4 +1,4 @@
-"""Contact of the backbone with rigid obstacles: sphere, infinite cylinder, half-space.
+"""Contact of the backbone with rigid obstacles (any type of :mod:`.obstacles`).
 
 One contact force per obstacle, at the backbone node that penetrates deepest, along the
 obstacle's outward normal there. Inside the statics fixed point its magnitude is a scalar root
@@ -12,32 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from .statics import PointLoad
-
-
-@dataclasses.dataclass(frozen=True)
-class Obstacle:
-    """A rigid obstacle: ``kind`` sphere, cylinder or plane, with its parameters (dsbeam_base)."""
-
-    kind: str
-    point: np.ndarray
-    vector: np.ndarray       # cylinder axis or plane normal (unit); zero for a sphere
-    radius: float            # zero for a plane
-
-    def penetration(self, points, arm_radius):
-        """Depth (N,) [m] (positive inside) and outward unit normals (N, 3) at ``points``."""
-        rel = points - self.point
-        if self.kind == 'plane':
-            depth = arm_radius - rel @ self.vector
-            return depth, np.broadcast_to(self.vector, points.shape)
-        if self.kind == 'cylinder':
-            rel = rel - np.outer(rel @ self.vector, self.vector)
-        dist = np.linalg.norm(rel, axis=1)
-        normal = rel / np.maximum(dist, 1e-12)[:, None]
-        return self.radius + arm_radius - dist, normal
-
-
-
+from .loads import PointLoad, StaticsError
 
 # A contact point has settled when a solve moved it by less than this arc [m] and turned its
 # normal by less than this angle [rad]. Measured on the wrap scene: a warm-started stream of
@@ -106,7 +81,6 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
     bracket [depth > 0, depth < 0] with bisection as the fallback; then the contact points and
     normals are taken again from the solved shape, until they stop moving.
     """
-    from .statics import StaticsError
     count = len(contact.obstacles)
     forces = np.zeros(count)
     slopes = [None] * count
@@ -222,14 +196,5 @@ def _same_points(applied, frozen, arc=SETTLE_ARC, angle=SETTLE_ANGLE):
 
 def _depths_at(contact, result, frozen):
     """Signed depth of each frozen contact point (arc length, normal) in the current shape."""
-    out = []
-    for obstacle, (_, s_c, normal) in zip(contact.obstacles, frozen, strict=True):
-        point = result.sample([s_c])[0]
-        rel = point - obstacle.point
-        if obstacle.kind == 'plane':
-            out.append(float(contact.arm_radius - rel @ normal))
-            continue
-        if obstacle.kind == 'cylinder':
-            rel = rel - (rel @ obstacle.vector) * obstacle.vector
-        out.append(float(obstacle.radius + contact.arm_radius - rel @ normal))
-    return out
+    return [obstacle.depth_along(result.sample([s_c])[0], normal, contact.arm_radius)
+            for obstacle, (_, s_c, normal) in zip(contact.obstacles, frozen, strict=True)]

@@ -21,8 +21,8 @@ class ArmSnapshot:
     residual: float                # consistency residual [m]
     rack_strain: np.ndarray        # (6,)
     tensions: np.ndarray           # (6,) or (0,) [N]
-    tier: str
-    tier_reason: str
+    tier: str                      # what produced it: the controller's model tier (exact_3d,
+    tier_reason: str               # ...) or the simulator's scene physics (kinematic, ...)
     ignored: tuple
     valid: bool
     message: str

@@ -163,3 +163,17 @@ def matrix_from_quaternion(x, y, z, w):
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def quaternion_aligning_z(direction):
+    """Return the unit quaternion (x, y, z, w) of the shortest rotation taking +z to a unit vector.
+
+    Opposite to +z (no unique shortest rotation) it is the half turn about x.
+    """
+    dx, dy, dz = (float(v) for v in direction)
+    across = math.hypot(dx, dy)                     # |z x d|, the sine of the angle
+    if across < 1e-12:
+        return (0.0, 0.0, 0.0, 1.0) if dz > 0 else (1.0, 0.0, 0.0, 0.0)
+    half = math.atan2(across, dz) / 2
+    k = math.sin(half) / across                     # the axis z x d = (-dy, dx, 0), scaled
+    return (-dy * k, dx * k, 0.0, math.cos(half))

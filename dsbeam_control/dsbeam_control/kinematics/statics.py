@@ -35,26 +35,16 @@ import dataclasses
 import numpy as np
 
 from .configuration import as_config_vector, check_configuration
+from .contact import solve_with_contact
 from .estimation import configuration_from_racks
+from .loads import PointLoad, StaticsError, parse_loads
 from .racks import gauss_legendre
 from .shape import _magnus, _prefix_products
 from .so3 import exp_so3
-from .validation import KinematicsError, finite_array, finite_scalar
+from .validation import KinematicsError, finite_array
 
 RACKS_MODELS = ('rigid', 'elastic', 'free')
 _GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
-
-
-class StaticsError(KinematicsError):
-    """The statics problem has no (converged, valid) solution; the reason says why."""
-
-
-@dataclasses.dataclass(frozen=True)
-class PointLoad:
-    """A force [N] in dsbeam_base applied to the backbone at arc length s [m]."""
-
-    s: float
-    force: np.ndarray
 
 
 @dataclasses.dataclass(frozen=True)
@@ -118,29 +108,6 @@ class StaticsResult:
         """Backbone frames at arc lengths ``s`` (K,): those of the nearest grid node (K, 3, 3)."""
         index = np.clip(np.searchsorted(self.s, np.asarray(s, dtype=float)), 0, len(self.s) - 1)
         return self.rotations[index]
-
-
-def parse_loads(loads, length=None):
-    """Validate loads given as PointLoad or {"s": s, "force": [fx, fy, fz]}; return PointLoads."""
-    out = []
-    for i, load in enumerate(loads):
-        if isinstance(load, PointLoad):
-            s, force = load.s, load.force
-        elif isinstance(load, dict):
-            if set(load) - {'s', 'force'} or not {'s', 'force'} <= set(load):
-                raise KinematicsError('load %d must have exactly the keys "s" and "force", got %s'
-                                      % (i, sorted(load)))
-            s, force = load['s'], load['force']
-        else:
-            raise KinematicsError('load %d must be {"s": s, "force": [fx, fy, fz]}, got %r'
-                                  % (i, load))
-        s = finite_scalar('load %d arc length s' % i, s)
-        force = finite_array('load %d force' % i, force, (3,))
-        if s < 0 or (length is not None and s > length * (1 + 1e-12)):
-            raise KinematicsError('load %d at s = %.6g m is outside the arm [0, L = %.6g] m'
-                                  % (i, s, length if length is not None else float('nan')))
-        out.append(PointLoad(min(s, length) if length is not None else s, force))
-    return out
 
 
 # ------------------------------------------------------------------------------ shape pieces
@@ -336,7 +303,6 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     axial_load = sum(ld.force[2] for ld in loads) + distributed[2] * x0[0]
     model = {'rigid': _RigidRacks, 'elastic': _ElasticRacks, 'free': _FreeCantilever}[racks_model]
     if contact is not None:
-        from .contact import solve_with_contact
         warm = [initial]
 
         def solve(extra):
