@@ -24,6 +24,7 @@ import sys
 import time
 
 import numpy as np
+import ruckig
 from dsbeam_control.benchmarking import (
     move_back_and_forth,
     probe_summary,
@@ -47,19 +48,26 @@ def core_timing(repeats):
     core = ControllerCore(g, 250.0, Limits(0.05, 0.5, 10.0))
     core.on_drive_status(DRIVE_HOLDING, False, 'enabled', 0.0)   # goals need enabled drives
     core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
-    core.move_to_configuration([0.3, 0.0, 5.0, 2.0, 10.0])
+    target = [0.3, 0.0, 5.0, 2.0, 10.0]
+    core.move_to_configuration(target)
+    # Ruckig on the same motion as the core plans (its own instance: the core's is private).
+    otg, inp, out = ruckig.Ruckig(6, core.dt), ruckig.InputParameter(6), ruckig.OutputParameter(6)
+    inp.synchronization = ruckig.Synchronization.Phase
+    inp.current_position = core.command_position.tolist()
+    inp.target_position = rack_lengths_exact(g, target).tolist()
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (
+        [value] * 6 for value in core.planning_limits(1.0))
     times = {'ruckig': [], 'projection': []}
-    for k in range(repeats):
+    for _ in range(repeats):
         start = time.perf_counter()
-        result = core._otg.update(core._inp, core._out)
+        result = otg.update(inp, out)
         times['ruckig'].append(time.perf_counter() - start)
-        core._out.pass_to_input(core._inp)
-        q = np.array(core._out.new_position)
+        out.pass_to_input(inp)
+        q = np.array(out.new_position)
         start = time.perf_counter()
-        core._consistent(q, np.array(core._out.new_velocity), np.array(core._out.new_acceleration))
+        core.project_consistent(q, np.array(out.new_velocity), np.array(out.new_acceleration))
         times['projection'].append(time.perf_counter() - start)
-        core._measured_time = k
-        if result.name == 'Finished':
+        if result == ruckig.Result.Finished:
             break
     ik = []
     for position, direction in TARGETS:
@@ -94,8 +102,7 @@ def consistency(strategy, moves, seed=5):
         while core.mode == Mode.MOVING:
             now += core.dt
             core.on_drive_status(DRIVE_ENABLED, False, 'following', now)
-            core._measured_time = now
-            core.measured = core.command_position
+            core.on_feedback(core.command_position, now)     # an ideal drive
             q, _, _ = core.step(now)
             est = configuration_from_racks(g, q, initial=guess, validate=False, tol=1e-12)
             guess = est.x

@@ -86,12 +86,12 @@ def rack_rows(geometry, xs, ref_q, repeats, batch):
     typical = np.array([np.max(np.abs(x[1:3])) * geometry.rack_circumradius <= 0.5 * geometry.
                         bend_limit and np.max(np.abs(x[1:3] + x[3:5] * x[0])) *
                         geometry.rack_circumradius <= 0.5 * geometry.bend_limit for x in xs])
-    variants = [('first_order', 'closed form', lambda x: racks._first_order(geometry, x),
-                 lambda xb: racks._first_order(geometry, xb))]
+    variants = [('first_order', 'closed form', lambda x: racks.first_order_lengths(geometry, x),
+                 lambda xb: racks.first_order_lengths(geometry, xb))]
     for n in (2, 4, 8, 16, 32):
         variants.append(('exact', '%d Gauss nodes' % n,
-                         lambda x, n=n: racks._exact(geometry, x, n),
-                         lambda xb, n=n: racks._exact(geometry, xb, n)))
+                         lambda x, n=n: racks.exact_lengths(geometry, x, n),
+                         lambda xb, n=n: racks.exact_lengths(geometry, xb, n)))
     for tol in (1e-9, 1e-12):
         variants.append(('exact', 'adaptive, tol %g m' % tol,
                          lambda x, t=tol: racks.rack_lengths_adaptive(geometry, x, t), None))

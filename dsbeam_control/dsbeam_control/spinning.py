@@ -36,6 +36,11 @@ class StallWatch:
         """The watch's clock [s]."""
         return self._clock()
 
+    @property
+    def last_tick(self):
+        """The watch's clock [s] at its last tick."""
+        return self._last
+
     def tick(self):
         """Account the time since the last tick (the thread's wake-up)."""
         now = self._clock()
@@ -64,7 +69,12 @@ _WATCH_LOCK = threading.Lock()
 
 
 def process_stall_watch():
-    """The StallWatch of this process, started on first use."""
+    """The StallWatch of this process, started on first use.
+
+    Process-wide on purpose, and the module's only such state: a stall is the whole process's
+    (every thread is frozen alike), so one watch serves every wait in it. It only observes the
+    clock (a daemon thread waking every PERIOD); nothing else in the process changes by it.
+    """
     global _WATCH   # noqa: PLW0603 - one watch per process: stalls are the process's
     with _WATCH_LOCK:
         if _WATCH is None:

@@ -35,7 +35,7 @@ def run(c, seconds, t0=0.0, racks=None):
     t, out = t0, []
     while t < t0 + seconds:
         t += c.dt
-        c.on_drive_status(*c._drive[:3], t) if c._drive else None
+        c.on_drive_status(*c.drive_status[:3], t) if c.drive_status else None
         command = c.step(t)
         c.on_feedback(command[0] if racks is None else racks, t)
         out.append(command[0].copy())

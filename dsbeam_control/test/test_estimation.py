@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from dsbeam_control.kinematics import (
+    TIER_NAMES,
     ConfigurationError,
     KinematicsError,
     configuration_from_racks,
@@ -27,23 +28,23 @@ def test_round_trip_x_q_x_exact(geometry, rng):
 
 
 def test_round_trip_x_q_x_first_order_is_closed_form(geometry, rng):
+    # The start (the closed-form first-order inverse) is already the answer: the first
+    # Gauss-Newton step only confirms it.
     for x in random_configurations(geometry, rng, 100):
         est = configuration_from_racks(geometry, rack_lengths_first_order(geometry, x),
-                                       method='first_order')
+                                       rack_map='first_order')
         scale = np.array([1, x[0], x[0], x[0] ** 2, x[0] ** 2])
         np.testing.assert_allclose(est.x * scale, x * scale, atol=1e-11)
-        assert est.iterations == 0
+        assert est.iterations == 1
 
 
-@pytest.mark.parametrize('tier,method', [('first_order', 'first_order'), ('planar', 'exact'),
-                                         ('exact_3d', 'exact'), ('disk_chain', 'disk_chain'),
-                                         ('reference', 'exact')])
-def test_round_trip_for_every_tier(geometry, rng, tier, method):
+@pytest.mark.parametrize('tier', TIER_NAMES)
+def test_round_trip_for_every_tier(geometry, rng, tier):
     # x -> q -> x with each tier's own rack map, and q -> x -> q back.
     model = make_tier(tier)
     for x in random_configurations(geometry, rng, 8 if tier != 'reference' else 3, bend=0.8):
         q = model.rack_lengths(geometry, x)
-        est = configuration_from_racks(geometry, q, method=method, tol=1e-13)
+        est = configuration_from_racks(geometry, q, rack_map=model, tol=1e-13)
         scale = np.array([1, x[0], x[0], x[0] ** 2, x[0] ** 2])
         np.testing.assert_allclose(est.x * scale, x * scale, atol=1e-9)
         np.testing.assert_allclose(model.rack_lengths(geometry, est.x), q, atol=1e-11)
@@ -137,8 +138,10 @@ def test_refusals(geometry):
         configuration_from_racks(geometry, [0.5] * 6)
     with pytest.raises(ConfigurationError, match='outside the arm.*bend too strong'):
         configuration_from_racks(geometry, [0.3, 0.5, 0.1, 0.3, 0.3, 0.3])
-    with pytest.raises(KinematicsError, match='method'):
-        configuration_from_racks(geometry, [0.2] * 6, method='x')
+    with pytest.raises(KinematicsError, match='unknown tier'):
+        configuration_from_racks(geometry, [0.2] * 6, rack_map='x')
+    with pytest.raises(KinematicsError, match='rack_map must be'):
+        configuration_from_racks(geometry, [0.2] * 6, rack_map=3)
     # validate=False reports what the racks say instead of refusing.
     # Equal racks are inconsistent (convergent racks are longer when straight): a residual.
     est = configuration_from_racks(geometry, [0.5] * 6, validate=False)

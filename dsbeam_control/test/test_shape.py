@@ -98,7 +98,7 @@ def test_analytic_tip_jacobians_match_finite_differences(geometry, rng, name):
             numeric = _fd_jacobian(lambda y: shape.tip_pose_3d(y, 400), x)
             analytic = shape.tip_jacobian_3d(x, steps=400)
         else:
-            numeric = _fd_jacobian(lambda y, t=tier: t._tip(geometry, y), x)
+            numeric = _fd_jacobian(lambda y, t=tier: t.tip_pose(geometry, y), x)
         np.testing.assert_allclose(analytic, numeric, rtol=1e-5, atol=1e-7)
 
 

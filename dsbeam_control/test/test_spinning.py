@@ -98,7 +98,7 @@ def test_the_process_has_one_watch_and_its_thread_ticks():
     assert watch is process_stall_watch()
     before = watch.now()
     deadline = time.monotonic() + 10.0
-    while watch._last <= before and time.monotonic() < deadline:
+    while watch.last_tick <= before and time.monotonic() < deadline:
         time.sleep(PERIOD)
-    assert watch._last > before
+    assert watch.last_tick > before
     assert AwakeDeadline(0.0).expired()

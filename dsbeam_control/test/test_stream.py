@@ -14,7 +14,7 @@ from dsbeam_control.kinematics import (
 )
 from dsbeam_control.kinematics.contact import SETTLE_ARC, PointContact
 from dsbeam_control.kinematics.obstacles import Cylinder
-from dsbeam_control.kinematics.racks import ExactRacksFloats, _exact
+from dsbeam_control.kinematics.racks import ExactRacksFloats, exact_lengths
 from dsbeam_control.kinematics.statics import solve_statics
 from dsbeam_control.kinematics.stream import RackStream
 from kin_helpers import random_configurations
@@ -37,14 +37,16 @@ def test_float_rack_map_equals_the_numpy_one(geometry, rng):
     for nodes in (2, 4, 8):
         fast = ExactRacksFloats(geometry, nodes)
         for x in random_configurations(geometry, rng, 200):
-            np.testing.assert_allclose(fast(x), _exact(geometry, x, nodes), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(fast(x), exact_lengths(geometry, x, nodes), rtol=0,
+                                       atol=1e-15)
 
 
 @pytest.mark.parametrize('steps', [1, 3, 6, 16])
 def test_float_magnus_tip_equals_the_numpy_integration(geometry, rng, steps):
     for x in random_configurations(geometry, rng, 100):
         p, r = shape.tip_pose_3d(x, steps)
-        positions, rotations = shape._integrate_magnus(x, x[0] * shape._unit_grid(steps))
+        grid = np.linspace(0.0, x[0], steps + 1)
+        positions, rotations = shape.integrate_profile(grid, x[1:3] + np.outer(grid, x[3:5]))
         np.testing.assert_allclose(p, positions[-1], rtol=0, atol=1e-14)
         np.testing.assert_allclose(r, rotations[-1], rtol=0, atol=1e-14)
         np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-13)
@@ -94,7 +96,10 @@ def test_rack_stream_refuses_bad_racks_and_keeps_its_state(geometry):
                        (np.full(6, 0.9), ConfigurationError)):
         with pytest.raises(error):
             stream.update(bad)
-    np.testing.assert_allclose(stream.update(q)[0], x0, atol=1e-12)
+        assert np.array_equal(stream.x, x0)          # a refusal leaves the state untouched
+    # The same racks again: the same configuration (its racks to far below an encoder count).
+    np.testing.assert_allclose(rack_lengths_exact(geometry, stream.update(q)[0]), q, rtol=0,
+                               atol=1e-12)
 
 
 def test_warm_started_contact_stream_matches_cold_solves(geometry):

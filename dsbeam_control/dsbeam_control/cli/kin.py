@@ -81,8 +81,7 @@ def handle(operation, obj, geometry, tier):
         return {'racks': tier.rack_lengths(geometry, _configuration(obj)).tolist()}
     if operation == 'config':
         racks = _numbers('racks', _field(obj, 'racks'), 6)
-        method = tier.name if tier.name in ('first_order', 'disk_chain') else 'exact'
-        est = configuration_from_racks(geometry, racks, method=method)
+        est = configuration_from_racks(geometry, racks, rack_map=tier)
         return {**_config_dict(est.x), 'residual': est.residual}
     if operation == 'tip':
         position, rotation = tier.tip_pose(geometry, _configuration(obj))

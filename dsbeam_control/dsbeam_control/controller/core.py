@@ -38,7 +38,7 @@ from ..kinematics import (
 from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
 from ..kinematics.estimation import consistency_direction
 from ..kinematics.ik import validate_target
-from ..kinematics.racks import DEFAULT_NODES, ExactRacksFloats, _jacobian_exact
+from ..kinematics.racks import DEFAULT_NODES, ExactRacksFloats, exact_jacobian
 
 # dsbeam_msgs/DriveStatus states.
 DRIVE_DISABLED, DRIVE_ENABLED, DRIVE_HOLDING, DRIVE_FAULT = 0, 1, 2, 3
@@ -160,6 +160,11 @@ class ControllerCore:
                 self.mode, self.message = Mode.DRIVES_OFF, problem[1]
 
     # ----------------------------------------------------------------------------- the drives
+    @property
+    def drive_status(self):
+        """The last drive status (state, watchdog_tripped, message, receive time), or None."""
+        return self._drive
+
     def on_drive_status(self, state, watchdog_tripped, message, now):
         """Take a DriveStatus (state as DRIVE_*, watchdog flag, reason) received at ``now``."""
         self._drive = (int(state), bool(watchdog_tripped), str(message), now)
@@ -478,7 +483,7 @@ class ControllerCore:
         a = np.array(self._out.new_acceleration)
         self._out.pass_to_input(self._inp)
         if self.strategy == 'task':
-            q, v, a = self._consistent(q, v, a)
+            q, v, a = self.project_consistent(q, v, a)
         self.command_position, self.command_velocity, self.command_acceleration = q, v, a
         if result == ruckig.Result.Finished:
             if self.mode == Mode.MOVING:
@@ -505,7 +510,7 @@ class ControllerCore:
         self.command_acceleration = np.zeros(6)
         return self.command_position, self.command_velocity, self.command_acceleration
 
-    def _consistent(self, q, v, a):
+    def project_consistent(self, q, v, a):
         """Map a rack set-point onto the consistent rack sets through the exact rack map.
 
         Two chord steps of rack-space least squares from the last configuration, with the
@@ -516,7 +521,7 @@ class ControllerCore:
         if x is None:
             return q, v, a
         if self._projector is None or self._projector_age >= _JACOBIAN_REFRESH:
-            jac = _jacobian_exact(self.geometry, x)
+            jac = exact_jacobian(self.geometry, x)
             self._projector = (np.linalg.pinv(jac), consistency_direction(jac))
             self._projector_age = 0
         self._projector_age += 1

@@ -201,7 +201,7 @@ async def follow_trajectory(node, goal_handle):
         if need > slot + slack:
             return fail(ErrorCode.OUT_OF_LIMITS, 'waypoint %d needs %.3g s at the rack limits '
                         'but its slot is %.3g s' % (k, need, slot))
-    node._streamed = None
+    node.end_stream()
     tier = node.state_tier
     feedback = FollowTaskTrajectory.Feedback()
     total = times[-1]

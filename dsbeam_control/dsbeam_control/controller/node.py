@@ -338,6 +338,10 @@ class ControllerNode(GuardedNode):
             response.target_tip_pose = self._publish_goal(outcome.target)
         return response
 
+    def end_stream(self):
+        """End the streaming target: a requested goal or a stop replaces it (no stale stop)."""
+        self._streamed = None
+
     def _publish_goal(self, x):
         """Publish the tip pose of an accepted goal configuration on ``~/goal``; return it."""
         goal = PoseStamped(pose=pose_msg(*self.state_tier.tip_pose(self.geometry, x)))

@@ -9,9 +9,13 @@ and is straight for h/2 again. Each rack runs as straight chords between its hol
 r_k + R_k d_j(s_k) in consecutive disks. The tip is the distal disk's pose.
 """
 
+import functools
+
 import numpy as np
 
-from .shape import _magnus, _with_z
+from .differences import difference_jacobian
+from .racks import RackMap
+from .shape import magnus_exponent, with_z
 from .so3 import exp_so3
 
 
@@ -26,7 +30,7 @@ def stations(geometry, length):
 def _segments(geometry, x):
     s = stations(geometry, x[0])
     h = np.diff(s)
-    turn = exp_so3(_magnus(x, s[:-1], h))          # (S, 3, 3) joint rotation of each segment
+    turn = exp_so3(magnus_exponent(x, s[:-1], h))   # (S, 3, 3) joint rotation of each segment
     return s, h, turn
 
 
@@ -34,7 +38,7 @@ def _hole_offsets(geometry, x, s):
     """Rack hole offsets (K, 6, 3) at stations s in each station's frame."""
     d0 = geometry.rack_offsets_at_guide(x[0])        # (6, 2)
     d = d0[None] + geometry.rack_slopes()[None] * s[:, None, None]
-    return _with_z(d)
+    return with_z(d)
 
 
 def rack_lengths_disk_chain(geometry, x):
@@ -66,3 +70,14 @@ def tip_pose_disk_chain(geometry, x):
     """Pose of the distal disk: ((3,), (3, 3))."""
     _, positions, rotations = backbone_disk_chain(geometry, x)
     return positions[-1], rotations[-1]
+
+
+def rack_jacobian_disk_chain(geometry, x, step=1e-7):
+    """dq/dx of :func:`rack_lengths_disk_chain` by central differences, (6, 5)."""
+    return difference_jacobian(lambda y: rack_lengths_disk_chain(geometry, y), x, step)
+
+
+@functools.lru_cache(maxsize=1)
+def disk_chain_map():
+    """The disk chain's rack map (chords between disk holes; Jacobian by differences)."""
+    return RackMap('disk_chain', rack_lengths_disk_chain, rack_jacobian_disk_chain)

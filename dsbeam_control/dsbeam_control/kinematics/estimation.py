@@ -27,7 +27,8 @@ from .configuration import (
     cross2,
     min_fold_margin,
 )
-from .racks import DEFAULT_NODES, _exact, _first_order, _jacobian_exact, _jacobian_first_order
+from .racks import DEFAULT_NODES, RackMap, exact_jacobian, exact_map
+from .tiers import make_tier
 from .validation import ConfigurationError, KinematicsError, finite_array
 
 _COLUMN_SCALE_LENGTH = 0.1  # [m]: puts L, a, b on comparable scales for the SVD solve
@@ -76,11 +77,22 @@ def first_order_inverse(geometry, racks):
     return configuration_from_integrals(length, u_int, v_int)
 
 
-ESTIMATION_METHODS = ('exact', 'first_order', 'disk_chain')
+def resolve_rack_map(rack_map, nodes=DEFAULT_NODES):
+    """The rack map to invert: a RackMap, a model tier (or its name), or None (exact, ``nodes``).
 
-
-def _central_difference(fn, x, step=1e-7):
-    return np.array([(fn(x + step * e) - fn(x - step * e)) / (2 * step) for e in np.eye(5)]).T
+    The tiers' registry (:func:`~.tiers.make_tier`) is the one source of rack maps.
+    """
+    if rack_map is None:
+        return exact_map(nodes)
+    if isinstance(rack_map, RackMap):
+        return rack_map
+    if isinstance(rack_map, str):
+        return make_tier(rack_map).racks
+    racks = getattr(rack_map, 'racks', None)
+    if isinstance(racks, RackMap):
+        return racks
+    raise KinematicsError('rack_map must be a RackMap, a model tier or a tier name, got %r'
+                          % (rack_map,))
 
 
 def _inside_formula_domain(geometry, x):
@@ -110,7 +122,7 @@ def consistency_direction(jac):
     return n if n[3:].sum() >= 0 else -n
 
 
-def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODES,
+def configuration_from_racks(geometry, racks, rack_map=None, nodes=DEFAULT_NODES,
                              tol=1e-13, max_iterations=20, validate=True, initial=None):
     """Estimate the configuration from six rack positions (least squares in rack space).
 
@@ -119,8 +131,9 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
     geometry : ArmGeometry
     racks : array_like, shape (6,)
         Rack coordinates q [m], order p0, p1, p2, c0, c1, c2.
-    method : {'exact', 'first_order', 'disk_chain'}
-        Rack map to invert (the disk chain's with a finite-difference Jacobian).
+    rack_map : RackMap, Tier or str, optional
+        Rack map to invert: a model tier's (by tier or name, e.g. ``'first_order'``,
+        ``'disk_chain'``), or by default the exact map with ``nodes`` Gauss-Legendre nodes.
     tol : float
         Stop when the Gauss-Newton step changes no rack length by more than ``tol`` [m].
     validate : bool
@@ -135,16 +148,15 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
         A rack outside :meth:`ArmGeometry.rack_position_bounds`, L <= 0, or (with
         ``validate``) an estimate outside the arm's limits.
     KinematicsError
-        Non-finite or wrongly shaped input, an unknown method.
+        Non-finite or wrongly shaped input, an unknown rack map.
 
     Returns
     -------
     RackEstimate
     """
     q = finite_array('racks', racks, (6,))
-    if method not in ESTIMATION_METHODS:
-        raise KinematicsError('method must be one of %s, got %r'
-                              % (', '.join(ESTIMATION_METHODS), method))
+    rack_map = resolve_rack_map(rack_map, nodes)
+    forward, jacobian = rack_map.lengths, rack_map.jacobian
     low, high = geometry.rack_position_bounds()
     outside = np.flatnonzero((q < low) | (q > high))
     if outside.size:
@@ -156,23 +168,7 @@ def configuration_from_racks(geometry, racks, method='exact', nodes=DEFAULT_NODE
                                  ' it must be positive' % q[:3].mean())
     x = first_order_inverse(geometry, q) if initial is None else finite_array(
         'initial configuration', initial, (5,)).copy()
-    if method == 'first_order':
-        forward, jacobian = _first_order, _jacobian_first_order
-        iterations = 0
-    elif method == 'disk_chain':
-        from .disk_chain import rack_lengths_disk_chain
-        forward = rack_lengths_disk_chain
-
-        def jacobian(g, xx):
-            return _central_difference(lambda y: rack_lengths_disk_chain(g, y), xx)
-        iterations = max_iterations
-    else:
-        def forward(g, xx):
-            return _exact(g, xx, nodes)
-
-        def jacobian(g, xx):
-            return _jacobian_exact(g, xx, nodes)
-        iterations = max_iterations
+    iterations = max_iterations
     residual = q - forward(geometry, x)
     for it in range(iterations):
         jac = jacobian(geometry, x)
@@ -225,7 +221,7 @@ def encoder_sensitivity(geometry, x, tip_jacobian, nodes=DEFAULT_NODES):
         Tip rotation per count on each rack [rad].
     """
     check_configuration(geometry, x)
-    jac = _jacobian_exact(geometry, x, nodes)
+    jac = exact_jacobian(geometry, x, nodes)
     dx_dq = np.linalg.pinv(jac)                      # least-squares inverse, (5, 6)
     per_count = tip_jacobian @ dx_dq * geometry.encoder_step
     return np.linalg.norm(per_count[:3], axis=0), np.linalg.norm(per_count[3:], axis=0)

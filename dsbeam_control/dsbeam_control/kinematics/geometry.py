@@ -181,6 +181,26 @@ class ArmGeometry:
         return self._parallel
 
     @property
+    def perp_parallel(self):
+        """Rows (P_iy, -P_ix) of the parallel racks, (3, 2): U x P_i = perp_parallel @ U [m]."""
+        return self._perp_parallel
+
+    @property
+    def perp_proximal(self):
+        """Rows perp(P_{i+1}) of the convergent racks' proximal offsets, (3, 2) [m]."""
+        return self._perp_proximal
+
+    @property
+    def perp_slope(self):
+        """Rows perp(d'_i) of the convergent racks' slopes, (3, 2) [1]."""
+        return self._perp_slope
+
+    @property
+    def convergent_stretch(self):
+        """sqrt(1 + |d'_i|^2) of each convergent rack, (3,): its length per unit s when straight."""
+        return self._convergent_stretch
+
+    @property
     def convergent_slopes(self):
         """Constant slope d' = (P_i - P_{i+1}) / Lam of each convergent rack, shape (3, 2) [1]."""
         return self._slope

@@ -174,7 +174,7 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
                          max_iterations):
     def evaluate(xx):
         # Pose and Jacobian together: an accepted trial point needs its Jacobian next.
-        p, rot, jt = model._pose_and_jacobian(geometry, xx)
+        p, rot, jt = model.tip_pose_and_jacobian_kernel(geometry, xx)
         res = np.concatenate([p - target_p, (rot[:, 2] - target_d) * _DIRECTION_LENGTH])
         jac = np.vstack([jt[:3], _tangent_rows(jt[3:], rot[:, 2]) * _DIRECTION_LENGTH])
         return p, rot, res, jac

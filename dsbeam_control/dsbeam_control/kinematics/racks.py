@@ -8,10 +8,14 @@ Rack j has body offset d_j(s) = d_j(0) + e_j s (e_j = 0 for parallel racks) and 
 - convergent racks, ``exact``: n-point Gauss-Legendre (``nodes``), or adaptive QUADPACK to a
   tolerance (:func:`rack_lengths_adaptive`); ``first_order``: the closed form linear in (U, V).
 
-Every public function validates its configuration first and refuses an invalid one.
-Kernels prefixed ``_`` take already-validated arrays of shape (..., 5).
+The ``rack_lengths_*`` and ``rack_jacobian`` functions validate their configuration first and
+refuse an invalid one. The kernels (``first_order_lengths``, ``exact_lengths``,
+``first_order_jacobian``, ``exact_jacobian``) take finite float arrays and check no limit: the
+model tiers and the estimator call them with configurations they have validated or that a solver
+step produced.
 """
 
+import dataclasses
 import functools
 import math
 
@@ -26,6 +30,7 @@ from .configuration import (
     curvature_integrals,
     valid_mask,
 )
+from .loads import StaticsError
 from .validation import ConfigurationError, KinematicsError
 
 DEFAULT_NODES = 8
@@ -46,50 +51,50 @@ def gauss_legendre(nodes):
 
 def _parallel(geometry, x):
     u_int, _ = curvature_integrals(x)
-    return x[..., 0:1] + cross2(u_int[..., None, :], geometry.parallel_offsets)
+    return x[..., 0:1] + u_int @ geometry.perp_parallel.T
 
 
-def _integrals_single(x):
-    length, ax, ay, bx, by = x.tolist()
-    l2, l3 = length * length, length ** 3
-    u_int = np.array([ax * length + bx * l2 / 2, ay * length + by * l2 / 2])
-    v_int = np.array([ax * l2 / 2 + bx * l3 / 3, ay * l2 / 2 + by * l3 / 3])
-    return length, u_int, v_int
+def _cross_rows(perp, v):
+    """Perp (..., 3, 2) @ v (..., 2) -> (..., 3): the 2D cross products v x d of three racks."""
+    return (perp @ v[..., None])[..., 0]
 
 
-def _first_order(geometry, x):
-    """Rack lengths to first order in u, shape (..., 6)."""
-    if x.ndim == 1:
-        length, u_int, v_int = _integrals_single(x)
-        perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
-        c = geometry._convergent_stretch
-        conv = length * c + (perp_d0 @ u_int + geometry._perp_slope @ v_int) / c
-        return np.concatenate([length + geometry._perp_parallel @ u_int, conv])
+def _perp_offsets_at_guide(geometry, length):
+    """perp(d_ci(0)) of the convergent racks, (..., 3, 2), for exposed lengths (..., 1)."""
+    return geometry.perp_proximal + (geometry.body_length - length)[..., None] * geometry.perp_slope
+
+
+def first_order_lengths(geometry, x):
+    """Rack lengths to first order in u, shape (..., 6) [m]: a kernel.
+
+    A kernel takes a finite float array of configurations (..., 5) and checks no limit (the
+    estimator's Gauss-Newton steps may pass outside them); the ``rack_lengths_*`` functions below
+    validate first.
+    """
+    length = x[..., 0:1]
     u_int, v_int = curvature_integrals(x)
-    d0 = geometry.convergent_offsets_at_guide(x[..., 0])
-    e = geometry.convergent_slopes
-    c = geometry._convergent_stretch
-    conv = (x[..., 0:1] * c
-            + (cross2(u_int[..., None, :], d0) + cross2(v_int[..., None, :], e)) / c)
+    c = geometry.convergent_stretch
+    conv = length * c + (_cross_rows(_perp_offsets_at_guide(geometry, length), u_int)
+                         + v_int @ geometry.perp_slope.T) / c
     return np.concatenate([_parallel(geometry, x), conv], axis=-1)
 
 
-def _convergent_coefficients(geometry, x):
-    """w(s) = w0 + w1 s + w2 s^2 of the three convergent racks, each of shape (..., 3)."""
-    d0 = geometry.convergent_offsets_at_guide(x[..., 0])
-    e = geometry.convergent_slopes
-    a = x[..., None, 1:3]
-    b = x[..., None, 3:5]
-    return 1.0 + cross2(a, d0), cross2(a, e) + cross2(b, d0), cross2(b, e)
-
-
 def _convergent_integrand(geometry, x, s_unit):
-    """w(s) and sqrt(w^2 + |e|^2) of the convergent racks at s = L * s_unit, shape (..., 3, n)."""
-    w0, w1, w2 = (c[..., None] for c in _convergent_coefficients(geometry, x))
-    s = x[..., 0, None, None] * s_unit
+    """w(s) and sqrt(w^2 + |e|^2) of the convergent racks at s = L * s_unit, shape (3, n)."""
+    w0, w1, w2 = (c[:, None] for c in _convergent_coefficients(geometry, x).T)
+    s = x[0] * s_unit
     w = w0 + s * (w1 + s * w2)
-    e2 = (geometry._convergent_stretch ** 2 - 1)[:, None]
-    return w, np.sqrt(w * w + e2), s
+    return w, np.sqrt(w * w + (geometry.convergent_stretch ** 2 - 1)[:, None])
+
+
+def _convergent_coefficients(geometry, x):
+    """w(s) = w0 + w1 s + w2 s^2 of the convergent racks: coefficients (..., 3, 3)."""
+    length = x[..., 0:1]
+    a, b = x[..., 1:3], x[..., 3:5]
+    perp_d0 = _perp_offsets_at_guide(geometry, length)
+    pa, pb = _cross_rows(perp_d0, a), _cross_rows(perp_d0, b)
+    ea, eb = a @ geometry.perp_slope.T, b @ geometry.perp_slope.T
+    return np.stack([1.0 + pa, ea + pb, eb], axis=-1)
 
 
 @functools.lru_cache(maxsize=64)
@@ -100,27 +105,28 @@ def _quadratic_basis(nodes):
     return basis
 
 
-def _exact(geometry, x, nodes=DEFAULT_NODES):
-    """Rack lengths by n-point Gauss-Legendre on the convergent racks, shape (..., 6)."""
-    t, wts = gauss_legendre(nodes)
+def exact_lengths(geometry, x, nodes=DEFAULT_NODES):
+    """Rack lengths, convergent racks by ``nodes``-point Gauss-Legendre, (..., 6) [m]: a kernel.
+
+    The one exact rack map (see :func:`first_order_lengths` for what a kernel is), in two
+    arithmetics: one configuration (5,) is evaluated in floats by :class:`ExactRacksFloats`
+    (several times faster than numpy for three racks), a batch (N, 5) by numpy below; the two
+    agree to rounding (``test_stream``).
+    """
     if x.ndim == 1:
-        length, u_int, _ = _integrals_single(x)
-        a, b = x[1:3], x[3:5]
-        perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
-        perp_e = geometry._perp_slope
-        coeffs = np.stack([1.0 + perp_d0 @ a, length * (perp_e @ a + perp_d0 @ b),
-                           (length * length) * (perp_e @ b)], axis=1)
-        w = coeffs @ _quadratic_basis(nodes)
-        e2 = (geometry._convergent_stretch ** 2 - 1)[:, None]
-        conv = length * (np.sqrt(w * w + e2) @ wts)
-        return np.concatenate([length + geometry._perp_parallel @ u_int, conv])
-    _, f, _ = _convergent_integrand(geometry, x, t)
-    conv = x[..., 0:1] * (f @ wts)
+        return _float_kernel(geometry, nodes)(x)
+    length = x[..., 0:1]
+    # w in the unit variable t = s / L: coefficients (1, L, L^2) times those in s.
+    coeffs = _convergent_coefficients(geometry, x) * np.concatenate(
+        [np.ones_like(length), length, length * length], axis=-1)[..., None, :]
+    w = coeffs @ _quadratic_basis(nodes)                                  # (..., 3, nodes)
+    e2 = (geometry.convergent_stretch ** 2 - 1)[:, None]
+    conv = length * (np.sqrt(w * w + e2) @ gauss_legendre(nodes)[1])
     return np.concatenate([_parallel(geometry, x), conv], axis=-1)
 
 
 class ExactRacksFloats:
-    """:func:`_exact` for one configuration in float arithmetic (a stream's hot path).
+    """:func:`exact_lengths` for one configuration in float arithmetic (a stream's hot path).
 
     The geometry's constants are unpacked once; an evaluation then costs a fraction of the
     numpy version's per-call overhead (same formula, equal to rounding).
@@ -130,11 +136,11 @@ class ExactRacksFloats:
         t, w = gauss_legendre(nodes)
         self._nodes = tuple(zip(t.tolist(), w.tolist(), strict=True))
         self._body = float(geometry.body_length)
-        self._parallel = [tuple(row) for row in geometry._perp_parallel.tolist()]
+        self._parallel = [tuple(row) for row in geometry.perp_parallel.tolist()]
         self._convergent = [
             (tuple(p), tuple(e), float(c * c - 1)) for p, e, c in zip(
-                geometry._perp_proximal.tolist(), geometry._perp_slope.tolist(),
-                geometry._convergent_stretch.tolist(), strict=True)]
+                geometry.perp_proximal.tolist(), geometry.perp_slope.tolist(),
+                geometry.convergent_stretch.tolist(), strict=True)]
 
     def __call__(self, x):
         """Rack lengths (6,) [m] of configuration ``x`` (5,)."""
@@ -153,6 +159,57 @@ class ExactRacksFloats:
                 total += wt * math.sqrt(w * w + e2)
             out.append(length * total)
         return np.array(out)
+
+
+_GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
+
+
+class ProfileRacks:
+    """Rack lengths of a curvature profile linear between grid nodes (a loaded shape).
+
+    The exact rack map for any profile u(s) given at grid nodes s: 2-point Gauss per step.
+
+    A solve evaluates the racks several times on the same grid: the offsets and weights at the
+    Gauss points are computed once here.
+    """
+
+    def __init__(self, geometry, s, length):
+        self.s, self.length = s, length
+        h = np.diff(s)
+        self.sg = s[:-1, None] + h[:, None] * _GAUSS2_T                  # (S, 2)
+        d = (geometry.rack_offsets_at_guide(length)[None, None]
+             + geometry.rack_slopes()[None, None] * self.sg[..., None, None])  # (S, 2, 6, 2)
+        self.dx, self.dy = d[..., 0], d[..., 1]
+        self.e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
+        self.weights = h[:, None] * _GAUSS2_W[None, :]                   # (S, 2)
+
+    def matches(self, s, length):
+        """Whether this grid serves (s, length)."""
+        return s is self.s and length == self.length
+
+    def lengths(self, u, jacobian=False):
+        """Rack lengths (6,) of profile u (G, 2); with ``jacobian`` also d/d(a, b) (6, 4)."""
+        ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
+        w = 1 + ug[..., None, 0] * self.dy - ug[..., None, 1] * self.dx
+        if np.any(w <= 0):
+            raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
+                               % w.min())
+        f = np.sqrt(w * w + self.e2)
+        lengths = np.einsum('sgj,sg->j', f, self.weights)
+        if not jacobian:
+            return lengths
+        ratio = w / f * self.weights[..., None]                          # (S, 2, 6)
+        dx, dy, sg = self.dx, self.dy, self.sg
+        jac = np.stack([np.einsum('sgj,sgj->j', ratio, dy), -np.einsum('sgj,sgj->j', ratio, dx),
+                        np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
+                        -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
+        return lengths, jac
+
+
+@functools.lru_cache(maxsize=32)
+def _float_kernel(geometry, nodes):
+    # Geometries are immutable and hash by their parameters: one kernel per arm and node count.
+    return ExactRacksFloats(geometry, nodes)
 
 
 def _check_batch(geometry, xs):
@@ -181,22 +238,18 @@ def rack_lengths_first_order(geometry, x):
     """
     x = as_config_vector(x)
     check_configuration(geometry, x)
-    return _first_order(geometry, x)
+    return first_order_lengths(geometry, x)
 
 
 def rack_lengths_exact(geometry, x, nodes=DEFAULT_NODES):
     """Rack lengths q(x), exact integrals by ``nodes``-point Gauss-Legendre; shape (6,) [m]."""
     x = as_config_vector(x)
     check_configuration(geometry, x)
-    return _exact(geometry, x, nodes)
+    return exact_lengths(geometry, x, nodes)
 
 
-def rack_lengths_adaptive(geometry, x, tol=1e-12):
-    """Rack lengths q(x) with adaptive Gauss-Kronrod quadrature to absolute ``tol`` [m]."""
-    x = as_config_vector(x)
-    check_configuration(geometry, x)
-    if not (isinstance(tol, (int, float)) and 1e-15 <= tol <= 1e-3):
-        raise KinematicsError('tolerance must be in [1e-15, 1e-3] m, got %r' % (tol,))
+def adaptive_lengths(geometry, x, tol=1e-12):
+    """Rack lengths with adaptive Gauss-Kronrod quadrature to absolute ``tol`` [m]: a kernel."""
     out = _parallel(geometry, x).tolist()
     length = x[0]
     for j in range(3):
@@ -205,6 +258,15 @@ def rack_lengths_adaptive(geometry, x, tol=1e-12):
         value, _ = integrate.quad(integrand, 0.0, length, epsabs=tol, epsrel=0.0, limit=200)
         out.append(value)
     return np.array(out)
+
+
+def rack_lengths_adaptive(geometry, x, tol=1e-12):
+    """Rack lengths q(x) with adaptive Gauss-Kronrod quadrature to absolute ``tol`` [m]."""
+    x = as_config_vector(x)
+    check_configuration(geometry, x)
+    if not (isinstance(tol, (int, float)) and 1e-15 <= tol <= 1e-3):
+        raise KinematicsError('tolerance must be in [1e-15, 1e-3] m, got %r' % (tol,))
+    return adaptive_lengths(geometry, x, tol)
 
 
 def rack_lengths_batch(geometry, xs, method='first_order', nodes=DEFAULT_NODES):
@@ -229,18 +291,19 @@ def rack_lengths_batch(geometry, xs, method='first_order', nodes=DEFAULT_NODES):
     xs = as_config_batch(xs)
     _check_batch(geometry, xs)
     if method == 'first_order':
-        return _first_order(geometry, xs)
+        return first_order_lengths(geometry, xs)
     if method == 'exact':
-        return _exact(geometry, xs, nodes)
+        return exact_lengths(geometry, xs, nodes)
     raise KinematicsError("method must be 'first_order' or 'exact', got %r" % (method,))
 
 
 # ------------------------------------------------------------------------------------ Jacobians
-def _jacobian_first_order(geometry, x):
+def first_order_jacobian(geometry, x):
+    """dq/dx of :func:`first_order_lengths` at one configuration (5,), (6, 5): a kernel."""
     length = x[0]
     a, b = x[1:3], x[3:5]
     u_tip = a + b * length
-    u_int, v_int = curvature_integrals(x)
+    u_int, _ = curvature_integrals(x)
     d0 = geometry.rack_offsets_at_guide(length)
     e = geometry.rack_slopes()
     c = np.sqrt(1 + np.sum(e ** 2, axis=-1))
@@ -262,50 +325,24 @@ def _weighted_basis(nodes):
     return out
 
 
-def _jacobian_exact(geometry, x, nodes=DEFAULT_NODES):
-    if x.ndim == 1:
-        return _jacobian_exact_single(geometry, x, nodes)
-    length = x[0]
-    a, b = x[1:3], x[3:5]
-    jac = np.empty((6, 5))
-    # Parallel racks: l = L + U x P.
-    perp_p = np.stack([geometry.parallel_offsets[:, 1], -geometry.parallel_offsets[:, 0]], axis=1)
-    jac[:3, 0] = 1 + perp_p @ (a + b * length)
-    jac[:3, 1:3] = length * perp_p
-    jac[:3, 3:5] = length ** 2 / 2 * perp_p
-    # Convergent racks: differentiate under the integral; d(0) moves with L at -e per metre.
-    t, wts = gauss_legendre(nodes)
-    w, f, s = _convergent_integrand(geometry, x, t)
-    ratio = w / f                                          # (3, n)
-    e = geometry.convergent_slopes                         # (3, 2)
-    d0 = geometry.convergent_offsets_at_guide(length)
-    d = d0[:, None, :] + e[:, None, :] * s[..., None]      # (3, n, 2)
-    u = a + b * s[..., None]                               # (3, n, 2)
-    dw_dl = -cross2(u, e[:, None, :])
-    f_end = _convergent_integrand(geometry, x, np.array([1.0]))[1][:, 0]
-    jac[3:, 0] = f_end + length * ((ratio * dw_dl) @ wts)
-    jac[3:, 1] = length * ((ratio * d[..., 1]) @ wts)
-    jac[3:, 2] = length * ((ratio * -d[..., 0]) @ wts)
-    jac[3:, 3] = length * ((ratio * s * d[..., 1]) @ wts)
-    jac[3:, 4] = length * ((ratio * s * -d[..., 0]) @ wts)
-    return jac
+def exact_jacobian(geometry, x, nodes=DEFAULT_NODES):
+    """dq/dx of :func:`exact_lengths` at one configuration (5,), (6, 5): a kernel.
 
-
-def _jacobian_exact_single(geometry, x, nodes):
-    """Lean form of :func:`_jacobian_exact` for one configuration (the hot path)."""
+    Differentiated under the integral; d(0) moves with L at -e per metre.
+    """
     length, ax, ay, bx, by = x.tolist()
     a, b = x[1:3], x[3:5]
     jac = np.empty((6, 5))
-    perp_p = geometry._perp_parallel
+    perp_p = geometry.perp_parallel            # parallel racks: l = L + U x P
     jac[:3, 0] = 1 + perp_p @ (a + b * length)
     jac[:3, 1:3] = length * perp_p
     jac[:3, 3:5] = (0.5 * length * length) * perp_p
-    perp_d0 = geometry._perp_proximal + (geometry.body_length - length) * geometry._perp_slope
-    perp_e = geometry._perp_slope          # rows (e_y, -e_x)
+    perp_d0 = geometry.perp_proximal + (geometry.body_length - length) * geometry.perp_slope
+    perp_e = geometry.perp_slope          # rows (e_y, -e_x)
     coeffs = np.stack([1.0 + perp_d0 @ a, length * (perp_e @ a + perp_d0 @ b),
                        (length * length) * (perp_e @ b)], axis=1)
     w = coeffs @ _quadratic_basis(nodes)
-    e2 = (geometry._convergent_stretch ** 2 - 1)
+    e2 = (geometry.convergent_stretch ** 2 - 1)
     f = np.sqrt(w * w + e2[:, None])
     # Moments of w/f against t^0, t^1, t^2 with the Gauss weights; s = L t.
     r0, r1, r2 = ((w / f) @ _weighted_basis(nodes)).T
@@ -327,7 +364,47 @@ def rack_jacobian(geometry, x, method='exact', nodes=DEFAULT_NODES):
     x = as_config_vector(x)
     check_configuration(geometry, x)
     if method == 'first_order':
-        return _jacobian_first_order(geometry, x)
+        return first_order_jacobian(geometry, x)
     if method == 'exact':
-        return _jacobian_exact(geometry, x, nodes)
+        return exact_jacobian(geometry, x, nodes)
     raise KinematicsError("method must be 'first_order' or 'exact', got %r" % (method,))
+
+
+# ------------------------------------------------------------------------------- rack maps
+@dataclasses.dataclass(frozen=True)
+class RackMap:
+    """A rack map q(x) with its Jacobian dq/dx, both kernels (see :func:`first_order_lengths`).
+
+    What a model tier uses for its racks and what the estimator inverts.
+
+    Attributes
+    ----------
+    name : str
+    lengths : callable(geometry, x (5,)) -> ndarray (6,) [m]
+    jacobian : callable(geometry, x (5,)) -> ndarray (6, 5)
+    """
+
+    name: str
+    lengths: object = dataclasses.field(repr=False)
+    jacobian: object = dataclasses.field(repr=False)
+
+
+@functools.lru_cache(maxsize=1)
+def first_order_map():
+    """The first-order closed-form rack map."""
+    return RackMap('first_order', first_order_lengths, first_order_jacobian)
+
+
+@functools.lru_cache(maxsize=64)
+def exact_map(nodes=DEFAULT_NODES):
+    """The exact rack map by ``nodes``-point Gauss-Legendre."""
+    gauss_legendre(nodes)        # refuses a bad node count here, not at the first evaluation
+    return RackMap('exact', functools.partial(exact_lengths, nodes=nodes),
+                   functools.partial(exact_jacobian, nodes=nodes))
+
+
+@functools.lru_cache(maxsize=64)
+def adaptive_map(tol=1e-13, jacobian_nodes=64):
+    """The exact rack map by adaptive quadrature to ``tol`` [m] (Jacobian: Gauss-Legendre)."""
+    return RackMap('adaptive', functools.partial(adaptive_lengths, tol=tol),
+                   functools.partial(exact_jacobian, nodes=jacobian_nodes))

@@ -22,7 +22,16 @@ import numpy as np
 from scipy import integrate
 
 from .racks import gauss_legendre
-from .so3 import exp_so3, exp_so3_single, hat, left_jacobian_single, sinc, sinc_derivative_over_phi
+from .so3 import (
+    exp_so3,
+    exp_so3_single,
+    hat,
+    left_jacobian_single,
+    rodrigues_coefficients,
+    sinc,
+    sinc_derivative_over_phi,
+    sinc_scalar,
+)
 from .validation import KinematicsError
 
 DEFAULT_PLANAR_NODES = 24
@@ -44,7 +53,8 @@ def _theta(x, s):
     return x[..., None, 1:3] * s[..., None] + x[..., None, 3:5] * (s[..., None] ** 2 / 2)
 
 
-def _with_z(v2):
+def with_z(v2):
+    """Vectors (..., 2) with a zero z component appended, (..., 3)."""
     return np.concatenate([v2, np.zeros(v2.shape[:-1] + (1,))], axis=-1)
 
 
@@ -70,7 +80,7 @@ def tip_pose_planar(x, nodes=DEFAULT_PLANAR_NODES):
     half_l2 = 0.5 * length * length
     theta = np.array([[ax * length, bx * half_l2], [ay * length, by * half_l2]]) @ basis
     phi = np.hypot(theta[0], theta[1])
-    lateral = (_sinc_fast(phi) * theta) @ wl
+    lateral = (sinc(phi) * theta) @ wl
     position = length * np.array([lateral[1], -lateral[0], np.cos(phi) @ wl])
     return position, exp_so3_single(ax * length + bx * half_l2, ay * length + by * half_l2, 0.0)
 
@@ -93,12 +103,6 @@ def _jacobian_weights(nodes):
     return out
 
 
-def _sinc_fast(phi):
-    """sin(phi) / phi for phi >= 0; exact 1 below 1e-300, where sin(phi) == phi in doubles."""
-    safe = np.maximum(phi, 1e-300)
-    return np.sin(safe) / safe
-
-
 def _tip_pose_planar_batch(x, nodes):
     t, w = gauss_legendre(nodes)
     length = x[..., 0:1]
@@ -106,7 +110,7 @@ def _tip_pose_planar_batch(x, nodes):
     tangents = _tangent(_theta(x, s))
     position = np.einsum('...nk,n->...k', tangents, w) * length
     u_int = x[..., 1:3] * length + x[..., 3:5] * length ** 2 / 2
-    return position, exp_so3(_with_z(u_int))
+    return position, exp_so3(with_z(u_int))
 
 
 def backbone_planar(x, s, nodes=DEFAULT_PLANAR_NODES):
@@ -117,7 +121,7 @@ def backbone_planar(x, s, nodes=DEFAULT_PLANAR_NODES):
     tangents = _tangent(_theta(x, inner))                    # (K, n, 3)
     positions = np.einsum('knj,n->kj', tangents, w) * s[:, None]
     thetas = _theta(x, s)                                    # (K, 2)
-    return positions, exp_so3(_with_z(thetas))
+    return positions, exp_so3(with_z(thetas))
 
 
 def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
@@ -127,7 +131,7 @@ def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
     half_l2 = 0.5 * length * length
     tx, ty = np.array([[ax * length, bx * half_l2], [ay * length, by * half_l2]]) @ basis
     phi = np.hypot(tx, ty)
-    sc = _sinc_fast(phi)
+    sc = sinc(phi)
     g = sinc_derivative_over_phi(phi)
     gx = g * tx
     # Entries of dt/dtheta, t = (sc ty, -sc tx, cos phi), at every node; both weightings at once:
@@ -139,7 +143,7 @@ def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
     utx, uty = ax + bx * length, ay + by * length
     thx, thy = ax * length + bx * 0.5 * length ** 2, ay * length + by * 0.5 * length ** 2
     phi_tip = math.hypot(thx, thy)
-    sc_tip = math.sin(phi_tip) / phi_tip if phi_tip > 1e-300 else 1.0
+    sc_tip = sinc_scalar(phi_tip)
     jac[:3, 0] = [sc_tip * thy, -sc_tip * thx, math.cos(phi_tip)]
     jac[:3, 1:3] = [[xy_a, yy_a], [-xx_a, -xy_a], [-tx_a, -ty_a]]
     jac[:3, 3:5] = [[xy_b, yy_b], [-xx_b, -xy_b], [-tx_b, -ty_b]]
@@ -151,7 +155,7 @@ def tip_jacobian_planar(x, nodes=DEFAULT_PLANAR_NODES):
 
 
 # ----------------------------------------------------------------------------------- 3D tier
-def _magnus(x, s0, h):
+def magnus_exponent(x, s0, h):
     """Fourth-order Magnus increment over [s0, s0 + h] for u = a + b s (shapes broadcast).
 
     For dR/ds = R [u]x with u linear in s the fourth-order Magnus exponent is
@@ -179,7 +183,7 @@ def _step_grid(length, s_points, steps):
     return np.array(grid), points
 
 
-def _prefix_products(mats):
+def prefix_products(mats):
     """Inclusive prefix products M_0, M_0 M_1, ... of (S, 3, 3) matrices (Hillis-Steele scan)."""
     out = mats.copy()
     shift = 1
@@ -191,18 +195,39 @@ def _prefix_products(mats):
 
 def _integrate_magnus(x, grid):
     """Poses at every grid point: positions (G, 3), rotations (G, 3, 3), for one x (5,)."""
-    s0, h = grid[:-1], np.diff(grid)
-    # Each step's rotation and, by 2-point Gauss quadrature (fourth order, like the Magnus
-    # step) of E(sigma) e_z with E(sigma) the Magnus increment from the step start to sigma,
-    # its position increment in its own frame.
-    sig = h[:, None] * _STEP_POINTS                                               # (S, 3)
-    incr = exp_so3(_magnus(x, s0[:, None], sig))                                  # (S, 3, 3, 3)
-    local = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
-    rotations = np.empty((len(grid), 3, 3))
+    u = x[1:3] + np.outer(grid, x[3:5])        # u = a + b s at the grid nodes: linear
+    return integrate_profile(grid, u)
+
+
+def integrate_profile(s, u):
+    """Poses on a grid for a curvature profile linear between grid nodes (fourth-order Magnus).
+
+    The one integration of the backbone: the 3D tier's linear profile and the statics' loaded
+    profiles both come here.
+
+    Parameters
+    ----------
+    s : ndarray, shape (G,)
+        Increasing arc lengths from 0 [m].
+    u : ndarray, shape (G, 2)
+        Curvature at the nodes [1/m].
+
+    Returns
+    -------
+    positions : ndarray, shape (G, 3); rotations : ndarray, shape (G, 3, 3)
+    """
+    h = np.diff(s)
+    slope = np.diff(u, axis=0) / h[:, None]
+    # Per step the profile is a + b sigma on sigma in [0, h]: Magnus with local coordinates.
+    local = np.column_stack([h, u[:-1], slope])
+    sig = h[:, None] * _STEP_POINTS
+    incr = exp_so3(magnus_exponent(local[:, None, :], np.zeros_like(sig), sig))   # (S, 3, 3, 3)
+    step_pos = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+    rotations = np.empty((len(s), 3, 3))
     rotations[0] = np.eye(3)
-    rotations[1:] = _prefix_products(incr[:, 2])
-    positions = np.zeros((len(grid), 3))
-    positions[1:] = np.cumsum(np.einsum('sij,sj->si', rotations[:-1], local), axis=0)
+    rotations[1:] = prefix_products(incr[:, 2])
+    positions = np.zeros((len(s), 3))
+    np.cumsum(np.einsum('kij,kj->ki', rotations[:-1], step_pos), axis=0, out=positions[1:])
     return positions, rotations
 
 
@@ -243,7 +268,7 @@ def tip_pose_3d(x, steps=DEFAULT_STEPS):
 
 
 # Up to this many steps the tip is integrated in plain floats: the same method as
-# _integrate_magnus, without numpy's per-call cost (measured here: 8 steps in about a third of
+# integrate_profile, without numpy's per-call cost (measured here: 8 steps in about a third of
 # the time). The simulator evaluates its arm every servo step with few steps.
 _FLOAT_STEPS = 16
 _G1, _G2 = float(_GAUSS2_T[0]), float(_GAUSS2_T[1])
@@ -254,15 +279,6 @@ def _magnus_floats(ax, ay, bx, by, s0, h):
     mid = s0 + h / 2
     ux, uy = ax + bx * mid, ay + by * mid
     return h * ux, h * uy, -(h * h * h / 12) * (bx * uy - by * ux)
-
-
-def _rodrigues_coefficients(wx, wy, wz):
-    sq = wx * wx + wy * wy + wz * wz
-    if sq < 1e-8:
-        return 1 - sq / 6, 0.5 - sq / 24, sq
-    phi = math.sqrt(sq)
-    half = math.sin(phi / 2) / (phi / 2)
-    return math.sin(phi) / phi, 0.5 * half * half, sq
 
 
 def _tip_pose_3d_floats(x, steps):
@@ -278,7 +294,8 @@ def _tip_pose_3d_floats(x, steps):
         lx = ly = lz = 0.0
         for sigma, weight in gauss:
             wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, sigma)
-            a, b, sq = _rodrigues_coefficients(wx, wy, wz)
+            sq = wx * wx + wy * wy + wz * wz
+            a, b = rodrigues_coefficients(math.sqrt(sq))
             lx += weight * (a * wy + b * wx * wz)
             ly += weight * (b * wy * wz - a * wx)
             lz += weight * (1 + b * (wz * wz - sq))
@@ -286,7 +303,8 @@ def _tip_pose_3d_floats(x, steps):
         py += r10 * lx + r11 * ly + r12 * lz
         pz += r20 * lx + r21 * ly + r22 * lz
         wx, wy, wz = _magnus_floats(ax, ay, bx, by, s0, h)
-        a, b, sq = _rodrigues_coefficients(wx, wy, wz)
+        sq = wx * wx + wy * wy + wz * wz
+        a, b = rodrigues_coefficients(math.sqrt(sq))
         bxy, bxz, byz = b * wx * wy, b * wx * wz, b * wy * wz
         e00, e01, e02 = 1 + b * (wx * wx - sq), bxy - a * wz, bxz + a * wy
         e10, e11, e12 = bxy + a * wz, 1 + b * (wy * wy - sq), byz - a * wx
@@ -305,8 +323,8 @@ def tip_pose_3d_adaptive(x, rtol=1e-12):
     """Tip pose by adaptive DOP853 integration of (r, R) to relative tolerance ``rtol``."""
     if not (isinstance(rtol, float) and 1e-14 <= rtol <= 1e-3):
         raise KinematicsError('ODE tolerance must be a float in [1e-14, 1e-3], got %r' % (rtol,))
-    a = _with_z(x[1:3])
-    b = _with_z(x[3:5])
+    a = with_z(x[1:3])
+    b = with_z(x[3:5])
 
     def rhs(s, y):
         rot = y[3:].reshape(3, 3)
@@ -363,7 +381,7 @@ def tip_pose_and_jacobian_3d(x, steps=DEFAULT_STEPS):
     ex, ey = rotations[:, :, 0], rotations[:, :, 1]          # R(s) e_x, R(s) e_y: (G, 3)
     lever = r_tip - positions
     jac = np.empty((6, 5))
-    u_tip = _with_z(x[1:3] + x[3:5] * length)
+    u_tip = with_z(x[1:3] + x[3:5] * length)
     jac[:3, 0] = rot_tip[:, 2]
     jac[3:, 0] = rot_tip @ u_tip
     dpos_x, dpos_y = _cross(ex, lever), _cross(ey, lever)

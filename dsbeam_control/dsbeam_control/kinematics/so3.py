@@ -4,7 +4,15 @@ import math
 
 import numpy as np
 
-_SMALL = 2e-2  # below this angle [rad] the closed forms lose digits: use their Taylor series
+# The one small-angle policy of the library (every rotation and shape formula uses these):
+# - sin(phi)/phi and (1 - cos phi)/phi^2 = 0.5 sinc(phi/2)^2 have no cancellation: evaluated as
+#   written they are accurate to a few ulps for every phi, so there is no cut-off; phi = 0 (and
+#   below 1e-300, where sin(phi) == phi in doubles) gives the limit exactly.
+# - (phi - sin phi)/phi^3 and (phi cos phi - sin phi)/phi^3 cancel (about 3e-12 relative at
+#   2e-2 rad, worse below): below SERIES_BELOW [rad] their Taylor series to phi^6 replace them
+#   (truncation error there below 1e-20 relative).
+SERIES_BELOW = 2e-2
+_TINY = 1e-300
 
 
 def hat(v):
@@ -18,9 +26,27 @@ def hat(v):
 
 
 def sinc(phi):
-    """sin(phi) / phi, 1 at 0 (no division by zero for any finite phi)."""
-    phi = np.asarray(phi, dtype=float)
-    return np.divide(np.sin(phi), phi, out=np.ones_like(phi), where=phi != 0)
+    """sin(phi) / phi of an array, 1 at 0 (no cut-off: see the policy above)."""
+    safe = np.maximum(np.abs(np.asarray(phi, dtype=float)), _TINY)
+    return np.sin(safe) / safe
+
+
+def sinc_scalar(phi):
+    """sin(phi) / phi of one float, 1 at 0 (the same policy as :func:`sinc`)."""
+    phi = abs(phi)
+    return math.sin(phi) / phi if phi > _TINY else 1.0
+
+
+def rodrigues_coefficients(phi):
+    """(sin phi / phi, (1 - cos phi) / phi^2) of one angle phi >= 0 [rad] (the policy above).
+
+    exp([w]x) = I + a [w]x + b [w]x^2 with phi = |w|; written out (not through
+    :func:`sinc_scalar`) because the float paths call it per integration step.
+    """
+    if phi <= _TINY:
+        return 1.0, 0.5
+    half = math.sin(0.5 * phi) / (0.5 * phi)
+    return math.sin(phi) / phi, 0.5 * half * half
 
 
 def one_minus_cos_over_sq(phi):
@@ -36,7 +62,7 @@ def phi_minus_sin_over_cube(phi):
     series = 1 / 6 - p2 / 120 + p2 * p2 / 5040 - p2 ** 3 / 362880
     with np.errstate(divide='ignore', invalid='ignore'):
         closed = (phi - np.sin(phi)) / (p2 * phi)
-    return np.where(np.abs(phi) < _SMALL, series, closed)
+    return np.where(np.abs(phi) < SERIES_BELOW, series, closed)
 
 
 def sinc_derivative_over_phi(phi):
@@ -46,7 +72,7 @@ def sinc_derivative_over_phi(phi):
     series = -1 / 3 + p2 / 30 - p2 * p2 / 840 + p2 ** 3 / 45360
     with np.errstate(divide='ignore', invalid='ignore'):
         closed = (phi * np.cos(phi) - np.sin(phi)) / (p2 * phi)
-    return np.where(np.abs(phi) < _SMALL, series, closed)
+    return np.where(np.abs(phi) < SERIES_BELOW, series, closed)
 
 
 def exp_so3(omega):
@@ -57,10 +83,7 @@ def exp_so3(omega):
     omega = np.asarray(omega, dtype=float)
     wx, wy, wz = omega[..., 0], omega[..., 1], omega[..., 2]
     phi = np.sqrt(wx * wx + wy * wy + wz * wz)
-    safe = np.maximum(phi, 1e-300)
-    half = np.sin(safe / 2) / (safe / 2)
-    a = np.sin(safe) / safe
-    b = 0.5 * half * half
+    a, b = sinc(phi), one_minus_cos_over_sq(phi)
     c = np.cos(phi)
     bx, by = b * wx, b * wy
     axx, ayy, azz = a * wx, a * wy, a * wz
@@ -84,14 +107,8 @@ def _identity_plus(k1, k2, wx, wy, wz):
 
 def exp_so3_single(wx, wy, wz):
     """exp([w]x) of one rotation vector given as three floats; a (3, 3) array (pure math)."""
-    phi = math.sqrt(wx * wx + wy * wy + wz * wz)
-    if phi < 1e-4:
-        # Taylor series to the order that is exact in double precision below 1e-4 rad.
-        a, b = 1 - phi * phi / 6, 0.5 - phi * phi / 24
-    else:
-        half = math.sin(phi / 2) / (phi / 2)
-        a, b = math.sin(phi) / phi, 0.5 * half * half
-    return _identity_plus(a, b, wx, wy, wz)
+    return _identity_plus(*rodrigues_coefficients(math.sqrt(wx * wx + wy * wy + wz * wz)),
+                          wx, wy, wz)
 
 
 def left_jacobian_so3(omega):
@@ -105,13 +122,12 @@ def left_jacobian_so3(omega):
 def left_jacobian_single(wx, wy, wz):
     """J_l of one rotation vector given as three floats; a (3, 3) array (pure math)."""
     phi = math.sqrt(wx * wx + wy * wy + wz * wz)
-    if phi < 2e-2:
+    _, b = rodrigues_coefficients(phi)
+    if phi < SERIES_BELOW:
         p2 = phi * phi
-        b = 0.5 - p2 / 24 + p2 * p2 / 720 - p2 ** 3 / 40320
         c = 1 / 6 - p2 / 120 + p2 * p2 / 5040 - p2 ** 3 / 362880
     else:
-        half = math.sin(phi / 2) / (phi / 2)
-        b, c = 0.5 * half * half, (phi - math.sin(phi)) / phi ** 3
+        c = (phi - math.sin(phi)) / phi ** 3
     return _identity_plus(b, c, wx, wy, wz)
 
 

@@ -36,15 +36,14 @@ import numpy as np
 
 from .configuration import as_config_vector, check_configuration
 from .contact import solve_with_contact
+from .differences import difference_jacobian
 from .estimation import configuration_from_racks
 from .loads import PointLoad, StaticsError, parse_loads
-from .racks import gauss_legendre
-from .shape import _magnus, _prefix_products
-from .so3 import exp_so3
+from .racks import ProfileRacks, exact_lengths
+from .shape import integrate_profile
 from .validation import KinematicsError, finite_array
 
 RACKS_MODELS = ('rigid', 'elastic', 'free')
-_GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,35 +116,6 @@ def _grid(length, steps, loads):
     return np.unique(np.concatenate([base, extra])) if extra else base
 
 
-def integrate_profile(s, u):
-    """Poses on a grid for a curvature profile linear between grid nodes.
-
-    Parameters
-    ----------
-    s : ndarray, shape (G,)
-        Increasing arc lengths from 0 [m].
-    u : ndarray, shape (G, 2)
-        Curvature at the nodes [1/m].
-
-    Returns
-    -------
-    positions : ndarray, shape (G, 3); rotations : ndarray, shape (G, 3, 3)
-    """
-    h = np.diff(s)
-    slope = np.diff(u, axis=0) / h[:, None]
-    # Per step the profile is a + b sigma on sigma in [0, h]: Magnus with local coordinates.
-    local = np.column_stack([h, u[:-1], slope])
-    sig = h[:, None] * np.array([_GAUSS2_T[0], _GAUSS2_T[1], 1.0])
-    incr = exp_so3(_magnus(local[:, None, :], np.zeros_like(sig), sig))          # (S, 3, 3, 3)
-    step_pos = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
-    rotations = np.empty((len(s), 3, 3))
-    rotations[0] = np.eye(3)
-    rotations[1:] = _prefix_products(incr[:, 2])
-    positions = np.zeros((len(s), 3))
-    np.cumsum(np.einsum('kij,kj->ki', rotations[:-1], step_pos), axis=0, out=positions[1:])
-    return positions, rotations
-
-
 def external_moment(s, positions, rotations, loads, distributed=None):
     """Body-frame bending moment m_ext at the grid nodes from point and distributed loads.
 
@@ -172,54 +142,6 @@ def external_moment(s, positions, rotations, loads, distributed=None):
     return np.einsum('gji,gj->gi', rotations, moment)[:, :2]
 
 
-class _RackGrid:
-    """The grid-only parts of the rack lengths for one grid and exposed length.
-
-    A solve evaluates the racks several times on the same grid: the offsets and weights at the
-    Gauss points are computed once here.
-    """
-
-    def __init__(self, geometry, s, length):
-        self.s, self.length = s, length
-        h = np.diff(s)
-        self.sg = s[:-1, None] + h[:, None] * _GAUSS2_T                  # (S, 2)
-        d = (geometry.rack_offsets_at_guide(length)[None, None]
-             + geometry.rack_slopes()[None, None] * self.sg[..., None, None])  # (S, 2, 6, 2)
-        self.dx, self.dy = d[..., 0], d[..., 1]
-        self.e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
-        self.weights = h[:, None] * _GAUSS2_W[None, :]                   # (S, 2)
-
-    def matches(self, s, length):
-        """Whether this grid serves (s, length)."""
-        return s is self.s and length == self.length
-
-    def lengths(self, u, jacobian=False):
-        """Rack lengths (6,) of profile u (G, 2); with ``jacobian`` also d/d(a, b) (6, 4)."""
-        ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
-        w = 1 + ug[..., None, 0] * self.dy - ug[..., None, 1] * self.dx
-        if np.any(w <= 0):
-            raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
-                               % w.min())
-        f = np.sqrt(w * w + self.e2)
-        lengths = np.einsum('sgj,sg->j', f, self.weights)
-        if not jacobian:
-            return lengths
-        ratio = w / f * self.weights[..., None]                          # (S, 2, 6)
-        dx, dy, sg = self.dx, self.dy, self.sg
-        jac = np.stack([np.einsum('sgj,sgj->j', ratio, dy), -np.einsum('sgj,sgj->j', ratio, dx),
-                        np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
-                        -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
-        return lengths, jac
-
-
-def _rack_lengths(geometry, s, u, length, jacobian=False):
-    """Exact rack lengths for a profile linear between grid nodes (2-point Gauss per step).
-
-    With ``jacobian``, also d(lengths)/d(a, b) for u = a + b s + (anything fixed), (6, 4).
-    """
-    return _RackGrid(geometry, s, length).lengths(u, jacobian)
-
-
 # ------------------------------------------------------------------------------- the solver
 def _tensions_from_linear(geometry, x, axial_load):
     """Return minimum-norm rack tensions (6,) [N] for the linear profile (a, b) of x.
@@ -230,7 +152,7 @@ def _tensions_from_linear(geometry, x, axial_load):
     e = geometry.rack_slopes()
     # a = -(1/EI) sum T_j perp(d_j(0)), b = -(1/EI) sum T_j perp(e_j), perp(d) = (dy, -dx).
     rows = np.vstack([np.stack([d0[:, 1], -d0[:, 0]]), np.stack([e[:, 1], -e[:, 0]])])  # (4, 6)
-    stretch = np.concatenate([np.ones(3), geometry._convergent_stretch])
+    stretch = np.concatenate([np.ones(3), geometry.convergent_stretch])
     system = np.vstack([rows, 1 / stretch])
     rhs = np.concatenate([-geometry.ei * x[1:5], [axial_load]])
     return np.linalg.lstsq(system, rhs, rcond=None)[0]
@@ -288,8 +210,7 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
     if configuration is not None:
         x0 = as_config_vector(configuration)
         check_configuration(geometry, x0)
-        from .racks import _exact
-        q = _exact(geometry, x0, 16)
+        q = exact_lengths(geometry, x0, 16)
     else:
         q = finite_array('racks', racks, (6,))
         if unloaded is not None:
@@ -334,14 +255,14 @@ class _Problem:
         self.loads, self.distributed, self.steps = loads, distributed, steps
         self.axial_load = axial_load
         self.ei = geometry.ei
-        self._grid = None       # the _RackGrid of the last grid and length
+        self._grid = None       # the ProfileRacks of the last grid and length
         self._chord = None      # (grid, Jacobian, its scaled inverse) of the rigid racks' steps
 
     def racks(self, s, u, length, jacobian=False):
         """Rack lengths on grid s (the grid's constant parts cached while it stays)."""
         grid = self._grid
         if grid is None or not grid.matches(s, length):
-            grid = self._grid = _RackGrid(self.geometry, s, length)
+            grid = self._grid = ProfileRacks(self.geometry, s, length)
         return grid.lengths(u, jacobian)
 
     def profile(self, p, s, mu):
@@ -482,12 +403,12 @@ class _ElasticRacks(_RigidRacks):
 
     def solve_racks(self, p, s_prev, mu_prev, iterations=30):
         ea = self.geometry.rack_youngs_modulus * self.geometry.rack_area
-        stretch = np.concatenate([np.ones(3), self.geometry._convergent_stretch])
+        stretch = np.concatenate([np.ones(3), self.geometry.convergent_stretch])
 
         def residual(pp):
             s = _grid(pp[0], self.steps, self.loads)
             mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
-            lengths = _rack_lengths(self.geometry, s, self.profile(pp, s, mu), pp[0])
+            lengths = ProfileRacks(self.geometry, s, pp[0]).lengths(self.profile(pp, s, mu))
             t = self.tensions(pp)
             # Held lengths stretch with tension; the pretensions must keep the axial balance.
             return np.concatenate([self.q * (1 + t / ea) - lengths,
@@ -495,7 +416,8 @@ class _ElasticRacks(_RigidRacks):
         scale = np.array([1.0, 10, 10, 100, 100, 1e-3, 1e-3])
         r = residual(p)
         for _ in range(iterations):
-            jac = _fd_jacobian(residual, p, scale)
+            # Forward differences from r (one residual per unknown, not two).
+            jac = difference_jacobian(residual, p, 1e-7 / scale, base=r)
             step = np.linalg.lstsq(-jac * (1 / scale), r, rcond=None)[0] / scale
             p = p + step
             r = residual(p)
@@ -520,17 +442,6 @@ class _FreeCantilever(_Problem):
         return np.zeros(6)
 
 
-def _fd_jacobian(fn, p, scale, rel=1e-7):
-    base = fn(p)
-    cols = []
-    for i in range(len(p)):
-        h = rel / scale[i]
-        e = np.zeros(len(p))
-        e[i] = h
-        cols.append((fn(p + e) - base) / h)
-    return np.array(cols).T
-
-
 def stiffness(geometry, configuration, s_load, direction, racks_model, force=1e-3):
     """Linear stiffness [N/m] at arc length ``s_load`` along ``direction`` (dsbeam_base).
 
@@ -548,4 +459,4 @@ def stiffness(geometry, configuration, s_load, direction, racks_model, force=1e-
 
 
 __all__ = ['PointLoad', 'RACKS_MODELS', 'StaticsError', 'StaticsResult',
-           'external_moment', 'integrate_profile', 'parse_loads', 'solve_statics', 'stiffness']
+           'external_moment', 'parse_loads', 'solve_statics', 'stiffness']

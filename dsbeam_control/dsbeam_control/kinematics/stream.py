@@ -20,7 +20,7 @@ Jacobian), or after ``reanchor_every`` updates; a full solve also checks the arm
 import numpy as np
 
 from .estimation import COLUMN_SCALE, configuration_from_racks, consistency_direction
-from .racks import ExactRacksFloats, _jacobian_exact
+from .racks import ExactRacksFloats, exact_jacobian
 from .validation import finite_array
 
 # [m] Rack positions beyond this are not stepped to (their squares would overflow); the full
@@ -64,7 +64,7 @@ class RackStream:
                                        initial=self.x if initial is None else initial)
         self._velocity = np.zeros(5)
         self.x = est.x
-        self._jac = _jacobian_exact(self.geometry, self.x, self.nodes)
+        self._jac = exact_jacobian(self.geometry, self.x, self.nodes)
         self._solve = np.linalg.pinv(self._jac * COLUMN_SCALE) * COLUMN_SCALE[:, None]
         self._direction = consistency_direction(self._jac)
         self._since = 0

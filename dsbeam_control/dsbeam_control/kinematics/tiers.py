@@ -22,21 +22,19 @@ import numpy as np
 
 from . import disk_chain, racks, shape
 from .configuration import as_config_vector, check_configuration
+from .differences import difference_jacobian, relative_steps
+from .so3 import log_so3
 from .validation import KinematicsError
 
 
-def _finite_difference_jacobian(pose, x, step=1e-7):
-    """Central differences of a pose function (x -> (p, R)) as a (6, 5) Jacobian."""
-    from .so3 import log_so3
-    cols = []
-    for i in range(5):
-        h = step * max(1.0, abs(x[i]))
-        e = np.zeros(5)
-        e[i] = h
-        pp, rp = pose(x + e)
-        pm, rm = pose(x - e)
-        cols.append(np.concatenate([(pp - pm) / (2 * h), log_so3(rp @ rm.T) / (2 * h)]))
-    return np.array(cols).T
+def _pose_difference(a, b):
+    """(position difference, rotation vector of R_a R_b^T) of two poses, (6,)."""
+    return np.concatenate([a[0] - b[0], log_so3(a[1] @ b[1].T)])
+
+
+def pose_jacobian_by_differences(pose, x, step=1e-7):
+    """Central differences of a pose function (x -> (p, R)) as a (6, 5) spatial Jacobian."""
+    return difference_jacobian(pose, x, relative_steps(x, step), subtract=_pose_difference)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,13 +46,14 @@ class Tier:
     name, description : str
     resolution : dict
         The knobs this tier was built with (``nodes``, ``steps``, ``tol``, ...).
+    racks : RackMap
+        Its rack map (kernels: what the estimator inverts for this tier).
     """
 
     name: str
     description: str
     resolution: dict
-    _racks: object = dataclasses.field(repr=False)
-    _rack_jacobian: object = dataclasses.field(repr=False)
+    racks: racks.RackMap
     _tip: object = dataclasses.field(repr=False)
     _tip_jacobian: object = dataclasses.field(repr=False)
     _backbone: object = dataclasses.field(repr=False)
@@ -67,11 +66,11 @@ class Tier:
 
     def rack_lengths(self, geometry, x):
         """Rack coordinates q(x), shape (6,) [m]."""
-        return self._racks(geometry, self._checked(geometry, x))
+        return self.racks.lengths(geometry, self._checked(geometry, x))
 
     def rack_jacobian(self, geometry, x):
         """dq/dx, shape (6, 5)."""
-        return self._rack_jacobian(geometry, self._checked(geometry, x))
+        return self.racks.jacobian(geometry, self._checked(geometry, x))
 
     def tip_pose(self, geometry, x):
         """Tip position (3,) [m] and rotation (3, 3) in dsbeam_base."""
@@ -83,9 +82,13 @@ class Tier:
 
     def tip_pose_and_jacobian(self, geometry, x):
         """Tip position (3,), rotation (3, 3) and Jacobian (6, 5), sharing work where it can."""
-        return self._pose_and_jacobian(geometry, self._checked(geometry, x))
+        return self.tip_pose_and_jacobian_kernel(geometry, self._checked(geometry, x))
 
-    def _pose_and_jacobian(self, geometry, x):
+    def tip_pose_and_jacobian_kernel(self, geometry, x):
+        """:meth:`tip_pose_and_jacobian` without the limit check (a solver's trial steps).
+
+        ``x`` must be a finite float array (5,) with L > 0.
+        """
         if self._tip_and_jacobian is not None:
             return self._tip_and_jacobian(geometry, x)
         return (*self._tip(geometry, x), self._tip_jacobian(geometry, x))
@@ -145,9 +148,69 @@ def _disk_chain_backbone(geometry, x, s):
     return out_p, out_r
 
 
+# ------------------------------------------------------------------------ the tier registry
+# Each builder takes the resolution overrides (None: the tier's default) and returns a Tier.
+def _first_order(nodes, steps, tol):
+    n = nodes or 12
+    return Tier('first_order', 'first-order closed-form racks; planar closed-form tip',
+                {'nodes': n}, racks.first_order_map(),
+                lambda g, x: shape.tip_pose_planar(x, n),
+                lambda g, x: shape.tip_jacobian_planar(x, n),
+                _planar_backbone(n))
+
+
+def _planar(nodes, steps, tol):
+    n = nodes or racks.DEFAULT_NODES
+    return Tier('planar', 'exact racks (Gauss-Legendre); planar closed-form tip (exact when a '
+                'and b are parallel)', {'nodes': n}, racks.exact_map(n),
+                lambda g, x: shape.tip_pose_planar(x),
+                lambda g, x: shape.tip_jacobian_planar(x),
+                _planar_backbone(shape.DEFAULT_PLANAR_NODES))
+
+
+def _exact_3d(nodes, steps, tol):
+    n = nodes or racks.DEFAULT_NODES
+    k = steps or shape.DEFAULT_STEPS
+    return Tier('exact_3d', 'exact racks (Gauss-Legendre); 3D Magnus integration of the tip (the '
+                'exact planar closed form when a and b are parallel)',
+                {'nodes': n, 'steps': k}, racks.exact_map(n),
+                _tip_3d(k),
+                lambda g, x: shape.tip_jacobian_3d(x, k),
+                lambda g, x, s: shape.backbone_3d(x, s, k),
+                _tip_and_jacobian_3d(k))
+
+
+def _disk_chain(nodes, steps, tol):
+    return Tier('disk_chain', 'disk chain: straight rack chords between disk holes, joint '
+                'product tip (the hardware discretisation)', {'disk_pitch': 'geometry'},
+                disk_chain.disk_chain_map(),
+                disk_chain.tip_pose_disk_chain,
+                lambda g, x: pose_jacobian_by_differences(
+                    lambda xx: disk_chain.tip_pose_disk_chain(g, xx), x),
+                _disk_chain_backbone)
+
+
+def _reference(nodes, steps, tol):
+    t = tol or 1e-13
+    return Tier('reference', 'tight reference: adaptive rack quadrature, adaptive 3D ODE tip',
+                {'tol': t, 'rtol': 1e-12}, racks.adaptive_map(t),
+                lambda g, x: shape.tip_pose_3d_adaptive(x, 1e-12),
+                lambda g, x: shape.tip_jacobian_3d(x, 400),
+                lambda g, x, s: shape.backbone_3d(x, s, 2000))
+
+
+TIERS = {'first_order': _first_order, 'planar': _planar, 'exact_3d': _exact_3d,
+         'disk_chain': _disk_chain, 'reference': _reference}
+TIER_NAMES = tuple(TIERS)
+DEFAULT_TIER = 'exact_3d'
+
+
 @functools.lru_cache(maxsize=128)
 def make_tier(name, nodes=None, steps=None, tol=None):
     """Build tier ``name`` with an optional resolution override.
+
+    The one registry of model tiers (:data:`TIERS`): the controller, the simulator, the CLI,
+    inverse kinematics and the estimator take their models from here.
 
     Parameters
     ----------
@@ -161,65 +224,10 @@ def make_tier(name, nodes=None, steps=None, tol=None):
     tol : float, optional
         Rack quadrature tolerance [m] of ``reference``.
     """
-    if name == 'first_order':
-        n = nodes or 12
-        return Tier(name, 'first-order closed-form racks; planar closed-form tip', {'nodes': n},
-                    lambda g, x: racks._first_order(g, x),
-                    lambda g, x: racks._jacobian_first_order(g, x),
-                    lambda g, x: shape.tip_pose_planar(x, n),
-                    lambda g, x: shape.tip_jacobian_planar(x, n),
-                    _planar_backbone(n))
-    if name == 'planar':
-        n = nodes or racks.DEFAULT_NODES
-        return Tier(name, 'exact racks (Gauss-Legendre); planar closed-form tip (exact when a '
-                    'and b are parallel)', {'nodes': n},
-                    lambda g, x: racks._exact(g, x, n),
-                    lambda g, x: racks._jacobian_exact(g, x, n),
-                    lambda g, x: shape.tip_pose_planar(x),
-                    lambda g, x: shape.tip_jacobian_planar(x),
-                    _planar_backbone(shape.DEFAULT_PLANAR_NODES))
-    if name == 'exact_3d':
-        n = nodes or racks.DEFAULT_NODES
-        k = steps or shape.DEFAULT_STEPS
-        return Tier(name, 'exact racks (Gauss-Legendre); 3D Magnus integration of the tip (the '
-                    'exact planar closed form when a and b are parallel)',
-                    {'nodes': n, 'steps': k},
-                    lambda g, x: racks._exact(g, x, n),
-                    lambda g, x: racks._jacobian_exact(g, x, n),
-                    _tip_3d(k),
-                    lambda g, x: shape.tip_jacobian_3d(x, k),
-                    lambda g, x, s: shape.backbone_3d(x, s, k),
-                    _tip_and_jacobian_3d(k))
-    if name == 'disk_chain':
-        def pose(g):
-            return lambda xx: disk_chain.tip_pose_disk_chain(g, xx)
-        return Tier(name, 'disk chain: straight rack chords between disk holes, joint product '
-                    'tip (the hardware discretisation)', {'disk_pitch': 'geometry'},
-                    disk_chain.rack_lengths_disk_chain,
-                    lambda g, x: _fd_rack_jacobian(lambda xx: disk_chain.rack_lengths_disk_chain(
-                        g, xx), x),
-                    disk_chain.tip_pose_disk_chain,
-                    lambda g, x: _finite_difference_jacobian(pose(g), x),
-                    _disk_chain_backbone)
-    if name == 'reference':
-        t = tol or 1e-13
-        return Tier(name, 'tight reference: adaptive rack quadrature, adaptive 3D ODE tip',
-                    {'tol': t, 'rtol': 1e-12},
-                    lambda g, x: racks.rack_lengths_adaptive(g, x, t),
-                    lambda g, x: racks._jacobian_exact(g, x, 64),
-                    lambda g, x: shape.tip_pose_3d_adaptive(x, 1e-12),
-                    lambda g, x: shape.tip_jacobian_3d(x, 400),
-                    lambda g, x, s: shape.backbone_3d(x, s, 2000))
-    raise KinematicsError('unknown tier %r; the tiers are: %s' % (name, ', '.join(TIER_NAMES)))
-
-
-def _fd_rack_jacobian(fn, x, step=1e-7):
-    return np.array([(fn(x + step * e) - fn(x - step * e)) / (2 * step)
-                     for e in np.eye(5)]).T
-
-
-TIER_NAMES = ('first_order', 'planar', 'exact_3d', 'disk_chain', 'reference')
-DEFAULT_TIER = 'exact_3d'
+    builder = TIERS.get(name) if isinstance(name, str) else None
+    if builder is None:
+        raise KinematicsError('unknown tier %r; the tiers are: %s' % (name, ', '.join(TIER_NAMES)))
+    return builder(nodes, steps, tol)
 
 
 def describe_tiers():
