@@ -25,6 +25,7 @@
     bus_load_ceiling: 0.5      # [1]
     home_length: 0.2           # [m]
     initial_length: 0.2        # [m], emulated drives only
+    gil_switch_interval: 0.0005   # [s] the process's sys.setswitchinterval (master.py)
     resume_tolerance: 0.001    # [m] a holding drive resumes only on a command this close
     max_command_jump: 0.02     # [m] refuse a command further than this from the racks
     max_inconsistency: 0.001   # [m] refuse a rack set further than this from every consistent one

@@ -23,6 +23,7 @@ from rclpy.validate_namespace import validate_namespace
 from .drive.commands import MAX_INCONSISTENCY
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from .error_codes import ErrorCode
+from .parameters import Param, declare_table
 
 # History depth of the high-rate streams (joint_states, rack_command). A reliable KEEP_LAST
 # writer drops a sample its history overwrites before every reader acknowledged it: 100 covers
@@ -151,20 +152,19 @@ class GuardedNode(Node):
 # The drives' jump guards and consistency bound, parameters of sim_node and can_driver alike
 # (drive/state.py and drive/commands.py say why): name, default [m], range, description.
 DRIVE_GUARDS = (
-    ('resume_tolerance', RESUME_TOLERANCE, 1e-6, 0.1,
-     'a holding drive resumes only on a command this close to its racks [m]'),
-    ('max_command_jump', MAX_COMMAND_JUMP, 1e-4, 0.5,
-     'refuse a command further than this from the racks [m]'),
-    ('max_inconsistency', MAX_INCONSISTENCY, 1e-7, 0.05,
-     'refuse a rack set further than this from every consistent one [m]'),
+    Param('resume_tolerance', RESUME_TOLERANCE,
+          'a holding drive resumes only on a command this close to its racks [m]', 1e-6, 0.1),
+    Param('max_command_jump', MAX_COMMAND_JUMP,
+          'refuse a command further than this from the racks [m]', 1e-4, 0.5),
+    Param('max_inconsistency', MAX_INCONSISTENCY,
+          'refuse a rack set further than this from every consistent one [m]', 1e-7, 0.05),
 )
 
 
 def declare_drive_guards(node):
     """Declare DRIVE_GUARDS on ``node`` (read-only); return their values in that order."""
-    for name, default, low, high, text in DRIVE_GUARDS:
-        node.declare_parameter(name, default, float_range(low, high, text, read_only=True))
-    return tuple(node.get_parameter(g[0]).value for g in DRIVE_GUARDS)
+    values = declare_table(node, DRIVE_GUARDS)
+    return tuple(values[row.name] for row in DRIVE_GUARDS)
 
 
 def command_sources_warning(node, topic):

@@ -10,6 +10,21 @@ def geometry():
     return ArmGeometry.default()
 
 
+@pytest.fixture(autouse=True)
+def can_switch_interval(request):
+    """CAN tests run with can_driver's interpreter switch interval (its parameter's default)."""
+    if 'can' not in request.module.__name__:
+        yield
+        return
+    import sys
+
+    from dsbeam_control.can.master import GIL_SWITCH_INTERVAL
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL)
+    yield
+    sys.setswitchinterval(before)
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)

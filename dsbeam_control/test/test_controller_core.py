@@ -121,6 +121,45 @@ def test_follow_segments_use_the_cores_planning_limits():
     assert c.planning_limits(0.5) == pytest.approx((0.025, 0.25, 5.0))
 
 
+@pytest.mark.parametrize('slack', [0.0, 0.5])
+def test_a_trajectory_timed_by_the_core_is_not_refused_mid_way(slack):
+    # The reported case: 0.2 m to 0.3 m, whose plan needs 2.24 s at the planning limits (a
+    # pre-check without the margins said 2.153 s). Slots just under the need are refused
+    # before motion; a trajectory that passes runs every segment without a refusal.
+    from dsbeam_control.controller.trajectory import (
+        check_waypoint_times,
+        segment_durations,
+        segment_minimum_times,
+    )
+    c = core(DRIVE_ENABLED)
+    waypoints = [np.array([0.3, 0, 0, 0, 0]), np.array([0.25, 0, 3.0, 0, 0])]
+    need = segment_minimum_times(c, waypoints, 1.0)
+    assert need[0] == pytest.approx(2.24, abs=0.01)
+    short = [need[0] - slack - 0.01, need[0] + need[1] + 1.0]
+    refused = segment_durations(c, waypoints, short, 1.0, slack)
+    assert not refused.success and 'waypoint 0 needs' in refused.message
+    times = [need[0] - slack / 2, need[0] + need[1] + 0.3]
+    assert check_waypoint_times(times, c.bounds.max_duration) is None
+    durations = segment_durations(c, waypoints, times, 1.0, slack)
+    assert durations[0] == pytest.approx(need[0]) and durations[1] >= need[1]
+    t = 0.0
+    for x, duration in zip(waypoints, durations, strict=True):
+        outcome = c.move_to_configuration(x, 1.0, duration, now=t)
+        assert outcome.success, outcome.message
+        t, _ = run(c, duration + 0.1, t)
+        assert c.mode == Mode.HOLDING and c.abort_reason == ''
+    np.testing.assert_allclose(c.command_position, rack_lengths_exact(G, waypoints[-1]),
+                               atol=1e-9)
+
+
+@pytest.mark.parametrize('times', [[1.0, 1.0], [0.0, 1.0], [1.0, float('nan')], [2.0, 1.0],
+                                   [1.0, 1e9]])
+def test_waypoint_times_must_increase_from_zero_within_the_bound(times):
+    from dsbeam_control.controller.trajectory import check_waypoint_times
+    refused = check_waypoint_times(times, 600.0)
+    assert not refused.success and 'increase strictly' in refused.message
+
+
 def test_tracking_is_judged_on_fresh_feedback_only():
     """A pause in the feedback is not a tracking error; a stalled rack that reports is."""
     from dsbeam_control.controller.core import TRACKING_GRACE

@@ -231,6 +231,27 @@ def _physics_request(reader, data):
     return reader.choice(data, keys[0], ('auto',) + PHYSICS, keys[0])
 
 
+def _scalars(reader, data):
+    """The single-valued keys: name, planar, contact_stiffness, arm_radius, racks."""
+    out = {}
+    if 'name' in data:
+        if not isinstance(data['name'], str) or len(data['name']) > 200:
+            reader.fail(['name'], 'name must be text of at most 200 characters')
+        out['name'] = data['name']
+    if 'planar' in data:
+        if not isinstance(data['planar'], bool):
+            reader.fail(['planar'], 'planar must be true or false, got %r' % data['planar'])
+        out['planar'] = data['planar']
+    if 'contact_stiffness' in data:
+        out['contact_stiffness'] = reader.number(['contact_stiffness'],
+                                                 data['contact_stiffness'], 1.0, 1e6)
+    if 'arm_radius' in data:
+        out['arm_radius'] = reader.number(['arm_radius'], data['arm_radius'], 0.0, 0.1)
+    if 'racks' in data:
+        out['racks'] = reader.choice(data, 'racks', ('rigid', 'elastic'), 'racks')
+    return out
+
+
 def parse_scene(text, source='scene'):
     """Parse and validate scene YAML text; raise SceneError naming the line and the reason."""
     try:
@@ -247,26 +268,11 @@ def parse_scene(text, source='scene'):
     if unknown:
         reader.fail([unknown[0]], 'unknown key %r; allowed: %s' % (unknown[0], ', '.join(sorted(
             _TOP_KEYS))))
-    kwargs = {}
-    if 'name' in data:
-        if not isinstance(data['name'], str) or len(data['name']) > 200:
-            reader.fail(['name'], 'name must be text of at most 200 characters')
-        kwargs['name'] = data['name']
-    if 'planar' in data:
-        if not isinstance(data['planar'], bool):
-            reader.fail(['planar'], 'planar must be true or false, got %r' % data['planar'])
-        kwargs['planar'] = data['planar']
+    kwargs = _scalars(reader, data)
     if data.get('gravity') is not None:
         kwargs.update(_gravity(reader, data['gravity']))
     kwargs['loads'] = _loads(reader, data.get('loads', []))
     kwargs['obstacles'] = _obstacles(reader, data.get('obstacles', []))
-    if 'contact_stiffness' in data:
-        kwargs['contact_stiffness'] = reader.number(['contact_stiffness'],
-                                                    data['contact_stiffness'], 1.0, 1e6)
-    if 'arm_radius' in data:
-        kwargs['arm_radius'] = reader.number(['arm_radius'], data['arm_radius'], 0.0, 0.1)
-    if 'racks' in data:
-        kwargs['racks'] = reader.choice(data, 'racks', ('rigid', 'elastic'), 'racks')
     if 'physics' in data or 'tier' in data:
         kwargs['physics_request'] = _physics_request(reader, data)
     return Scene(**kwargs)

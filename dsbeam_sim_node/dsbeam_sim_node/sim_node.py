@@ -29,12 +29,11 @@ from dsbeam_control.node_tools import (
     GuardedNode,
     command_sources_warning,
     declare_drive_guards,
-    float_range,
     run_node,
 )
+from dsbeam_control.parameters import Param, declare_table
 from dsbeam_control.ros_msgs import arm_state_msg, path_msg
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -48,61 +47,55 @@ from .servo import RealTimeSteps, ServoBank, ServoParameters
 
 MAX_CATCH_UP = 2.0   # [s] of servo steps a late tick may owe (their cost stays bounded)
 
+# Read at start-up only (the servo model and timers are built from them) but watchdog_timeout.
+SIM_PARAMETERS = (
+    Param('geometry_file', '', 'arm geometry YAML; empty: the embedded default arm'),
+    Param('rate', 250.0, 'servo step and joint_states rate [Hz]', 10.0, 2000.0),
+    Param('state_rate', 50.0, 'arm state rate [Hz]', 1.0, 500.0),
+    Param('visual_rate', 10.0, 'path/markers rate [Hz]', 0.1, 60.0),
+    Param('watchdog_timeout', 0.2, 'command timeout [s]', 0.01, 10.0, read_only=False),
+    Param('initial_length', 0.2, 'starting L, straight [m]', 0.0, 10.0),
+    Param('servo_lag', 0.01, 'servo time constant [s]', 0.0, 1.0),
+    Param('servo_backlash', 0.0, 'rack backlash [m]', 0.0, 1e-3),
+    Param('servo_noise', 0.0, 'encoder noise std [m]', 0.0, 1e-3),
+    Param('servo_quantise', True, 'quantise reported positions to the encoder step'),
+    Param('servo_seed', 0, 'noise seed'),
+    Param('scene_file', '', 'scene YAML at start-up; empty: free space (later: ~/load_scene)'),
+)
+
+
 class SimNode(GuardedNode):
     """Thin ROS glue around the servo bank, the drive state machine and the arm model."""
 
     def __init__(self):
         self.drive = None      # built once the parameters are read
         super().__init__('sim_node')
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.declare_parameter('geometry_file', '', ParameterDescriptor(
-            description='arm geometry YAML; empty: the embedded default arm', read_only=True))
-        def fixed(low, high, description):
-            # Read at start-up only: the servo model and timers are built from them.
-            return float_range(low, high, description, read_only=True)
-        self.declare_parameter('rate', 250.0, fixed(10.0, 2000.0,
-                                                    'servo step and joint_states rate [Hz]'))
-        self.declare_parameter('state_rate', 50.0, fixed(1.0, 500.0, 'arm state rate [Hz]'))
-        self.declare_parameter('visual_rate', 10.0, fixed(0.1, 60.0, 'path/markers rate [Hz]'))
-        self.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
-                                                                    'command timeout [s]'))
+        values = declare_table(self, SIM_PARAMETERS, self._apply_parameter)
         resume, jump, inconsistency = declare_drive_guards(self)
-        self.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0, 'starting L, straight [m]'))
-        self.declare_parameter('servo_lag', 0.01, fixed(0.0, 1.0, 'servo time constant [s]'))
-        self.declare_parameter('servo_backlash', 0.0, fixed(0.0, 1e-3, 'rack backlash [m]'))
-        self.declare_parameter('servo_noise', 0.0, fixed(0.0, 1e-3, 'encoder noise std [m]'))
-        self.declare_parameter('servo_quantise', True, ParameterDescriptor(
-            description='quantise reported positions to the encoder step', read_only=True))
-        self.declare_parameter('servo_seed', 0, ParameterDescriptor(description='noise seed',
-                                                                    read_only=True))
-        self.declare_parameter('scene_file', '', ParameterDescriptor(
-            description='scene YAML at start-up; empty: free space (later: ~/load_scene)',
-            read_only=True))
-
         try:
-            path = self.get_parameter('geometry_file').value
+            path = values['geometry_file']
             self.geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
         except GeometryError as exc:
             raise SystemExit('sim_node: %s' % exc) from None
         scene = Scene()
-        scene_file = self.get_parameter('scene_file').value
+        scene_file = values['scene_file']
         if scene_file:
             try:
                 scene = load_scene_file(scene_file)
             except SceneError as exc:
                 raise SystemExit('sim_node: %s' % exc) from None
         self.model = ArmModel(self.geometry, scene)
-        length = self.get_parameter('initial_length').value
+        length = values['initial_length']
         start = rack_lengths_exact(self.geometry, [length, 0, 0, 0, 0])
         g = self.geometry
         self.servos = ServoBank(ServoParameters(
             max_velocity=g.rack_max_velocity, max_acceleration=g.rack_max_acceleration,
-            lag=self.get_parameter('servo_lag').value,
-            encoder_step=g.encoder_step if self.get_parameter('servo_quantise').value else 0.0,
-            backlash=self.get_parameter('servo_backlash').value,
-            noise=self.get_parameter('servo_noise').value,
-            seed=self.get_parameter('servo_seed').value), start)
-        self.drive = DriveStateMachine(self.get_parameter('watchdog_timeout').value, resume,
+            lag=values['servo_lag'],
+            encoder_step=g.encoder_step if values['servo_quantise'] else 0.0,
+            backlash=values['servo_backlash'],
+            noise=values['servo_noise'],
+            seed=values['servo_seed']), start)
+        self.drive = DriveStateMachine(values['watchdog_timeout'], resume,
                                        jump)
         self.validate = RackCommandValidator(self.geometry, inconsistency)
         self._pending_command = None
@@ -120,24 +113,21 @@ class SimNode(GuardedNode):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))
         self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
 
-        self.dt = 1.0 / self.get_parameter('rate').value
+        self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
         self.create_timer(self.dt, self._step)
-        self.create_timer(1.0 / self.get_parameter('state_rate').value, self._publish_state)
-        self.create_timer(1.0 / self.get_parameter('visual_rate').value, self._publish_visuals)
+        self.create_timer(1.0 / values['state_rate'], self._publish_state)
+        self.create_timer(1.0 / values['visual_rate'], self._publish_visuals)
         self.create_timer(0.1, self._publish_status)
         self._joint_msg = JointState(name=list(RACK_NAMES))
         self.get_logger().info('sim_node ready: scene "%s", physics %s (%s)'
                                % (scene.name, self.model.physics, self.model.physics_reason))
 
     # ------------------------------------------------------------------------------ parameters
-    def _on_set_parameters(self, params):
-        # Only watchdog_timeout may change at run time (the others are read-only); ranges are
-        # checked by the descriptors before this runs.
-        for p in params:
-            if p.name == 'watchdog_timeout' and self.drive is not None:
-                self.drive.watchdog_timeout = p.value
-        return SetParametersResult(successful=True)
+    def _apply_parameter(self, name, value):
+        # Only watchdog_timeout may change at run time (the others are read-only).
+        if name == 'watchdog_timeout' and self.drive is not None:
+            self.drive.watchdog_timeout = value
 
     # -------------------------------------------------------------------------------- callbacks
     def _now(self):

@@ -127,14 +127,14 @@ def apply_controlword(state, word, previous_word):
                 else PowerState.SWITCH_ON_DISABLED)
     if shutdown:
         return PowerState.READY_TO_SWITCH_ON
-    if state == PowerState.READY_TO_SWITCH_ON:
+    if state in (PowerState.READY_TO_SWITCH_ON, PowerState.SWITCHED_ON,
+                 PowerState.OPERATION_ENABLED):
+        # Enable operation and switch on (without enable) each lead to one state from any of
+        # the three (a switch-on in SWITCHED_ON, an enable in OPERATION_ENABLED: no change).
+        if enable:
+            return PowerState.OPERATION_ENABLED
         if switch_on:
             return PowerState.SWITCHED_ON
-        return PowerState.OPERATION_ENABLED if enable else state
-    if state == PowerState.SWITCHED_ON:
-        return PowerState.OPERATION_ENABLED if enable else state
-    if state == PowerState.OPERATION_ENABLED:
-        return PowerState.SWITCHED_ON if switch_on else state
     return state
 
 

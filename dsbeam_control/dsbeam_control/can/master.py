@@ -36,7 +36,8 @@ from .protocol import CAN_ERR_BUSOFF, CAN_ERR_TX_TIMEOUT
 # A process running the master has receive (and emulation) threads besides its executor; numpy's
 # linalg releases the GIL and getting it back can wait a whole switch interval (5 ms by default,
 # longer than a cycle; the command check's small SVD was seen an order of magnitude slower in
-# the driver than alone). 0.5 ms bounds that wait.
+# the driver than alone). 0.5 ms bounds that wait. The default of can_driver's
+# gil_switch_interval parameter; its node sets it for its process (nothing here sets it).
 GIL_SWITCH_INTERVAL = 5e-4
 _RPDO = pdo_struct(RPDOS[0])
 _TPDO_MOTION = pdo_struct(TPDOS[0])
@@ -135,6 +136,7 @@ class CanMaster:
         self.feedback_cycle = np.zeros(n, dtype=np.int64)  # SYNC count at the last feedback
         self._booted = set()
         self._sdo_replies = {nid: queue.Queue(maxsize=4) for nid in self.node_ids}
+        self._handlers = self._frame_handlers()
         self._sdo_lock = threading.Lock()
         self._rpdo = [can.Message(arbitration_id=co.RPDO_BASE[0] + nid, data=bytearray(
             RPDO_BYTES[0]), is_extended_id=False) for nid in self.node_ids]
@@ -188,35 +190,48 @@ class CanMaster:
         if i is None or cob in (co.NMT_ID, co.SYNC_ID):
             self.counters['unexpected'] += 1
             return
-        data = msg.data
+        handler = self._handlers.get(function)
+        if handler is None:
+            self.counters['unexpected'] += 1
+            return
         try:
-            if function == co.TPDO_BASE[0]:
-                if len(data) != TPDO_BYTES[0]:
-                    raise co.FrameError('TPDO1 of %d bytes' % len(data))
-                self.position[i], self.velocity[i] = _TPDO_MOTION.unpack(data)
-                self.last_feedback[i] = now
-                self.feedback_cycle[i] = self.counters['cycles']
-            elif function == co.TPDO_BASE[1]:
-                if len(data) != TPDO_BYTES[1]:
-                    raise co.FrameError('TPDO2 of %d bytes' % len(data))
-                self.statusword[i], = _TPDO_STATUS.unpack(data)
-            elif function == co.HEARTBEAT_BASE:
-                state = co.decode_heartbeat(data)
-                self.nmt_state[i] = state
-                self.last_heartbeat[i] = now
-                if state == co.BOOT_UP:
-                    self._booted.add(nid)
-            elif function == co.EMCY_BASE:
-                code, register = co.decode_emcy(data)
-                self.error_code[i] = code
-                self.emcy_events.append((now, nid, code, register))
-                self.counters['emcy'] += 1
-            elif function == co.SDO_TX_BASE:
-                self._sdo_replies[nid].put_nowait(co.decode_sdo_response(data))
-            else:
-                self.counters['unexpected'] += 1
+            handler(i, nid, msg.data, now)
         except (co.FrameError, struct.error, queue.Full):
             self.counters['malformed'] += 1
+
+    def _frame_handlers(self):
+        """Decoder of each COB function code a drive sends: (index, node id, data, time)."""
+        return {co.TPDO_BASE[0]: self._on_motion_pdo, co.TPDO_BASE[1]: self._on_status_pdo,
+                co.HEARTBEAT_BASE: self._on_heartbeat, co.EMCY_BASE: self._on_emcy,
+                co.SDO_TX_BASE: self._on_sdo_reply}
+
+    def _on_motion_pdo(self, i, nid, data, now):
+        if len(data) != TPDO_BYTES[0]:
+            raise co.FrameError('TPDO1 of %d bytes' % len(data))
+        self.position[i], self.velocity[i] = _TPDO_MOTION.unpack(data)
+        self.last_feedback[i] = now
+        self.feedback_cycle[i] = self.counters['cycles']
+
+    def _on_status_pdo(self, i, nid, data, now):
+        if len(data) != TPDO_BYTES[1]:
+            raise co.FrameError('TPDO2 of %d bytes' % len(data))
+        self.statusword[i], = _TPDO_STATUS.unpack(data)
+
+    def _on_heartbeat(self, i, nid, data, now):
+        state = co.decode_heartbeat(data)
+        self.nmt_state[i] = state
+        self.last_heartbeat[i] = now
+        if state == co.BOOT_UP:
+            self._booted.add(nid)
+
+    def _on_emcy(self, i, nid, data, now):
+        code, register = co.decode_emcy(data)
+        self.error_code[i] = code
+        self.emcy_events.append((now, nid, code, register))
+        self.counters['emcy'] += 1
+
+    def _on_sdo_reply(self, i, nid, data, now):
+        self._sdo_replies[nid].put_nowait(co.decode_sdo_response(data))
 
     def _on_error_frame(self, msg):
         self.counters['error_frames'] += 1

@@ -16,7 +16,6 @@ import sys
 import threading
 import time
 
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState
 
@@ -29,11 +28,9 @@ from ..node_tools import (
     STREAM_DEPTH,
     GuardedNode,
     command_sources_warning,
-    float_range,
     run_node,
 )
 from . import protocol as co
-from .master import GIL_SWITCH_INTERVAL
 from .settings import DriverSettings, SettingsError, declare_parameters
 
 
@@ -44,8 +41,9 @@ class CanDriverNode(GuardedNode):
         # Built once the parameters are read; destroy_node closes what was built.
         self.drive = self.master = self.emulation = None
         super().__init__('can_driver')
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        declare_parameters(self, float_range, ParameterDescriptor)
+        declare_parameters(self, self._apply_parameter)
+        # A process-wide setting, so the node that owns the process sets it (see master.py).
+        sys.setswitchinterval(self.get_parameter('gil_switch_interval').value)
         try:
             path = self.get_parameter('geometry_file').value
             self.geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
@@ -76,13 +74,10 @@ class CanDriverNode(GuardedNode):
                 100 * s.budget.load(s.rate), 100 * s.bus_load_ceiling,
                 ', emulated drives' if self.emulation else ''))
 
-    def _on_set_parameters(self, params):
-        # Only watchdog_timeout changes at run time (the rest are read-only; ranges are checked
-        # by the descriptors before this runs).
-        for p in params:
-            if p.name == 'watchdog_timeout' and self.drive is not None:
-                self.drive.state.watchdog_timeout = p.value
-        return SetParametersResult(successful=True)
+    def _apply_parameter(self, name, value):
+        # Only watchdog_timeout changes at run time (the rest are read-only).
+        if name == 'watchdog_timeout' and self.drive is not None:
+            self.drive.state.watchdog_timeout = value
 
     # ------------------------------------------------------------------------------ the cycle
     def _cycle(self):
@@ -209,6 +204,5 @@ class DriveServices(GuardedNode):
 
 def main(args=None):
     """Run the CAN driver node (``ros2 run dsbeam_control can_driver``)."""
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL)   # see master.py
     run_node(CanDriverNode, args, companion=DriveServices)
 

@@ -8,18 +8,18 @@ import dataclasses
 
 import can
 import numpy as np
-from rcl_interfaces.msg import IntegerRange
 
 from ..drive.commands import MAX_INCONSISTENCY
 from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import RACK_NAMES, rack_lengths_exact
 from ..node_tools import declare_drive_guards
+from ..parameters import Param, declare_table
 from . import cia402 as p402
 from . import protocol as co
 from .bus_budget import cycle_budget
 from .driver import CanDrive
 from .emulator import DriveEmulation
-from .master import CanMaster, CanStartupError, MasterConfig
+from .master import GIL_SWITCH_INTERVAL, CanMaster, CanStartupError, MasterConfig
 from .pdo import CYCLIC_TPDO_BYTES, RPDO_BYTES, TPDO_BYTES, TPDO_EVENT_TIMER
 from .protocol import SdoAbortError
 from .units import RackScaling
@@ -32,56 +32,45 @@ class SettingsError(ValueError):
     """A parameter value the driver cannot run with."""
 
 
-def declare_parameters(node, float_range, descriptor):
-    """Declare every parameter of can_driver with its descriptor (all read-only but one)."""
-    def fixed(low, high, text):
-        return float_range(low, high, text, read_only=True)
+CAN_PARAMETERS = (
+    Param('geometry_file', '', 'arm geometry YAML; empty: default arm'),
+    Param('interface', 'virtual', 'python-can interface: socketcan on hardware, virtual here'),
+    Param('channel', 'dsbeam_can0', 'CAN channel (can0 on hardware)'),
+    Param('bitrate', 1000000, 'CAN bitrate [bit/s] (for the bus budget; set on the interface '
+          'itself)', 10000, 1000000),
+    Param('node_ids', [1, 2, 3, 4, 5, 6], 'CANopen node ids of the drives of rack_p0 .. rack_c2'),
+    Param('rate', 250.0, 'control (SYNC) rate [Hz]', 10.0, 1000.0),
+    Param('mode', 'csp', 'csp (cyclic synchronous position) or pp (profile position fallback)',
+          choices=tuple(MODES)),
+    Param('emulate', False, 'emulated drives in this process'),
+    Param('pinion_radius', 0.0, 'pinion pitch radius [m]; 0: geometry', 0.0, 0.1),
+    Param('gear_ratio', 1.0, 'motor turns per pinion turn', 1e-3, 1e4),
+    Param('encoder_resolution', 0, 'encoder counts per motor turn; 0: the geometry '
+          'encoder_counts', 0, 2 ** 24),
+    Param('rack_sign', [1, 1, 1, 1, 1, 1], 'motor direction that extends each rack: +1 or -1'),
+    Param('rack_offset', [0, 0, 0, 0, 0, 0], 'counts at rack position 0, per rack'),
+    Param('position_min', [0.0] * 6, 'software limit per rack [m]; all zero: derived from the '
+          'geometry'),
+    Param('position_max', [0.0] * 6, 'software limit per rack [m]; all zero: derived from the '
+          'geometry'),
+    Param('heartbeat_period', 0.05, 'drive heartbeat period [s]', 0.005, 1.0),
+    Param('heartbeat_timeout', 0.2, 'a silent drive is lost after [s]', 0.01, 5.0),
+    Param('feedback_timeout', 0.1, 'no TPDO feedback for [s]: fault', 0.005, 5.0),
+    Param('sdo_timeout', 0.1, 'per SDO transfer [s]', 0.001, 5.0),
+    Param('watchdog_timeout', 0.2, 'command timeout [s]', 0.01, 10.0, read_only=False),
+    Param('bus_load_ceiling', 0.5, 'largest worst-case bus load [1]', 0.01, 1.0),
+    Param('home_length', 0.2, 'homing: straight arm at this L [m]', 0.0, 10.0),
+    Param('initial_length', 0.2, 'emulate: straight at start-up [m]', 0.0, 10.0),
+    Param('gil_switch_interval', GIL_SWITCH_INTERVAL, "the process's interpreter switch "
+          'interval [s] (sys.setswitchinterval): bounds how long a thread waits for the GIL',
+          1e-5, 0.1),
+)
 
-    def plain(text):
-        return descriptor(description=text, read_only=True)
-    node.declare_parameter('geometry_file', '', plain('arm geometry YAML; empty: default arm'))
-    node.declare_parameter('interface', 'virtual', plain(
-        'python-can interface: socketcan on hardware, virtual here'))
-    node.declare_parameter('channel', 'dsbeam_can0', plain('CAN channel (can0 on hardware)'))
-    node.declare_parameter('bitrate', 1000000, descriptor(
-        description='CAN bitrate [bit/s] (for the bus budget; set on the interface itself)',
-        read_only=True, integer_range=[IntegerRange(from_value=10000, to_value=1000000)]))
-    node.declare_parameter('node_ids', [1, 2, 3, 4, 5, 6], plain(
-        'CANopen node ids of the drives of rack_p0 .. rack_c2'))
-    node.declare_parameter('rate', 250.0, fixed(10.0, 1000.0, 'control (SYNC) rate [Hz]'))
-    node.declare_parameter('mode', 'csp', plain('csp (cyclic synchronous position) or pp '
-                                                '(profile position fallback)'))
-    node.declare_parameter('emulate', False, plain('emulated drives in this process'))
-    node.declare_parameter('pinion_radius', 0.0, fixed(0.0, 0.1,
-                                                       'pinion pitch radius [m]; 0: geometry'))
-    node.declare_parameter('gear_ratio', 1.0, fixed(1e-3, 1e4, 'motor turns per pinion turn'))
-    node.declare_parameter('encoder_resolution', 0, descriptor(
-        description='encoder counts per motor turn; 0: the geometry encoder_counts',
-        read_only=True, integer_range=[IntegerRange(from_value=0, to_value=2 ** 24)]))
-    node.declare_parameter('rack_sign', [1, 1, 1, 1, 1, 1], plain(
-        'motor direction that extends each rack: +1 or -1'))
-    node.declare_parameter('rack_offset', [0, 0, 0, 0, 0, 0], plain(
-        'counts at rack position 0, per rack'))
-    node.declare_parameter('position_min', [0.0] * 6, plain(
-        'software limit per rack [m]; all zero: derived from the geometry'))
-    node.declare_parameter('position_max', [0.0] * 6, plain(
-        'software limit per rack [m]; all zero: derived from the geometry'))
-    node.declare_parameter('heartbeat_period', 0.05, fixed(0.005, 1.0,
-                                                           'drive heartbeat period [s]'))
-    node.declare_parameter('heartbeat_timeout', 0.2, fixed(0.01, 5.0,
-                                                           'a silent drive is lost after [s]'))
-    node.declare_parameter('feedback_timeout', 0.1, fixed(0.005, 5.0,
-                                                          'no TPDO feedback for [s]: fault'))
-    node.declare_parameter('sdo_timeout', 0.1, fixed(0.001, 5.0, 'per SDO transfer [s]'))
-    node.declare_parameter('watchdog_timeout', 0.2, float_range(0.01, 10.0,
-                                                                'command timeout [s]'))
+
+def declare_parameters(node, on_change):
+    """Declare every parameter of can_driver (all read-only but watchdog_timeout)."""
+    declare_table(node, CAN_PARAMETERS, on_change)
     declare_drive_guards(node)
-    node.declare_parameter('bus_load_ceiling', 0.5, fixed(0.01, 1.0,
-                                                          'largest worst-case bus load [1]'))
-    node.declare_parameter('home_length', 0.2, fixed(0.0, 10.0,
-                                                     'homing: straight arm at this L [m]'))
-    node.declare_parameter('initial_length', 0.2, fixed(0.0, 10.0,
-                                                        'emulate: straight at start-up [m]'))
 
 
 def default_limits(geometry):

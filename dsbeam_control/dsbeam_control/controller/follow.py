@@ -10,17 +10,17 @@ import math
 import time
 
 import numpy as np
-import ruckig
 from rclpy.task import Future
 
 from dsbeam_msgs.action import FollowTaskTrajectory
 from dsbeam_msgs.msg import ErrorCode, TaskGoal
 
-from ..kinematics import KinematicsError, rack_lengths_exact
+from ..kinematics import KinematicsError
 from ..kinematics.configuration import check_configuration
 from ..ros_msgs import configuration_msg, configuration_vector, seconds
 from ..spinning import AwakeDeadline
 from .core import Mode, Outcome, solve_tip_goal
+from .trajectory import check_waypoint_times, segment_durations
 
 _POLL = 0.02  # [s] feedback and completion checks
 # The waypoint check (inverse kinematics for each) runs in the control loop's thread: it hands
@@ -88,31 +88,6 @@ async def _waypoint_configurations(node, waypoints):
     return out
 
 
-def _segment_minimum_times(node, configurations, scaling):
-    """Shortest rest-to-rest time of each segment, planned as the core plans it [s]."""
-    velocity, acceleration, jerk = node.core.planning_limits(scaling)
-    otg = ruckig.Ruckig(6)
-    times = []
-    start = node.core.command_position
-    for x in configurations:
-        target = rack_lengths_exact(node.geometry, x)
-        inp = ruckig.InputParameter(6)
-        inp.current_position, inp.target_position = start.tolist(), target.tolist()
-        inp.max_velocity = [velocity] * 6
-        inp.max_acceleration = [acceleration] * 6
-        inp.max_jerk = [jerk] * 6
-        trajectory = ruckig.Trajectory(6)
-        try:
-            result = otg.calculate(inp, trajectory)
-        except (ValueError, RuntimeError):
-            result = ruckig.Result.Error
-        if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-            raise KinematicsError('no rack trajectory to waypoint %d (Ruckig)' % len(times))
-        times.append(trajectory.duration)
-        start = target
-    return times
-
-
 def _wait(node, done, on_tick, timeout):
     """A Future that a timer completes when ``done()`` holds or ``timeout`` [s] passes.
 
@@ -159,78 +134,91 @@ def check_goal(node, goal, now):
         if isinstance(value, Outcome):
             return value
     times = [seconds(wp.time_from_start) for wp in goal.waypoints]
-    limit = node.core.bounds.max_duration
-    if any(not math.isfinite(t) for t in times) or any(
-            b <= a for a, b in zip([0.0] + times[:-1], times, strict=True)) or times[-1] > limit:
-        shown = times if count <= 8 else times[:4] + ['...'] + times[-2:]
-        return Outcome(False, ErrorCode.INVALID_INPUT, 'waypoint times must increase strictly '
-                       'from 0 and end by %g s (max_duration), got %s' % (limit, shown))
-    refused = node.core.refusal(now)
+    refused = check_waypoint_times(times, node.core.bounds.max_duration) or node.core.refusal(now)
     if refused is not None:
         return refused
     return times, scaling, slack, tip_tolerance
 
 
+async def _plan(node, goal):
+    """The trajectory's configurations and segment durations, or the refusing Outcome."""
+    checked = check_goal(node, goal, time.monotonic())
+    if isinstance(checked, Outcome):
+        return checked
+    times, scaling, slack, tip_tolerance = checked
+    try:
+        configurations = await _waypoint_configurations(node, goal.waypoints)
+    except KinematicsError as exc:
+        return Outcome(False, ErrorCode.UNREACHABLE if 'unreachable' in str(exc) else
+                       ErrorCode.OUT_OF_LIMITS, 'trajectory refused: %s' % exc)
+    refused = node.core.refusal(time.monotonic())   # the drives may have changed meanwhile
+    if refused is not None:
+        return refused
+    durations = segment_durations(node.core, configurations, times, scaling, slack)
+    if isinstance(durations, Outcome):
+        return durations
+    return configurations, durations, times[-1], scaling, slack, tip_tolerance
+
+
+def _feedback_tick(node, goal_handle, feedback, k, x, start, total, tier):
+    """Publish the feedback of segment k; a cancel request stops the motion."""
+    core = node.core
+    feedback.header.stamp = node.get_clock().now().to_msg()   # stamps only (steady timing)
+    feedback.current_waypoint = k
+    feedback.progress = float(min(1.0, (time.monotonic() - start) / total))
+    feedback.desired = configuration_msg(core.config if core.config is not None else x)
+    snapshot = node.latest_snapshot
+    if snapshot is not None and core.config is not None:
+        feedback.actual = configuration_msg(snapshot.x)
+        planned = tier.tip_pose(node.geometry, core.config)[0]
+        feedback.tip_error = float(np.linalg.norm(snapshot.tip_position - planned))
+    goal_handle.publish_feedback(feedback)
+    if goal_handle.is_cancel_requested:
+        core.stop()
+
+
+async def _final_errors(node, tier, target, result):
+    """Fill the result's final tip and direction errors once the racks have settled."""
+    # Settle: the servos lag the command a little. Measure the final tip error once every rack
+    # is within SETTLE_COUNTS of the held command (or after SETTLE_MAX): a measurement from
+    # before a stall of the drive's process would be of a rack still on its way.
+    await _wait(node, lambda: False, lambda: None, SETTLE_MIN)
+    await _wait(node, lambda: _settled(node), lambda: None, SETTLE_MAX)
+    target_p, target_r = tier.tip_pose(node.geometry, target)
+    snapshot = node.latest_snapshot
+    if snapshot is not None:
+        result.final_tip_error = float(np.linalg.norm(snapshot.tip_position - target_p))
+        cos = float(np.clip(snapshot.tip_rotation[:, 2] @ target_r[:, 2], -1, 1))
+        result.final_direction_error = float(np.arccos(cos))
+
+
 async def follow_trajectory(node, goal_handle):
-    """Execute one FollowTaskTrajectory goal; return its Result."""
-    goal = goal_handle.request
+    """Execute one FollowTaskTrajectory goal; return its Result.
+
+    Planning (checks, inverse kinematics, segment timing) is :func:`_plan` and the core's
+    :mod:`.trajectory`; here: the segments one after another, feedback, cancel and the result.
+    """
     result = FollowTaskTrajectory.Result()
 
     def fail(code, message):
         goal_handle.abort()
         result.error_code, result.message = code, message
         return result
-    checked = check_goal(node, goal, time.monotonic())
-    if isinstance(checked, Outcome):
-        return fail(checked.error_code, checked.message)
-    times, scaling, slack, tip_tolerance = checked
-    try:
-        configurations = await _waypoint_configurations(node, goal.waypoints)
-    except KinematicsError as exc:
-        return fail(ErrorCode.UNREACHABLE if 'unreachable' in str(exc) else
-                    ErrorCode.OUT_OF_LIMITS, 'trajectory refused: %s' % exc)
-    refused = node.core.refusal(time.monotonic())   # the drives may have changed meanwhile
-    if refused is not None:
-        return fail(refused.error_code, refused.message)
-    slots = np.diff([0.0] + times)
-    try:
-        needed = _segment_minimum_times(node, configurations, scaling)
-    except KinematicsError as exc:
-        return fail(ErrorCode.INVALID_INPUT, 'trajectory refused: %s' % exc)
-    for k, (slot, need) in enumerate(zip(slots, needed, strict=True)):
-        if need > slot + slack:
-            return fail(ErrorCode.OUT_OF_LIMITS, 'waypoint %d needs %.3g s at the rack limits '
-                        'but its slot is %.3g s' % (k, need, slot))
+    plan = await _plan(node, goal_handle.request)
+    if isinstance(plan, Outcome):
+        return fail(plan.error_code, plan.message)
+    configurations, durations, total, scaling, slack, tip_tolerance = plan
     node.end_stream()
     tier = node.state_tier
     feedback = FollowTaskTrajectory.Feedback()
-    total = times[-1]
-    clock = node.get_clock()        # stamps only; timing is on the steady clock, as the core's
     start = time.monotonic()
-    for k, x in enumerate(configurations):
-        outcome = node.core.move_to_configuration(x, scaling, max(slots[k], needed[k]),
-                                                  time.monotonic())
+    for k, (x, duration) in enumerate(zip(configurations, durations, strict=True)):
+        outcome = node.core.move_to_configuration(x, scaling, duration, time.monotonic())
         if not outcome.success:
             return fail(outcome.error_code, 'waypoint %d: %s' % (k, outcome.message))
-
-        def tick(k=k, x=x):
-            feedback.header.stamp = clock.now().to_msg()
-            feedback.current_waypoint = k
-            elapsed = time.monotonic() - start
-            feedback.progress = float(min(1.0, elapsed / total))
-            feedback.desired = configuration_msg(node.core.config if node.core.config is not None
-                                                 else x)
-            snapshot = node.latest_snapshot
-            if snapshot is not None and node.core.config is not None:
-                feedback.actual = configuration_msg(snapshot.x)
-                planned = tier.tip_pose(node.geometry, node.core.config)[0]
-                feedback.tip_error = float(np.linalg.norm(snapshot.tip_position - planned))
-            goal_handle.publish_feedback(feedback)
-            if goal_handle.is_cancel_requested:
-                node.core.stop()
-
-        finished = await _wait(node, lambda: node.core.mode != Mode.MOVING, tick,
-                               max(slots[k], needed[k]) + slack + 1.0)
+        finished = await _wait(node, lambda: node.core.mode != Mode.MOVING, lambda k=k, x=x: (
+            _feedback_tick(node, goal_handle, feedback, k, x, start, total, tier)),
+            duration + slack + 1.0)
         if goal_handle.is_cancel_requested:
             goal_handle.canceled()
             result.error_code, result.message = ErrorCode.CANCELED, 'canceled at waypoint %d' % k
@@ -239,17 +227,7 @@ async def follow_trajectory(node, goal_handle):
             node.core.stop()
             return fail(ErrorCode.TRACKING_ERROR if node.core.abort_reason else ErrorCode.TIMEOUT,
                         'waypoint %d: %s' % (k, node.core.abort_reason or node.core.message))
-    # Settle: the servos lag the command a little. Measure the final tip error once every rack
-    # is within SETTLE_COUNTS of the held command (or after SETTLE_MAX): a measurement from
-    # before a stall of the drive's process would be of a rack still on its way.
-    await _wait(node, lambda: False, lambda: None, SETTLE_MIN)
-    await _wait(node, lambda: _settled(node), lambda: None, SETTLE_MAX)
-    target_p, target_r = tier.tip_pose(node.geometry, configurations[-1])
-    snapshot = node.latest_snapshot
-    if snapshot is not None:
-        result.final_tip_error = float(np.linalg.norm(snapshot.tip_position - target_p))
-        cos = float(np.clip(snapshot.tip_rotation[:, 2] @ target_r[:, 2], -1, 1))
-        result.final_direction_error = float(np.arccos(cos))
+    await _final_errors(node, tier, configurations[-1], result)
     if result.final_tip_error > tip_tolerance:
         return fail(ErrorCode.TRACKING_ERROR, 'final tip error %.3g m exceeds %.3g m'
                     % (result.final_tip_error, tip_tolerance))

@@ -11,12 +11,12 @@
 Every name is relative: ``--ros-args -r __ns:=/left`` moves the whole interface under ``/left``.
 """
 
+import dataclasses
 import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.qos import DurabilityPolicy, QoSProfile
@@ -36,7 +36,8 @@ from ..kinematics import (
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
-from ..node_tools import STREAM_DEPTH, GuardedNode, float_range, run_node
+from ..node_tools import STREAM_DEPTH, GuardedNode, run_node
+from ..parameters import Param, declare_table
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
 from .core import (
     STRATEGIES,
@@ -66,6 +67,49 @@ def diagnostic_name(node_name):
     return '%s: %s' % (node_name, DIAGNOSTIC_TASK)
 
 
+GEOMETRY_PARAMETERS = (
+    Param('geometry_file', '', 'arm geometry YAML; empty: the embedded default'),)
+
+
+def controller_parameters(geometry):
+    """The controller's parameters (after geometry_file: the rack limits come from the arm)."""
+    return (
+        Param('rate', 250.0, 'control rate [Hz]', 50.0, 1000.0),
+        Param('max_velocity', geometry.rack_max_velocity, 'rack velocity limit [m/s]', 1e-6,
+              geometry.rack_max_velocity, read_only=False),
+        Param('max_acceleration', geometry.rack_max_acceleration,
+              'rack acceleration limit [m/s^2]', 1e-6, geometry.rack_max_acceleration,
+              read_only=False),
+        Param('max_jerk', geometry.rack_max_jerk, 'rack jerk limit [m/s^3]', 1e-6,
+              geometry.rack_max_jerk, read_only=False),
+        Param('tracking_tolerance', 2e-3, 'abort when a rack lags its command by more [m]',
+              1e-6, 0.05, read_only=False),
+        Param('feedback_timeout', 0.25, 'hold when joint_states is older [s]', 0.005, 5.0,
+              read_only=False),
+        Param('target_timeout', 0.5, 'drop a streamed target older than this [s]', 0.01, 10.0,
+              read_only=False),
+        Param('home_length', 0.2, 'home: straight at [m]', 0.0, 10.0, read_only=False),
+        Param('ik_tier', 'exact_3d', 'model tier for inverse kinematics', choices=TIER_NAMES,
+              read_only=False),
+        Param('interpolation', 'task', 'task (consistent rack sets every cycle) or rack '
+              '(straight line)', choices=STRATEGIES, read_only=False),
+        Param('max_duration', 600.0, 'longest goal duration or trajectory time accepted [s]',
+              1.0, 86400.0),
+        Param('min_speed_scaling', 0.01, 'slowest goal speed scaling accepted [1]', 1e-3, 1.0),
+        Param('drive_status_timeout', 1.0, 'refuse goals when drive_status is older [s]', 0.1,
+              10.0, read_only=False),
+        Param('max_waypoints', 1000, 'most waypoints a follow_trajectory goal may have', 1,
+              100000),
+    )
+
+
+# Writable parameters that are an attribute of the core under another name.
+_CORE_ATTRIBUTES = {'ik_tier': 'ik_tier', 'interpolation': 'strategy',
+                    'tracking_tolerance': 'tracking_tolerance',
+                    'feedback_timeout': 'feedback_timeout',
+                    'drive_status_timeout': 'drive_status_timeout'}
+
+
 def _dropped():
     return Outcome(False, ErrorCode.PREEMPTED, 'a newer goal arrived while this one was being '
                    'solved: dropped')
@@ -78,55 +122,23 @@ class ControllerNode(GuardedNode):
         self.core = None             # built once the parameters are read
         self.latest_snapshot = None  # the newest estimate from joint_states
         super().__init__('controller')
-        # Registered first so that start-up values go through it too (one line on a bad one).
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.declare_parameter('geometry_file', '', ParameterDescriptor(
-            description='arm geometry YAML; empty: the embedded default', read_only=True))
-        path = self.get_parameter('geometry_file').value
+        path = declare_table(self, GEOMETRY_PARAMETERS)['geometry_file']
         try:
             geometry = ArmGeometry.load(path) if path else ArmGeometry.default()
         except GeometryError as exc:
             raise SystemExit('controller: %s' % exc) from None
         self.geometry = geometry
-        self.declare_parameter('rate', 250.0, float_range(50.0, 1000.0, 'control rate [Hz]',
-                                                           read_only=True))
-        self.declare_parameter('max_velocity', geometry.rack_max_velocity, float_range(
-            1e-6, geometry.rack_max_velocity, 'rack velocity limit [m/s]'))
-        self.declare_parameter('max_acceleration', geometry.rack_max_acceleration, float_range(
-            1e-6, geometry.rack_max_acceleration, 'rack acceleration limit [m/s^2]'))
-        self.declare_parameter('max_jerk', geometry.rack_max_jerk, float_range(
-            1e-6, geometry.rack_max_jerk, 'rack jerk limit [m/s^3]'))
-        self.declare_parameter('tracking_tolerance', 2e-3, float_range(
-            1e-6, 0.05, 'abort when a rack lags its command by more [m]'))
-        self.declare_parameter('feedback_timeout', 0.25, float_range(
-            0.005, 5.0, 'hold when joint_states is older [s]'))
-        self.declare_parameter('target_timeout', 0.5, float_range(
-            0.01, 10.0, 'drop a streamed target older than this [s]'))
-        self.declare_parameter('home_length', 0.2, float_range(0.0, 10.0, 'home: straight at [m]'))
-        self.declare_parameter('ik_tier', 'exact_3d', ParameterDescriptor(
-            description='model tier for inverse kinematics: ' + ', '.join(TIER_NAMES)))
-        self.declare_parameter('interpolation', 'task', ParameterDescriptor(
-            description='task (consistent rack sets every cycle) or rack (straight line)'))
-        self.declare_parameter('max_duration', 600.0, float_range(
-            1.0, 86400.0, 'longest goal duration or trajectory time accepted [s]',
-            read_only=True))
-        self.declare_parameter('min_speed_scaling', 0.01, float_range(
-            1e-3, 1.0, 'slowest goal speed scaling accepted [1]', read_only=True))
-        self.declare_parameter('drive_status_timeout', 1.0, float_range(
-            0.1, 10.0, 'refuse goals when drive_status is older [s]'))
-        self.declare_parameter('max_waypoints', 1000, ParameterDescriptor(
-            description='most waypoints a follow_trajectory goal may have', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=100000)]))
-
-        rate = self.get_parameter('rate').value
+        values = declare_table(self, controller_parameters(geometry), self._apply_parameter)
+        rate = values['rate']
         self.core = ControllerCore(
-            geometry, rate, self._limits(), self.get_parameter('interpolation').value,
-            self.get_parameter('ik_tier').value, self.get_parameter('tracking_tolerance').value,
-            self.get_parameter('feedback_timeout').value,
-            GoalBounds(self.get_parameter('max_duration').value,
-                       self.get_parameter('min_speed_scaling').value),
-            self.get_parameter('drive_status_timeout').value)
-        self.max_waypoints = self.get_parameter('max_waypoints').value
+            geometry, rate, Limits(values['max_velocity'], values['max_acceleration'],
+                                   values['max_jerk']),
+            values['interpolation'], values['ik_tier'], values['tracking_tolerance'],
+            values['feedback_timeout'],
+            GoalBounds(values['max_duration'], values['min_speed_scaling']),
+            values['drive_status_timeout'])
+        self._target_timeout = values['target_timeout']
+        self.max_waypoints = values['max_waypoints']
         self._diagnosed_mode = None
         self._offload = Offload(preload=('dsbeam_control.controller.core',))
         self._goal_serial = 0            # goals requested so far (the newest wins)
@@ -142,7 +154,6 @@ class ControllerNode(GuardedNode):
                                  - int(time.monotonic() * 1e9))
         self._streamed = None
         self._action = None
-        self._target_timeout = self.get_parameter('target_timeout').value
 
         self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
@@ -180,40 +191,17 @@ class ControllerNode(GuardedNode):
         return 'holding, last good state kept'
 
     # ------------------------------------------------------------------------------ parameters
-    def _limits(self):
-        return Limits(self.get_parameter('max_velocity').value,
-                      self.get_parameter('max_acceleration').value,
-                      self.get_parameter('max_jerk').value)
-
-    def _on_set_parameters(self, params):
-        for p in params:
-            if p.name == 'ik_tier' and p.value not in TIER_NAMES:
-                return SetParametersResult(successful=False, reason='ik_tier must be one of %s, '
-                                           'got %r' % (', '.join(TIER_NAMES), p.value))
-            if p.name == 'interpolation' and p.value not in STRATEGIES:
-                return SetParametersResult(successful=False, reason='interpolation must be one '
-                                           'of %s, got %r' % (', '.join(STRATEGIES), p.value))
-        if self.core is not None:
-            for p in params:
-                if p.name == 'ik_tier':
-                    self.core.ik_tier = p.value
-                elif p.name == 'interpolation':
-                    self.core.strategy = p.value
-                elif p.name == 'tracking_tolerance':
-                    self.core.tracking_tolerance = p.value
-                elif p.name == 'feedback_timeout':
-                    self.core.feedback_timeout = p.value
-                elif p.name == 'drive_status_timeout':
-                    self.core.drive_status_timeout = p.value
-                elif p.name == 'target_timeout':
-                    self._target_timeout = p.value
-                elif p.name in ('max_velocity', 'max_acceleration', 'max_jerk'):
-                    values = {'max_velocity': self.core.limits.velocity,
-                              'max_acceleration': self.core.limits.acceleration,
-                              'max_jerk': self.core.limits.jerk, p.name: p.value}
-                    self.core.limits = Limits(values['max_velocity'], values['max_acceleration'],
-                                              values['max_jerk'])
-        return SetParametersResult(successful=True)
+    def _apply_parameter(self, name, value):
+        """A run-time change of a writable parameter, already checked against its row."""
+        core = self.core
+        if name in ('max_velocity', 'max_acceleration', 'max_jerk'):
+            limits = dataclasses.asdict(core.limits)
+            limits[name[len('max_'):]] = value
+            core.limits = Limits(**limits)
+        elif name == 'target_timeout':
+            self._target_timeout = value
+        else:    # the core's attribute of the same meaning
+            setattr(core, _CORE_ATTRIBUTES[name], value)
 
     # -------------------------------------------------------------------------------- callbacks
     def _on_joint_states(self, msg):

@@ -81,85 +81,104 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
     bracket [depth > 0, depth < 0] with bisection as the fallback; then the contact points and
     normals are taken again from the solved shape, until they stop moving.
     """
-    count = len(contact.obstacles)
-    forces = np.zeros(count)
-    slopes = [None] * count
-    applied = None           # the (arc length, normal) points the forces of ``result`` act at
-    before = ()
-    if warm is not None and len(warm.contact_forces) == count:
-        forces = np.array(warm.contact_forces, dtype=float)
-        slopes = list(warm.contact_slopes)
-        applied = [(s_c, np.asarray(n, dtype=float)) for s_c, n in warm.contact_points]
-        before = tuple((s_c, n, f) for (s_c, n), f in zip(applied, forces, strict=True))
-        if len(warm.contact_before) == count:
-            # The racks move smoothly: extrapolate points and forces by their last change,
-            # so that the first solve often meets the contacts already.
-            applied, forces = _extrapolate(warm.contact_before, before)
-        result = solve(_loads(applied, forces))
-    else:
-        result = solve([])
-    solves = 1
-
-    def done(result):
-        points = tuple((s_c, n) for _, s_c, n in contact.deepest(result.s, result.positions))
-        return dataclasses.replace(result, contact_forces=tuple(forces.tolist()),
-                                   contact_points=points, contact_slopes=tuple(slopes),
-                                   contact_before=before)
+    state = _ContactSolve(solve, contact, tol, max_solves, warm)
     for _ in range(max_rounds):
-        frozen = contact.deepest(result.s, result.positions)
-        if all(d <= tol for d, _, _ in frozen) and not np.any(forces):
-            return done(result)
+        frozen = contact.deepest(state.result.s, state.result.positions)
+        if all(d <= tol for d, _, _ in frozen) and not np.any(state.forces):
+            return state.done()
+        state.solve_forces(frozen)
+        moved = contact.deepest(state.result.s, state.result.positions)
+        # Settled: the contact point moved by less than SETTLE_ARC, its normal by less than
+        # SETTLE_ANGLE, since it was frozen.
+        settled = all(abs(a[1] - b[1]) < SETTLE_ARC and np.linalg.norm(a[2] - b[2]) < SETTLE_ANGLE
+                      for a, b in zip(moved, frozen, strict=True))
+        if settled and all(d <= tol for d, _, _ in moved):
+            return state.done()
+    raise StaticsError('contact did not settle in %d statics solves (penetration %.3g m)'
+                       % (state.solves, contact.max_penetration(state.result.positions)))
+
+
+class _ContactSolve:
+    """The state of one contact solve: forces, secant slopes, solves spent, latest result."""
+
+    def __init__(self, solve, contact, tol, max_solves, warm):
+        self.solve, self.contact, self.tol, self.max_solves = solve, contact, tol, max_solves
+        count = len(contact.obstacles)
+        self.forces = np.zeros(count)
+        self.slopes = [None] * count
+        self.applied = None      # the (arc length, normal) points the forces of result act at
+        self.before = ()
+        if warm is not None and len(warm.contact_forces) == count:
+            self.forces = np.array(warm.contact_forces, dtype=float)
+            self.slopes = list(warm.contact_slopes)
+            self.applied = [(s_c, np.asarray(n, dtype=float)) for s_c, n in warm.contact_points]
+            self.before = tuple((s_c, n, f) for (s_c, n), f in zip(
+                self.applied, self.forces, strict=True))
+            if len(warm.contact_before) == count:
+                # The racks move smoothly: extrapolate points and forces by their last change,
+                # so that the first solve often meets the contacts already.
+                self.applied, self.forces = _extrapolate(warm.contact_before, self.before)
+            self.result = solve(_loads(self.applied, self.forces))
+        else:
+            self.result = solve([])
+        self.solves = 1
+
+    def done(self):
+        """The latest result with the contact state filled in."""
+        points = tuple((s_c, n) for _, s_c, n in self.contact.deepest(self.result.s,
+                                                                      self.result.positions))
+        return dataclasses.replace(self.result, contact_forces=tuple(self.forces.tolist()),
+                                   contact_points=points, contact_slopes=tuple(self.slopes),
+                                   contact_before=self.before)
+
+    def solve_forces(self, frozen):
+        """One round: with the contact points and normals held, find each force's root."""
+        count = len(self.forces)
         low = np.zeros(count)
         high = np.full(count, np.inf)
         previous = [None] * count
         # Depths measured with the forces at slightly different points (a stream's start, see
         # _same_points) may step the force but must not enter the bracket or the slope.
         mixed = False
-        if np.any(forces):
-            if _same_points(applied, frozen):
+        if np.any(self.forces):
+            if _same_points(self.applied, frozen):
                 mixed = True
             else:
                 # Re-apply the forces at the new points first, so that every depth of this
                 # round belongs to this round's points and the bracket stays consistent.
-                result = solve(_loads([(s_c, n) for _, s_c, n in frozen], forces))
-                solves += 1
-        applied = [(s_c, n) for _, s_c, n in frozen]
-        while solves < max_solves:
-            depths = _depths_at(contact, result, frozen)
-            if all(abs(d) <= tol or (f == 0.0 and d <= 0)
-                   for d, f in zip(depths, forces, strict=True)):
-                break
+                self.result = self.solve(_loads([(s_c, n) for _, s_c, n in frozen], self.forces))
+                self.solves += 1
+        self.applied = [(s_c, n) for _, s_c, n in frozen]
+        while self.solves < self.max_solves:
+            depths = _depths_at(self.contact, self.result, frozen)
+            if all(abs(d) <= self.tol or (f == 0.0 and d <= 0)
+                   for d, f in zip(depths, self.forces, strict=True)):
+                return
             for i, depth in enumerate(depths):
-                f = forces[i]
-                if mixed:
-                    pass
-                elif depth > 0:
-                    low[i] = max(low[i], f)
-                else:
-                    high[i] = min(high[i], f)
-                if previous[i] is not None and previous[i][0] != f:
-                    slope = (depth - previous[i][1]) / (f - previous[i][0])
-                    if slope < 0:
-                        slopes[i] = slope
-                # Secant on the latest slope (this stream's last one at first), else the gain.
-                new = f - depth / slopes[i] if slopes[i] is not None else f + contact.gain * depth
-                if not low[i] <= new <= high[i]:
-                    new = ((low[i] + high[i]) / 2 if np.isfinite(high[i])
-                           else 2 * max(low[i], 1e-3))
-                previous[i] = None if mixed else (f, depth)
-                forces[i] = max(0.0, new)
+                self._step_force(i, depth, low, high, previous, mixed)
             mixed = False
-            result = solve(_loads(applied, forces))
-            solves += 1
-        moved = contact.deepest(result.s, result.positions)
-        # Settled: the contact point moved by less than SETTLE_ARC, its normal by less than
-        # SETTLE_ANGLE, since it was frozen.
-        settled = all(abs(a[1] - b[1]) < SETTLE_ARC and np.linalg.norm(a[2] - b[2]) < SETTLE_ANGLE
-                      for a, b in zip(moved, frozen, strict=True))
-        if settled and all(d <= tol for d, _, _ in moved):
-            return done(result)
-    raise StaticsError('contact did not settle in %d statics solves (penetration %.3g m)'
-                       % (solves, contact.max_penetration(result.positions)))
+            self.result = self.solve(_loads(self.applied, self.forces))
+            self.solves += 1
+
+    def _step_force(self, i, depth, low, high, previous, mixed):
+        """Secant on the latest slope (this stream's last one at first), else the gain."""
+        f = self.forces[i]
+        if mixed:
+            pass
+        elif depth > 0:
+            low[i] = max(low[i], f)
+        else:
+            high[i] = min(high[i], f)
+        if previous[i] is not None and previous[i][0] != f:
+            slope = (depth - previous[i][1]) / (f - previous[i][0])
+            if slope < 0:
+                self.slopes[i] = slope
+        new = (f - depth / self.slopes[i] if self.slopes[i] is not None
+               else f + self.contact.gain * depth)
+        if not low[i] <= new <= high[i]:
+            new = (low[i] + high[i]) / 2 if np.isfinite(high[i]) else 2 * max(low[i], 1e-3)
+        previous[i] = None if mixed else (f, depth)
+        self.forces[i] = max(0.0, new)
 
 
 def _extrapolate(older, newer):
