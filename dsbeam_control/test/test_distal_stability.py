@@ -7,7 +7,7 @@ fixed exactly and the tip stays on the mean-angle line, drifting only at large d
 """
 
 import numpy as np
-from dsbeam_control.kinematics.profile import nodes_for, rack_lengths_of_profile
+from dsbeam_control.kinematics.racks import profile_nodes, rack_lengths_of_profile
 
 LENGTH = 0.3
 NODES = 96
@@ -30,7 +30,7 @@ def _basis_integral(s, length=LENGTH, terms=3):
 
 
 def _null_deformation():
-    s, w = nodes_for(LENGTH, NODES)
+    s, w = profile_nodes(LENGTH, NODES)
     constraints = np.stack([w @ _basis(s), w @ (s[:, None] * _basis(s))])   # (2, 6)
     _, _, vt = np.linalg.svd(constraints)
     return vt[-1]
@@ -38,7 +38,7 @@ def _null_deformation():
 
 def _state(coeffs):
     """Racks, tip angle and tip position (y, z) of the planar arm with kappa = basis @ coeffs."""
-    s, w = nodes_for(LENGTH, NODES)
+    s, w = profile_nodes(LENGTH, NODES)
     kappa = _basis(s) @ coeffs
     # Planar bending in the y-z plane towards +y: u_x = -kappa.
     u = np.stack([-kappa, np.zeros_like(kappa)], axis=1)

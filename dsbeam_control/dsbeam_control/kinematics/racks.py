@@ -31,7 +31,7 @@ from .configuration import (
     valid_mask,
 )
 from .loads import StaticsError
-from .validation import ConfigurationError, KinematicsError
+from .validation import ConfigurationError, KinematicsError, finite_array
 
 DEFAULT_NODES = 8
 
@@ -164,11 +164,23 @@ class ExactRacksFloats:
 _GAUSS2_T, _GAUSS2_W = gauss_legendre(2)
 
 
+def _offsets_along(geometry, length, s):
+    """Rack hole offsets (x, y) at arc lengths ``s`` (any shape), each of shape s.shape + (6,)."""
+    d = (geometry.rack_offsets_at_guide(length)
+         + geometry.rack_slopes() * np.asarray(s)[..., None, None])
+    return d[..., 0], d[..., 1]
+
+
+def _folding_checked(w, what):
+    if np.any(w <= 0):
+        raise StaticsError('%s folds a rack (w = 1 + u x d reaches %.3g)' % (what, w.min()))
+    return w
+
+
 class ProfileRacks:
     """Rack lengths of a curvature profile linear between grid nodes (a loaded shape).
 
     The exact rack map for any profile u(s) given at grid nodes s: 2-point Gauss per step.
-
     A solve evaluates the racks several times on the same grid: the offsets and weights at the
     Gauss points are computed once here.
     """
@@ -177,9 +189,7 @@ class ProfileRacks:
         self.s, self.length = s, length
         h = np.diff(s)
         self.sg = s[:-1, None] + h[:, None] * _GAUSS2_T                  # (S, 2)
-        d = (geometry.rack_offsets_at_guide(length)[None, None]
-             + geometry.rack_slopes()[None, None] * self.sg[..., None, None])  # (S, 2, 6, 2)
-        self.dx, self.dy = d[..., 0], d[..., 1]
+        self.dx, self.dy = _offsets_along(geometry, length, self.sg)     # (S, 2, 6) each
         self.e2 = np.sum(geometry.rack_slopes() ** 2, axis=1)
         self.weights = h[:, None] * _GAUSS2_W[None, :]                   # (S, 2)
 
@@ -190,10 +200,8 @@ class ProfileRacks:
     def lengths(self, u, jacobian=False):
         """Rack lengths (6,) of profile u (G, 2); with ``jacobian`` also d/d(a, b) (6, 4)."""
         ug = u[:-1, None, :] + (u[1:] - u[:-1])[:, None, :] * _GAUSS2_T[None, :, None]
-        w = 1 + ug[..., None, 0] * self.dy - ug[..., None, 1] * self.dx
-        if np.any(w <= 0):
-            raise StaticsError('the loaded shape folds a rack (w = %.3g): the load is too large'
-                               % w.min())
+        w = _folding_checked(1 + ug[..., None, 0] * self.dy - ug[..., None, 1] * self.dx,
+                             'the load is too large: the loaded shape')
         f = np.sqrt(w * w + self.e2)
         lengths = np.einsum('sgj,sg->j', f, self.weights)
         if not jacobian:
@@ -204,6 +212,41 @@ class ProfileRacks:
                         np.einsum('sgj,sgj,sg->j', ratio, dy, sg),
                         -np.einsum('sgj,sgj,sg->j', ratio, dx, sg)], axis=1)
         return lengths, jac
+
+
+def profile_nodes(length, nodes):
+    """Arc lengths s_k = L t_k [m] and quadrature weights L w_k for ``nodes`` nodes on [0, L]."""
+    t, w = gauss_legendre(nodes)
+    return length * t, length * w
+
+
+def rack_lengths_of_profile(geometry, length, u_nodes):
+    """Exact rack lengths for a curvature profile given at the Gauss-Legendre nodes.
+
+    Loads, contacts and the paper's Fourier deformations give profiles other than a + b s.
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    length : float
+        Exposed length L [m].
+    u_nodes : array_like, shape (n, 2)
+        u(s_k) at s_k = L t_k of :func:`profile_nodes`, body frame [1/m].
+
+    Returns
+    -------
+    ndarray, shape (6,) [m]
+
+    Raises
+    ------
+    KinematicsError
+        A non-finite or wrongly shaped profile, or a rack that folds (w <= 0 at a node).
+    """
+    u = finite_array('curvature samples', u_nodes, (-1, 2))
+    s, wl = profile_nodes(length, len(u))
+    dx, dy = _offsets_along(geometry, length, s)                         # (n, 6) each
+    w = _folding_checked(1 + u[:, None, 0] * dy - u[:, None, 1] * dx, 'the profile')
+    return wl @ np.sqrt(w * w + np.sum(geometry.rack_slopes() ** 2, axis=1))
 
 
 @functools.lru_cache(maxsize=32)
