@@ -103,6 +103,61 @@ def test_profile_position_fallback_reaches_the_target(geometry):
         rig.close()
 
 
+def test_cyclic_synchronous_velocity_follows_the_commands(geometry):
+    # CSV (mode 9), added through the mode registry: RPDO1 carries the target velocity, the
+    # master closes the position loop with the commanded velocity as feed-forward.
+    from dsbeam_control.can.modes import CSV_GAIN_PER_RATE
+    rig = Rig(geometry, mode=p402.MODE_CSV).start()
+    try:
+        m = rig.master
+        for nid in m.node_ids:
+            assert m.sdo_read(nid, p402.MODES_DISPLAY) == p402.MODE_CSV
+            assert m.sdo_read(nid, (0x1600, 2, 4, False)) == 0x60FF0020    # target velocity
+        enabled(rig)
+        before = rig.positions()
+        rig.run(0.3)                    # enabled and held: no drift, no jump
+        np.testing.assert_allclose(rig.positions(), before, atol=rig.scaling.metres_per_count)
+        goal = rack_lengths_exact(geometry, [0.22, 2.0, -1.0, 3.0, 1.0])
+        targets = ramp(rig.q_start, goal, 250)
+        velocity = np.gradient(targets, 1 / 250.0, axis=0)
+        lag = []
+        it = iter(zip(targets, velocity, strict=True))
+
+        def each():
+            q, v = next(it, (goal, np.zeros(6)))
+            rig.drive.command(rig.drive.now, RACK_NAMES, q, v)
+            lag.append(np.max(np.abs(rig.positions() - rig.scaling.to_metres(
+                rig.drive.commanded))))
+        rig.run(1.6, each)
+        assert rig.drive.state.state == DriveState.ENABLED
+        # With feed-forward the lag is a few cycles of motion, not the P loop's v / gain.
+        peak_speed = np.max(np.abs(velocity))
+        assert max(lag[10:250]) < 0.5 * peak_speed / (CSV_GAIN_PER_RATE * 250.0)
+        np.testing.assert_allclose(rig.positions(), goal, atol=2 * rig.scaling.metres_per_count)
+        # A disabled drive gets no velocity: the racks stay where they are.
+        assert rig.finish(rig.drive.disable())[0]
+        held = rig.positions()
+        rig.run(0.2)
+        np.testing.assert_allclose(rig.positions(), held, atol=rig.scaling.metres_per_count)
+    finally:
+        rig.close()
+
+
+def test_the_mode_registry_is_the_one_source_of_modes():
+    from dsbeam_control.can import modes
+    from dsbeam_control.can.master import MasterConfig
+    from dsbeam_control.can.settings import CAN_PARAMETERS
+    assert modes.commandable_names() == ('csp', 'pp', 'csv')
+    assert {m.code for m in modes.MODES.values()} == {8, 1, 9, 6}
+    mode_row = next(row for row in CAN_PARAMETERS if row.name == 'mode')
+    assert mode_row.choices == modes.commandable_names()
+    with pytest.raises(ValueError, match='registered twice'):
+        modes.register(modes.CyclicSynchronousVelocity)
+    for code in (p402.MODE_HOMING, 3, 0):      # homing is not streamed; 3 is not registered
+        with pytest.raises(ValueError, match='csv'):
+            MasterConfig((1, 2, 3, 4, 5, 6), 250.0, mode=code)
+
+
 def test_drive_fault_with_emcy_stops_all_racks_and_recover_brings_them_back(rig, geometry):
     enabled(rig)
     goal = rack_lengths_exact(geometry, [0.23, 0.0, 0.0, 0.0, 0.0])

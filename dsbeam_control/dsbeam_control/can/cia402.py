@@ -16,6 +16,7 @@ MODES_DISPLAY = (0x6061, 0, 1, True)
 POSITION_ACTUAL = (0x6064, 0, 4, True)
 VELOCITY_ACTUAL = (0x606C, 0, 4, True)
 TARGET_POSITION = (0x607A, 0, 4, True)
+TARGET_VELOCITY = (0x60FF, 0, 4, True)           # CSV set-point [counts/s]
 HOME_OFFSET = (0x607C, 0, 4, True)
 SOFT_LIMIT_MIN = (0x607D, 1, 4, True)
 SOFT_LIMIT_MAX = (0x607D, 2, 4, True)
@@ -27,9 +28,8 @@ HOMING_METHOD = (0x6098, 0, 1, True)
 INTERPOLATION_PERIOD = (0x60C2, 1, 1, False)   # mantissa; 0x60C2:2 is the power of ten
 INTERPOLATION_EXPONENT = (0x60C2, 2, 1, True)
 
-MODE_PP, MODE_HOMING, MODE_CSP = 1, 6, 8
-MODE_NAMES = {MODE_PP: 'profile position', MODE_HOMING: 'homing',
-              MODE_CSP: 'cyclic synchronous position'}
+# Modes of operation (0x6060) the stack uses; what each does is its object in modes.py.
+MODE_PP, MODE_HOMING, MODE_CSP, MODE_CSV = 1, 6, 8, 9
 HOMING_CURRENT_POSITION = 37   # CiA 402 method 37: the current position becomes home
 
 # Controlword commands (bits 0..3 and 7).

@@ -18,6 +18,7 @@ from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE, DriveState, DriveS
 from ..error_codes import ErrorCode
 from ..kinematics import RACK_NAMES, KinematicsError, rack_lengths_exact
 from . import cia402 as p402
+from . import modes
 from .master import CanStartupError
 from .protocol import SdoAbortError
 
@@ -85,8 +86,11 @@ class CanDrive:
         self.operation = None        # the Operation in progress, if any
         self.now = 0.0               # time of the current cycle [s]
         n = len(master.node_ids)
+        self.mode = modes.by_code(master.config.mode)
         self.target = master.position.copy()          # counts sent every cycle
         self.commanded = master.position.copy()       # last accepted command [counts]
+        self.target_velocity = np.zeros(n)            # with it [counts/s] (CSV's feed-forward)
+        self.commanded_velocity = np.zeros(n)
         self.controlword = np.zeros(n, dtype=np.int64)
         self._powered = False        # drives asked to reach operation enabled
         self._reset_cycles = 0       # fault reset: 0x0000 then a rising bit 7
@@ -113,8 +117,12 @@ class CanDrive:
             self.controlword[i] = self._controlword(ps)
         if self.state.state == DriveState.ENABLED:
             self.target[:] = self.commanded
+            self.target_velocity[:] = self.commanded_velocity
+        else:
+            self.target_velocity[:] = 0.0
         try:
-            m.send_cycle(self.controlword, self.target)
+            m.send_cycle(self.controlword, self.mode.setpoints(
+                self.target, self.target_velocity, m.position, m.config.rate))
         except Exception as exc:   # noqa: BLE001 - any bus failure is a safe stop, not a crash
             if self.state.state != DriveState.FAULT:
                 self._safe_stop('CAN bus fault: %s' % (m.bus_error or exc))
@@ -137,16 +145,12 @@ class CanDrive:
             return word
         if self._extra_bits:
             return word | self._extra_bits
-        if self.master.config.mode == p402.MODE_PP:
-            # Profile position fallback: a new set-point every other cycle (rising bit 4),
-            # replacing the running one at once (bit 5).
-            return word | p402.CW_CHANGE_IMMEDIATELY | (p402.CW_NEW_SETPOINT if self.cycles % 2
-                                                        else 0)
-        return word
+        return word | self.mode.controlword_bits(self.cycles)
 
     def _hold(self):
         self.target[:] = self.master.position
         self.commanded[:] = self.target
+        self.commanded_velocity[:] = 0.0
 
     def _safe_stop(self, reason):
         self.state.fault(reason)
@@ -161,9 +165,10 @@ class CanDrive:
         changes then.
         """
         try:
-            q, _ = self.validate(names, position, velocity, acceleration)
+            q, v = self.validate(names, position, velocity, acceleration)
             self._check_limits(q)
             counts = self.scaling.to_counts(q)
+            counts_per_second = self.scaling.velocity_to_counts(v) if len(v) else 0.0
         except (CommandError, ValueError) as exc:
             self.refused_commands += 1
             raise CommandError(str(exc)) from None
@@ -171,6 +176,7 @@ class CanDrive:
         ok, code, reason = self.state.accept_command(now, offset)
         if ok:
             self.commanded[:] = counts
+            self.commanded_velocity[:] = counts_per_second
         elif code == ErrorCode.OUT_OF_LIMITS:
             self.refused_commands += 1
         return ok, code, reason

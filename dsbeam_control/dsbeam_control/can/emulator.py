@@ -17,6 +17,7 @@ import time
 import can
 
 from . import cia402 as p402
+from . import modes
 from . import protocol as co
 from .pdo import COB_ID_INVALID, ON_CHANGE, SYNCHRONOUS, pdo_struct, unpack_mapping_entry
 
@@ -32,6 +33,7 @@ def _object_table():
     for obj in (co.DEVICE_TYPE, co.ERROR_REGISTER, co.PRODUCER_HEARTBEAT_TIME, p402.ERROR_CODE,
                 p402.CONTROLWORD, p402.STATUSWORD, p402.MODES_OF_OPERATION, p402.MODES_DISPLAY,
                 p402.POSITION_ACTUAL, p402.VELOCITY_ACTUAL, p402.TARGET_POSITION,
+                p402.TARGET_VELOCITY,
                 p402.HOME_OFFSET, p402.SOFT_LIMIT_MIN, p402.SOFT_LIMIT_MAX,
                 p402.MAX_PROFILE_VELOCITY, p402.PROFILE_VELOCITY, p402.PROFILE_ACCELERATION,
                 p402.QUICK_STOP_DECELERATION, p402.HOMING_METHOD, p402.INTERPOLATION_PERIOD,
@@ -52,6 +54,7 @@ def _object_table():
 
 
 _TABLE = _object_table()
+_NO_MODE = modes.DriveMode()     # no mode of operation set yet: the motor is held
 
 
 class EmulatedDrive:
@@ -75,9 +78,11 @@ class EmulatedDrive:
         self.power = p402.PowerState.NOT_READY_TO_SWITCH_ON
         self._pending_rpdo = {}
         self._last_controlword = 0
-        self._setpoint = self.position         # the PP set-point being moved to
-        self._pp_ack = False
-        self._homed = False
+        # Mode state (modes.py reads and writes these): the set-point being moved to, whether a
+        # PP set-point was acknowledged, whether homing is done.
+        self.setpoint = self.position
+        self.setpoint_acknowledged = False
+        self.homed = False
         self._next_heartbeat = 0.0
         self._event_sent = {}                  # TPDO number -> (data, time) last sent on change
         self._next_event_check = 0.0
@@ -153,7 +158,7 @@ class EmulatedDrive:
 
     def _check_write(self, key, value):
         index, subindex = key
-        if key == p402.MODES_OF_OPERATION[:2] and value not in p402.MODE_NAMES:
+        if key == p402.MODES_OF_OPERATION[:2] and modes.by_code(value) is None:
             return co.ABORT_RANGE
         if key == p402.HOMING_METHOD[:2] and value not in (0, p402.HOMING_CURRENT_POSITION):
             return co.ABORT_RANGE
@@ -266,43 +271,31 @@ class EmulatedDrive:
         if self.power == p402.PowerState.OPERATION_ENABLED and (
                 before != p402.PowerState.OPERATION_ENABLED):
             # Enabling holds where the motor is: no jump to a stale target.
-            self._setpoint = self.position
-        rising = word & p402.CW_NEW_SETPOINT and not self._last_controlword & p402.CW_NEW_SETPOINT
-        mode = self.od[p402.MODES_OF_OPERATION[:2]]
-        if self.power == p402.PowerState.OPERATION_ENABLED and rising:
-            if mode == p402.MODE_PP:
-                self._setpoint = self._clamp(self.od[p402.TARGET_POSITION[:2]])
-                self._pp_ack = True
-            elif mode == p402.MODE_HOMING and (
-                    self.od[p402.HOMING_METHOD[:2]] == p402.HOMING_CURRENT_POSITION):
-                self.position = self._setpoint = float(self.od[p402.HOME_OFFSET[:2]])
-                self.velocity = 0.0
-                self._homed = True
+            self.setpoint = self.position
+        rising = bool(word & p402.CW_NEW_SETPOINT and not self._last_controlword
+                      & p402.CW_NEW_SETPOINT) and self.power == p402.PowerState.OPERATION_ENABLED
         if not word & p402.CW_NEW_SETPOINT:
-            self._pp_ack = False
-        if mode != p402.MODE_HOMING:
-            self._homed = False
+            self.setpoint_acknowledged = False
+        code = self.od[p402.MODES_OF_OPERATION[:2]]
+        self._mode().on_controlword(self, word, rising)
         self._last_controlword = word
-        self.od[p402.MODES_DISPLAY[:2]] = mode
+        self.od[p402.MODES_DISPLAY[:2]] = code
 
-    def _clamp(self, target):
+    def _mode(self):
+        # The code was checked when written (0x6060 accepts registered modes only); 0 before.
+        return modes.by_code(self.od[p402.MODES_OF_OPERATION[:2]]) or _NO_MODE
+
+    def clamp(self, target):
+        """A position [counts] limited to the software limits (0x607D)."""
         low, high = self.od[p402.SOFT_LIMIT_MIN[:2]], self.od[p402.SOFT_LIMIT_MAX[:2]]
         return float(min(max(target, low), high))
 
     def _step_motor(self, dt):
         if self.power == p402.PowerState.FAULT_REACTION_ACTIVE:
             self.power = p402.PowerState.FAULT   # the reaction (motor braked) ends this cycle
-        mode = self.od[p402.MODES_OF_OPERATION[:2]]
         vmax = float(self.od[p402.MAX_PROFILE_VELOCITY[:2]])
         if self.power == p402.PowerState.OPERATION_ENABLED:
-            if mode == p402.MODE_CSP:
-                self._setpoint = self._clamp(self.od[p402.TARGET_POSITION[:2]])
-                wanted = (self._setpoint - self.position) / max(self.lag, dt)
-            elif mode == p402.MODE_PP:
-                wanted = self._profile_velocity(dt)
-            else:
-                wanted = 0.0
-            self.velocity = max(-vmax, min(vmax, wanted))
+            self.velocity = max(-vmax, min(vmax, self._mode().motor_velocity(self, dt)))
         elif self.power == p402.PowerState.QUICK_STOP_ACTIVE:
             decel = float(self.od[p402.QUICK_STOP_DECELERATION[:2]]) * dt
             self.velocity = math.copysign(max(0.0, abs(self.velocity) - decel), self.velocity)
@@ -312,9 +305,9 @@ class EmulatedDrive:
         self.od[p402.POSITION_ACTUAL[:2]] = int(round(self.position))
         self.od[p402.VELOCITY_ACTUAL[:2]] = int(round(self.velocity))
 
-    def _profile_velocity(self, dt):
+    def profile_velocity(self, dt):
         """PP: trapezoidal velocity towards the set-point with 0x6081 and 0x6083."""
-        error = self._setpoint - self.position
+        error = self.setpoint - self.position
         vmax = float(self.od[p402.PROFILE_VELOCITY[:2]])
         accel = max(1.0, float(self.od[p402.PROFILE_ACCELERATION[:2]]))
         brake = math.sqrt(2 * accel * abs(error))
@@ -326,19 +319,10 @@ class EmulatedDrive:
 
     def _publish_statusword(self):
         extra = 0
-        mode = self.od[p402.MODES_OF_OPERATION[:2]]
         if self.power == p402.PowerState.OPERATION_ENABLED:
-            if abs(self._setpoint - self.position) < 1.0 and abs(self.velocity) < 1.0:
+            if abs(self.setpoint - self.position) < 1.0 and abs(self.velocity) < 1.0:
                 extra |= p402.SW_TARGET_REACHED
-            if mode == p402.MODE_CSP:
-                extra |= p402.SW_OP_SPECIFIC_12          # drive follows the command value
-                target = self.od[p402.TARGET_POSITION[:2]]
-                if self._clamp(target) != target:
-                    extra |= p402.SW_INTERNAL_LIMIT
-            elif mode == p402.MODE_PP and self._pp_ack:
-                extra |= p402.SW_OP_SPECIFIC_12
-            elif mode == p402.MODE_HOMING and self._homed:
-                extra |= p402.SW_OP_SPECIFIC_12 | p402.SW_TARGET_REACHED
+            extra |= self._mode().status_bits(self)
         self.od[p402.STATUSWORD[:2]] = p402.statusword(self.power, extra)
 
     # ------------------------------------------------------------------ faults and heartbeat

@@ -17,12 +17,12 @@ import can
 import numpy as np
 
 from . import cia402 as p402
+from . import modes
 from . import protocol as co
 from .bus_budget import frame_bits
 from .pdo import (
     COB_ID_INVALID,
     RPDO_BYTES,
-    RPDOS,
     SYNCHRONOUS,
     TPDO_BYTES,
     TPDO_EVENT_TIMER,
@@ -39,7 +39,6 @@ from .protocol import CAN_ERR_BUSOFF, CAN_ERR_TX_TIMEOUT
 # the driver than alone). 0.5 ms bounds that wait. The default of can_driver's
 # gil_switch_interval parameter; its node sets it for its process (nothing here sets it).
 GIL_SWITCH_INTERVAL = 5e-4
-_RPDO = pdo_struct(RPDOS[0])
 _TPDO_MOTION = pdo_struct(TPDOS[0])
 _TPDO_STATUS = pdo_struct(TPDOS[1])
 
@@ -58,7 +57,7 @@ class MasterConfig:
 
     node_ids: tuple
     rate: float                          # control (SYNC) rate [Hz]
-    mode: int = p402.MODE_CSP            # MODE_CSP or MODE_PP
+    mode: int = p402.MODE_CSP            # 0x6060 code of a commandable mode (modes.py)
     heartbeat_period: float = 0.05       # producer heartbeat of each drive [s]
     heartbeat_timeout: float = 0.2       # consumer: a drive silent this long is lost [s]
     feedback_timeout: float = 0.1        # no TPDO for this long while operational [s]
@@ -77,8 +76,11 @@ class MasterConfig:
             raise ValueError('node_ids needs six distinct CANopen ids, got %s' % (ids,))
         for nid in ids:
             co.check_node_id(nid)
-        if self.mode not in (p402.MODE_CSP, p402.MODE_PP):
-            raise ValueError('mode must be CSP (8) or PP (1), got %r' % (self.mode,))
+        mode = modes.by_code(self.mode)
+        if mode is None or not mode.commandable:
+            raise ValueError('mode must be the code of one of %s, got %r' % (', '.join(
+                '%s (%d)' % (n, modes.MODES[n].code) for n in modes.commandable_names()),
+                self.mode))
         if self.heartbeat_timeout <= self.heartbeat_period:
             raise ValueError('heartbeat_timeout %.3g s must exceed heartbeat_period %.3g s'
                              % (self.heartbeat_timeout, self.heartbeat_period))
@@ -137,6 +139,7 @@ class CanMaster:
         self._booted = set()
         self._sdo_replies = {nid: queue.Queue(maxsize=4) for nid in self.node_ids}
         self._handlers = self._frame_handlers()
+        self._rpdo_layout = pdo_struct(modes.by_code(config.mode).rpdo)
         self._sdo_lock = threading.Lock()
         self._rpdo = [can.Message(arbitration_id=co.RPDO_BASE[0] + nid, data=bytearray(
             RPDO_BYTES[0]), is_extended_id=False) for nid in self.node_ids]
@@ -310,9 +313,10 @@ class CanMaster:
             raise CanStartupError('node %d is not a CiA 402 drive (device type 0x%08X)'
                                   % (nid, device_type))
         self.sdo_write(nid, co.PRODUCER_HEARTBEAT_TIME, round(cfg.heartbeat_period * 1000))
+        rpdos = (modes.by_code(cfg.mode).rpdo,)     # the set-point object is the mode's
         for n in range(co.PDO_RECORDS):
             self._map_pdo(nid, co.RPDO_COMMUNICATION + n, co.RPDO_MAPPING + n,
-                          co.RPDO_BASE[n] + nid, RPDOS[n] if n < len(RPDOS) else (), SYNCHRONOUS)
+                          co.RPDO_BASE[n] + nid, rpdos[n] if n < len(rpdos) else (), SYNCHRONOUS)
         for n in range(co.PDO_RECORDS):
             comm, mapping, cob = (co.TPDO_COMMUNICATION + n, co.TPDO_MAPPING + n,
                                   co.TPDO_BASE[n] + nid)
@@ -354,13 +358,13 @@ class CanMaster:
 
     # -------------------------------------------------------------------------------- cycle
     def send_cycle(self, controlwords, targets):
-        """Send each drive's RPDO (controlword, target counts), then the SYNC.
+        """Send each drive's RPDO (controlword, the mode's set-point), then the SYNC.
 
         Raises can.CanError on a bus fault (noted in ``bus_error``).
         """
         try:
             for i, msg in enumerate(self._rpdo):
-                _RPDO.pack_into(msg.data, 0, int(controlwords[i]), int(targets[i]))
+                self._rpdo_layout.pack_into(msg.data, 0, int(controlwords[i]), int(targets[i]))
                 self.bus.send(msg, timeout=self.config.send_timeout)
             self.bus.send(self._sync, timeout=self.config.send_timeout)
         except can.CanError as exc:

@@ -14,7 +14,7 @@ from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import RACK_NAMES, rack_lengths_exact
 from ..node_tools import declare_drive_guards
 from ..parameters import Param, declare_table
-from . import cia402 as p402
+from . import modes
 from . import protocol as co
 from .bus_budget import cycle_budget
 from .driver import CanDrive
@@ -24,7 +24,6 @@ from .pdo import CYCLIC_TPDO_BYTES, RPDO_BYTES, TPDO_BYTES, TPDO_EVENT_TIMER
 from .protocol import SdoAbortError
 from .units import RackScaling
 
-MODES = {'csp': p402.MODE_CSP, 'pp': p402.MODE_PP}
 FAULTS = ('drive_fault', 'silence', 'heartbeat_loss', 'restore', 'bus_off', 'malformed')
 
 
@@ -40,8 +39,9 @@ CAN_PARAMETERS = (
           'itself)', 10000, 1000000),
     Param('node_ids', [1, 2, 3, 4, 5, 6], 'CANopen node ids of the drives of rack_p0 .. rack_c2'),
     Param('rate', 250.0, 'control (SYNC) rate [Hz]', 10.0, 1000.0),
-    Param('mode', 'csp', 'csp (cyclic synchronous position) or pp (profile position fallback)',
-          choices=tuple(MODES)),
+    Param('mode', 'csp', 'CiA 402 mode of operation: '
+          + ', '.join('%s (%s)' % (n, modes.MODES[n].description)
+                      for n in modes.commandable_names()), choices=modes.commandable_names()),
     Param('emulate', False, 'emulated drives in this process'),
     Param('pinion_radius', 0.0, 'pinion pitch radius [m]; 0: geometry', 0.0, 0.1),
     Param('gear_ratio', 1.0, 'motor turns per pinion turn', 1e-3, 1e4),
@@ -124,8 +124,9 @@ class DriverSettings:
     @classmethod
     def build(cls, geometry, p):
         """Settings from a dict of parameter values (the node's, or a test's)."""
-        if p['mode'] not in MODES:
-            raise SettingsError('mode must be csp or pp, got %r' % (p['mode'],))
+        if p['mode'] not in modes.commandable_names():
+            raise SettingsError('mode must be one of %s, got %r' % (
+                ', '.join(modes.commandable_names()), p['mode']))
         if p['emulate'] and p['interface'] != 'virtual':
             raise SettingsError('emulate needs interface virtual (the emulated drives live in '
                                 'this process), got %r' % (p['interface'],))
@@ -156,7 +157,7 @@ class DriverSettings:
         cpm = scaling.counts_per_metre
         try:
             config = MasterConfig(
-                node_ids, p['rate'], MODES[p['mode']], p['heartbeat_period'],
+                node_ids, p['rate'], modes.MODES[p['mode']].code, p['heartbeat_period'],
                 p['heartbeat_timeout'], p['feedback_timeout'], p['sdo_timeout'],
                 soft_limits=tuple(counts_limits),
                 # The drives' own limits sit 20 % above the rack limits: the driver's are tighter.
