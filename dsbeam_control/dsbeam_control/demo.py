@@ -38,38 +38,39 @@ def _push_scene(length, force):
             'racks: rigid\n' % (force, length / 2, force))
 
 
-def run_demo(out_dir, timeout=20.0):
-    """Run the demo; return a summary dict (also printed) and save the plot."""
-    from nav_msgs.msg import Path
+class _DemoRun:
+    """The demo's steps against a running stack, through one client."""
 
-    from dsbeam_msgs.msg import ArmState
-    from dsbeam_msgs.srv import Command, LoadScene, MoveTo
+    def __init__(self, client, timeout):
+        self.client, self.timeout = client, timeout
+        self.summary = {'targets': [], 'push': []}
+        self.figure = {'targets': [], 'push': [], 'line': None}
 
-    from .bringup import Stack
-    from .cli.ros_commands import RosClient
-    bag = os.path.join(out_dir, 'demo_bag')
-    _replace_old_bag(bag)
-    stack = Stack(sim=True, quiet=True, record=bag)
-    client = RosClient('dsbeam_demo')
-    summary = {'targets': [], 'push': []}
-    figure = {'targets': [], 'push': [], 'line': None}
+    def call(self, srv, name, request, what):
+        """Call a service; the response, or RuntimeError naming ``what`` failed."""
+        response, error = self.client.call(srv, name, request, self.timeout)
+        if response is None or not response.success:
+            raise RuntimeError('%s failed: %s' % (what, error or response.message))
+        return response
 
-    def ground_truth():
-        msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
-        path = client.latest(Path, 'sim_node/backbone', 5.0)
+    def ground_truth(self):
+        """The simulator's arm state, tip position, tip direction and backbone points."""
+        from nav_msgs.msg import Path
+
+        from dsbeam_msgs.msg import ArmState
+        msg = self.client.latest(ArmState, 'sim_node/arm_state', 5.0)
+        path = self.client.latest(Path, 'sim_node/backbone', 5.0)
         if msg is None or path is None:
             raise RuntimeError('the simulator publishes no arm state')
         p, q = msg.tip_pose.position, msg.tip_pose.orientation
-        tip = np.array([p.x, p.y, p.z])
         direction = matrix_from_quaternion(q.x, q.y, q.z, q.w)[:, 2]
         points = np.array([[s.pose.position.x, s.pose.position.y, s.pose.position.z]
                            for s in path.poses])
-        return msg, tip, direction, points
+        return msg, np.array([p.x, p.y, p.z]), direction, points
 
-    try:
-        response, error = client.call(Command, 'drive/enable', Command.Request(), timeout)
-        if response is None or not response.success:
-            raise RuntimeError('enable failed: %s' % (error or response.message))
+    def reach_targets(self):
+        """Move to each tip target; record the ground truth's tip and direction errors."""
+        from dsbeam_msgs.srv import MoveTo
         for position, direction in TARGETS:
             request = MoveTo.Request()
             request.goal.type = 1
@@ -77,59 +78,77 @@ def run_demo(out_dir, timeout=20.0):
             t.position.x, t.position.y, t.position.z = position
             t.direction.x, t.direction.y, t.direction.z = direction
             request.goal.speed_scaling = 1.0
-            response, error = client.call(MoveTo, 'controller/move_to', request, timeout)
+            response, error = self.client.call(MoveTo, 'controller/move_to', request,
+                                               self.timeout)
             if response is None or not response.success:
-                summary['targets'].append({'target': position, 'reached': False,
-                                           'message': error or response.message})
+                self.summary['targets'].append({'target': position, 'reached': False,
+                                                'message': error or response.message})
                 continue
-            client.spin_until(lambda: False, response.planned_duration + 0.4)
-            _, tip, tip_dir, points = ground_truth()
+            self.client.spin_until(lambda: False, response.planned_duration + 0.4)
+            _, tip, tip_dir, points = self.ground_truth()
             want = np.array(direction) / np.linalg.norm(direction)
-            summary['targets'].append({
+            self.summary['targets'].append({
                 'target': position, 'reached': True,
                 'planned_duration_s': round(response.planned_duration, 3),
                 'tip_error_m': float(np.linalg.norm(tip - position)),
                 'direction_error_rad': float(np.arccos(np.clip(tip_dir @ want, -1, 1)))})
-            figure['targets'].append((np.array(position), want, points))
-        # The paper's experiment on a pre-curved arm: racks held, growing mid-span push.
+            self.figure['targets'].append((np.array(position), want, points))
+
+    def push(self):
+        """The paper's experiment on a pre-curved arm: racks held, growing mid-span push."""
+        from dsbeam_msgs.srv import LoadScene, MoveTo
         x_push = np.array([0.3, 0.0, 3.0, 0.0, 0.0])
         request = MoveTo.Request()
         request.goal.type = 0
         request.goal.configuration.length = float(x_push[0])
         request.goal.configuration.a = [float(x_push[1]), float(x_push[2])]
         request.goal.configuration.b = [0.0, 0.0]
-        response, error = client.call(MoveTo, 'controller/move_to', request, timeout)
-        if response is None or not response.success:
-            raise RuntimeError('move for the push failed: %s' % (error or response.message))
-        client.spin_until(lambda: False, response.planned_duration + 0.4)
+        response = self.call(MoveTo, 'controller/move_to', request, 'move for the push')
+        self.client.spin_until(lambda: False, response.planned_duration + 0.4)
         base = None
         for force in PUSH_FORCES:
-            scene = LoadScene.Request(scene_yaml=_push_scene(x_push[0], force))
-            response, error = client.call(LoadScene, 'sim_node/load_scene', scene, timeout)
-            if response is None or not response.success:
-                raise RuntimeError('scene failed: %s' % (error or response.message))
-            client.spin_until(lambda: False, 0.3)
-            msg, tip, tip_dir, points = ground_truth()
+            self.call(LoadScene, 'sim_node/load_scene',
+                      LoadScene.Request(scene_yaml=_push_scene(x_push[0], force)), 'scene')
+            self.client.spin_until(lambda: False, 0.3)
+            msg, tip, tip_dir, points = self.ground_truth()
             mid = points[len(points) // 2]
             if base is None:
                 base = (tip, tip_dir, mid)
                 line = msg.mean_angle_line
-                figure['line'] = np.array([line.x, line.y, line.z])
-            summary['push'].append({
+                self.figure['line'] = np.array([line.x, line.y, line.z])
+            self.summary['push'].append({
                 'force_n': force, 'midpoint_moved_m': float(np.linalg.norm(mid - base[2])),
                 'tip_moved_m': float(np.linalg.norm(tip - base[0])),
                 'tip_angle_drift_rad': float(np.arccos(np.clip(tip_dir @ base[1], -1, 1)))})
-            figure['push'].append((force, points, tip))
-        client.call(LoadScene, 'sim_node/load_scene', LoadScene.Request(scene_yaml='name: free'),
-                    timeout)
+            self.figure['push'].append((force, points, tip))
+        self.client.call(LoadScene, 'sim_node/load_scene',
+                         LoadScene.Request(scene_yaml='name: free'), self.timeout)
+
+
+def run_demo(out_dir, timeout=20.0):
+    """Run the demo; return a summary dict (also printed) and save the plot."""
+    from dsbeam_msgs.srv import Command
+
+    from .bringup import Stack
+    from .cli.ros_commands import RosClient
+    bag = os.path.join(out_dir, 'demo_bag')
+    _replace_old_bag(bag)
+    stack = Stack(sim=True, quiet=True, record=bag)
+    client = RosClient('dsbeam_demo')
+    run = _DemoRun(client, timeout)
+    try:
+        run.call(Command, 'drive/enable', Command.Request(), 'enable')
+        run.reach_targets()
+        run.push()
     finally:
         client.close()
         stack.stop()
+    summary = run.summary
     reached = [t for t in summary['targets'] if t['reached']]
     summary['targets_reached'] = '%d/%d' % (len(reached), len(TARGETS))
     summary['max_tip_error_m'] = max((t['tip_error_m'] for t in reached), default=None)
     summary['max_tip_angle_drift_rad'] = max(p['tip_angle_drift_rad'] for p in summary['push'])
-    summary['plot'] = _plot(figure, out_dir)
+    summary['plot'] = _plot(run.figure, out_dir)
     summary['bag'] = bag
     return summary
 

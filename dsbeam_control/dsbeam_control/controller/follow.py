@@ -15,11 +15,12 @@ from rclpy.task import Future
 from dsbeam_msgs.action import FollowTaskTrajectory
 from dsbeam_msgs.msg import ErrorCode, TaskGoal
 
+from ..error_codes import code_for
 from ..kinematics import KinematicsError
 from ..kinematics.configuration import check_configuration
-from ..ros_msgs import configuration_msg, configuration_vector, seconds
+from ..ros_msgs import configuration_msg, seconds
 from ..spinning import AwakeDeadline
-from .core import Mode, Outcome, solve_tip_goal
+from .core import Mode, Outcome
 from .trajectory import check_waypoint_times, segment_durations
 
 _POLL = 0.02  # [s] feedback and completion checks
@@ -54,10 +55,11 @@ def _pause(node):
 
 
 async def _waypoint_configurations(node, waypoints):
-    """Configurations of the waypoints (IK chained from the current configuration).
+    """Configurations of the waypoints (IK chained from the current one), or the refusal.
 
-    Inverse kinematics runs in the controller's worker process; configuration waypoints are
-    checked here, handing the thread back to the control loop every ``_CHECK_SLICE``.
+    Inverse kinematics runs in the controller's worker process (``goal_configuration``, the
+    node's one dispatch on the goal type); every waypoint's limits are checked here, handing
+    the thread back to the control loop every ``_CHECK_SLICE``.
     """
     seed = node.core.config
     out = []
@@ -66,23 +68,17 @@ async def _waypoint_configurations(node, waypoints):
         if time.monotonic() - slice_start > _CHECK_SLICE:
             await _pause(node)
             slice_start = time.monotonic()
-        goal = wp.goal
-        if goal.type == TaskGoal.TYPE_CONFIGURATION:
-            x = configuration_vector(goal.configuration)
-            check_configuration(node.geometry, x)
-        elif goal.type == TaskGoal.TYPE_TIP_TARGET:
-            p, d = goal.tip_target.position, goal.tip_target.direction
-            result = await node.solve_on_worker(solve_tip_goal, node.geometry,
-                                                node.core.ik_tier, [p.x, p.y, p.z],
-                                                [d.x, d.y, d.z], seed)
-            if isinstance(result, Outcome):
-                raise KinematicsError('waypoint %d: %s' % (k, result.message))
-            if not result.converged:
-                raise KinematicsError('waypoint %d is unreachable: %s' % (k, result.message))
-            x = result.x
-            slice_start = time.monotonic()
-        else:
-            raise KinematicsError('waypoint %d has goal type %d; use 0 or 1' % (k, goal.type))
+        x = await node.goal_configuration(wp.goal, seed)
+        if wp.goal.type == TaskGoal.TYPE_TIP_TARGET:
+            slice_start = time.monotonic()    # the solve ran on the worker meanwhile
+        if not isinstance(x, Outcome):
+            try:
+                check_configuration(node.geometry, x)
+            except KinematicsError as exc:
+                x = Outcome(False, code_for(exc), str(exc))
+        if isinstance(x, Outcome):
+            return Outcome(False, x.error_code, 'trajectory refused: waypoint %d: %s'
+                           % (k, x.message))
         out.append(x)
         seed = x
     return out
@@ -146,11 +142,9 @@ async def _plan(node, goal):
     if isinstance(checked, Outcome):
         return checked
     times, scaling, slack, tip_tolerance = checked
-    try:
-        configurations = await _waypoint_configurations(node, goal.waypoints)
-    except KinematicsError as exc:
-        return Outcome(False, ErrorCode.UNREACHABLE if 'unreachable' in str(exc) else
-                       ErrorCode.OUT_OF_LIMITS, 'trajectory refused: %s' % exc)
+    configurations = await _waypoint_configurations(node, goal.waypoints)
+    if isinstance(configurations, Outcome):
+        return configurations
     refused = node.core.refusal(time.monotonic())   # the drives may have changed meanwhile
     if refused is not None:
         return refused

@@ -252,31 +252,37 @@ class ControllerNode(GuardedNode):
         now = time.monotonic()
         self._goal_serial += 1
         serial = self._goal_serial
+        x = await self.goal_configuration(goal, self.core.config, lambda p, d: (
+            self.core.check_tip_goal(p, d, goal.speed_scaling, goal.duration, now)))
+        if isinstance(x, Outcome):
+            return x
+        return await self._start_configuration(x, goal.speed_scaling, goal.duration, serial)
+
+    async def goal_configuration(self, goal, seed, before_solve=None):
+        """The configuration (5,) a TaskGoal asks for, or the Outcome refusing it.
+
+        The one dispatch on the goal type (goals, streamed targets, trajectory waypoints): a
+        configuration as given (its limits are the plan's to check), a tip target through
+        inverse kinematics on the worker from ``seed``; ``before_solve(position, direction)``
+        may refuse a tip target before that (an Outcome) or let it pass (None).
+        """
         if goal.type == TaskGoal.TYPE_CONFIGURATION:
             try:
-                x = configuration_vector(goal.configuration)
+                return configuration_vector(goal.configuration)
             except KinematicsError as exc:
                 return Outcome(False, ErrorCode.INVALID_INPUT, 'goal refused: %s' % exc)
-            return await self._start_configuration(x, goal.speed_scaling, goal.duration,
-                                                   serial)
         if goal.type != TaskGoal.TYPE_TIP_TARGET:
             return Outcome(False, ErrorCode.INVALID_INPUT,
                            'goal type must be %d (configuration) or %d (tip target), got %d'
                            % (TaskGoal.TYPE_CONFIGURATION, TaskGoal.TYPE_TIP_TARGET, goal.type))
         p, d = goal.tip_target.position, goal.tip_target.direction
         position, direction = [p.x, p.y, p.z], [d.x, d.y, d.z]
-        refused = self.core.check_tip_goal(position, direction, goal.speed_scaling,
-                                           goal.duration, now)
+        refused = before_solve(position, direction) if before_solve is not None else None
         if refused is not None:
             return refused
         result = await self.solve_on_worker(solve_tip_goal, self.geometry, self.core.ik_tier,
-                                            position, direction, self.core.config)
-        if isinstance(result, Outcome):
-            return result
-        x = tip_goal_configuration(result)
-        if isinstance(x, Outcome):
-            return x
-        return await self._start_configuration(x, goal.speed_scaling, goal.duration, serial)
+                                            position, direction, seed)
+        return tip_goal_configuration(result)
 
     async def _start_configuration(self, x, speed_scaling, duration, serial):
         """Plan a move to configuration ``x``; its path is checked on the worker (8 ms).

@@ -207,42 +207,44 @@ def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_mode
         raise KinematicsError('give exactly one of racks (6 lengths) or configuration (L, a, b)')
     if isinstance(steps, bool) or not isinstance(steps, int) or not 4 <= steps <= 4096:
         raise KinematicsError('steps must be an integer in [4, 4096], got %r' % (steps,))
-    if configuration is not None:
-        x0 = as_config_vector(configuration)
-        check_configuration(geometry, x0)
-        q = exact_lengths(geometry, x0, 16)
-    else:
-        q = finite_array('racks', racks, (6,))
-        if unloaded is not None:
-            x0 = as_config_vector(unloaded)
-        else:
-            start = initial.linear_part[:5] if initial is not None else None
-            x0 = configuration_from_racks(geometry, q, nodes=16, initial=start).x
+    q, x0 = _held_racks(geometry, racks, configuration, unloaded, initial)
     distributed = (np.zeros(3) if distributed is None
                    else finite_array('distributed load', distributed, (3,)))
     loads = parse_loads(loads, x0[0])
     axial_load = sum(ld.force[2] for ld in loads) + distributed[2] * x0[0]
     model = {'rigid': _RigidRacks, 'elastic': _ElasticRacks, 'free': _FreeCantilever}[racks_model]
-    if contact is not None:
-        warm = [initial]
+    if contact is None:
+        return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
+            tol, max_iterations, relaxation, initial)
+    warm = [initial]
 
-        def solve(extra):
-            # Each solve of the contact iteration starts from the previous one.
-            extra_axial = sum(ld.force[2] for ld in extra)
-            warm[0] = model(geometry, q, x0, loads + extra, distributed, steps,
-                            axial_load + extra_axial).solve(tol, max_iterations, relaxation,
-                                                            warm[0])
-            return warm[0]
-        try:
-            return solve_with_contact(solve, contact, tol=contact_tol, warm=initial)
-        except StaticsError:
-            if initial is None or not initial.contact_forces:
-                raise
-            # The previous contact state can mislead when the contact point jumps (a wide
-            # patch whose deepest point changes side): start the contact from zero once more.
-            return solve_with_contact(solve, contact, tol=contact_tol)
-    return model(geometry, q, x0, loads, distributed, steps, axial_load).solve(
-        tol, max_iterations, relaxation, initial)
+    def solve(extra):
+        # Each solve of the contact iteration starts from the previous one.
+        extra_axial = sum(ld.force[2] for ld in extra)
+        warm[0] = model(geometry, q, x0, loads + extra, distributed, steps,
+                        axial_load + extra_axial).solve(tol, max_iterations, relaxation, warm[0])
+        return warm[0]
+    try:
+        return solve_with_contact(solve, contact, tol=contact_tol, warm=initial)
+    except StaticsError:
+        if initial is None or not initial.contact_forces:
+            raise
+        # The previous contact state can mislead when the contact point jumps (a wide patch
+        # whose deepest point changes side): start the contact from zero once more.
+        return solve_with_contact(solve, contact, tol=contact_tol)
+
+
+def _held_racks(geometry, racks, configuration, unloaded, initial):
+    """The held rack lengths q (6,) and their unloaded configuration x0 (5,)."""
+    if configuration is not None:
+        x0 = as_config_vector(configuration)
+        check_configuration(geometry, x0)
+        return exact_lengths(geometry, x0, 16), x0
+    q = finite_array('racks', racks, (6,))
+    if unloaded is not None:
+        return q, as_config_vector(unloaded)
+    start = initial.linear_part[:5] if initial is not None else None
+    return q, configuration_from_racks(geometry, q, nodes=16, initial=start).x
 
 
 class _Problem:
