@@ -95,14 +95,18 @@ class ArmGeometry:
         object.__setattr__(self, '_slope', slope)
         object.__setattr__(self, '_proximal', proximal)
         object.__setattr__(self, '_slopes6', np.concatenate([np.zeros((3, 2)), slope]))
-        # "perp" matrices turn the 2D cross product u x d into a matrix product perp(d) @ u.
+        # Public derived constants of the rack map's kernels (read-only arrays):
+        # perp_parallel (3, 2), perp_proximal (3, 2), perp_slope (3, 2): rows perp(d) = (d_y,
+        # -d_x) of the parallel offsets, the convergent racks' proximal offsets and slopes, so
+        # that the 2D cross product u x d is the matrix product perp(d) @ u;
+        # convergent_stretch (3,): sqrt(1 + |d'|^2), a convergent rack's length per unit s.
         for name, arr in (('parallel', parallel), ('proximal', proximal), ('slope', slope)):
             perp = np.stack([arr[:, 1], -arr[:, 0]], axis=1)
             perp.setflags(write=False)
-            object.__setattr__(self, '_perp_' + name, perp)
+            object.__setattr__(self, 'perp_' + name, perp)
         stretch = np.sqrt(1 + np.sum(slope ** 2, axis=1))
         stretch.setflags(write=False)
-        object.__setattr__(self, '_convergent_stretch', stretch)
+        object.__setattr__(self, 'convergent_stretch', stretch)
 
     # ----------------------------------------------------------------------------- construction
     @classmethod
@@ -179,26 +183,6 @@ class ArmGeometry:
     def parallel_offsets(self):
         """Body offsets P_i of the parallel racks, shape (3, 2) [m]."""
         return self._parallel
-
-    @property
-    def perp_parallel(self):
-        """Rows (P_iy, -P_ix) of the parallel racks, (3, 2): U x P_i = perp_parallel @ U [m]."""
-        return self._perp_parallel
-
-    @property
-    def perp_proximal(self):
-        """Rows perp(P_{i+1}) of the convergent racks' proximal offsets, (3, 2) [m]."""
-        return self._perp_proximal
-
-    @property
-    def perp_slope(self):
-        """Rows perp(d'_i) of the convergent racks' slopes, (3, 2) [1]."""
-        return self._perp_slope
-
-    @property
-    def convergent_stretch(self):
-        """sqrt(1 + |d'_i|^2) of each convergent rack, (3,): its length per unit s when straight."""
-        return self._convergent_stretch
 
     @property
     def convergent_slopes(self):
