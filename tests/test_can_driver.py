@@ -145,7 +145,7 @@ def test_out_of_limit_commands_are_refused_and_homing(driver):
 @pytest.mark.ros
 @pytest.mark.parametrize('params,match', [
     (['rate:=400.0'], 'control rate 400 Hz needs'),
-    (['mode:=velocity'], 'mode must be csp or pp'),
+    (['mode:=velocity'], "mode must be one of csp, pp, csv, got 'velocity'"),
     (['rack_sign:=[1, 1, 1, 1, 1, 2]'], 'rack_sign'),
     (['home_length:=0.9'], 'home_length'),
     (['interface:=socketcan', 'channel:=dsbeam_nonexistent'], 'did not come up'),

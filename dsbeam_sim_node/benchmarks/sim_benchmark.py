@@ -130,13 +130,20 @@ def shortcut_accuracy(geometry, scene_text, seconds):
             'contact_force_rel': force, 'contact_tip': tip_c, 'grid_tip': grid}
 
 
+def _with_physics(text, line):
+    """The scene text with its ``physics: auto`` line replaced by ``line`` (refused if absent)."""
+    if 'physics: auto\n' not in text:
+        raise ValueError('the shipped scene no longer says "physics: auto": update the benchmark')
+    return text.replace('physics: auto\n', line)
+
+
 def accuracy(geometry, scene_text, tiers, samples):
     """Max tip and midpoint error of each tier against the reference tier, over samples."""
     base = parse_scene(scene_text)
-    reference = ArmModel(geometry, parse_scene(scene_text + '\ntier: statics_elastic\n'))
+    reference = ArmModel(geometry, parse_scene(scene_text + '\nphysics: statics_elastic\n'))
     out = {}
     for tier in tiers:
-        model = ArmModel(geometry, parse_scene(scene_text + '\ntier: %s\n' % tier))
+        model = ArmModel(geometry, parse_scene(scene_text + '\nphysics: %s\n' % tier))
         tip_err, mid_err, used = 0.0, 0.0, 0
         for x in samples:
             q = rack_lengths_exact(geometry, x)
@@ -163,7 +170,7 @@ def main(argv=None):
     scenes = {name: open(os.path.join(SCENES, name + '.yaml')).read()
               for name in ('free_space', 'mid_span_push', 'wrap_obstacle')}
     planar_free = scenes['free_space'].replace('planar: false', 'planar: true')
-    elastic_push = scenes['mid_span_push'].replace('tier: auto', 'tier: statics_elastic')
+    elastic_push = _with_physics(scenes['mid_span_push'], 'physics: statics_elastic\n')
     # Targets of the issue: free space 10x at 500 Hz, load and contact scenes 1x at 100 Hz (the
     # auto tiers). statics_elastic is the accuracy tier a scene may request: no target; its
     # real-time rate is shown instead.
@@ -195,7 +202,7 @@ def main(argv=None):
                                  for length in np.linspace(0.18, 0.25, count)]}
     acc_rows = []
     for name in ('mid_span_push', 'wrap_obstacle'):
-        text = scenes[name].replace('tier: auto\n', '')
+        text = _with_physics(scenes[name], '')
         for tier, (tip, mid, used) in accuracy(g, text, ('kinematic', 'statics_rigid'),
                                                samples[name]).items():
             acc_rows.append({'scene': name, 'tier': tier, 'tip_error_m': tip,
