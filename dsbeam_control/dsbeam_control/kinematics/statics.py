@@ -143,19 +143,29 @@ def external_moment(s, positions, rotations, loads, distributed=None):
 
 
 # ------------------------------------------------------------------------------- the solver
-def _tensions_from_linear(geometry, x, axial_load):
-    """Return minimum-norm rack tensions (6,) [N] for the linear profile (a, b) of x.
+def tension_map(geometry, length):
+    """The (6, 5) map from (EI a, EI b, axial load) to the minimum-norm rack tensions at L.
 
-    They also balance the axial load.
+    a = -(1/EI) sum T_j perp(d_j(0)), b = -(1/EI) sum T_j perp(e_j) with perp(d) = (dy, -dx),
+    and sum_j T_j / c_j = axial load: five equations in six tensions, solved for the smallest
+    (the pseudo-inverse; the parallel-against-convergent pretension is left at zero).
     """
-    d0 = geometry.rack_offsets_at_guide(x[0])
+    d0 = geometry.rack_offsets_at_guide(length)
     e = geometry.rack_slopes()
-    # a = -(1/EI) sum T_j perp(d_j(0)), b = -(1/EI) sum T_j perp(e_j), perp(d) = (dy, -dx).
     rows = np.vstack([np.stack([d0[:, 1], -d0[:, 0]]), np.stack([e[:, 1], -e[:, 0]])])  # (4, 6)
     stretch = np.concatenate([np.ones(3), geometry.convergent_stretch])
-    system = np.vstack([rows, 1 / stretch])
-    rhs = np.concatenate([-geometry.ei * x[1:5], [axial_load]])
-    return np.linalg.lstsq(system, rhs, rcond=None)[0]
+    return np.linalg.pinv(np.vstack([rows, 1 / stretch]))
+
+
+def _tensions_from_linear(geometry, x, axial_load, tensions_of=None):
+    """Return minimum-norm rack tensions (6,) [N] for the linear profile (a, b) of x.
+
+    They also balance the axial load. ``tensions_of``: :func:`tension_map` at x's length, when
+    the caller has it.
+    """
+    if tensions_of is None:
+        tensions_of = tension_map(geometry, x[0])
+    return tensions_of @ np.concatenate([-geometry.ei * x[1:5], [axial_load]])
 
 
 def solve_statics(geometry, racks=None, configuration=None, loads=(), racks_model='rigid',
@@ -399,19 +409,28 @@ class _ElasticRacks(_RigidRacks):
     def linear_part(self, p):
         return p[:5]
 
-    def tensions(self, p):
-        base = _tensions_from_linear(self.geometry, p[:5], self.axial_load)
+    def tensions(self, p, tensions_of=None):
+        base = _tensions_from_linear(self.geometry, p[:5], self.axial_load, tensions_of)
         return base + p[5] * np.array([1, 1, 1, 0, 0, 0]) + p[6] * np.array([0, 0, 0, 1, 1, 1])
 
     def solve_racks(self, p, s_prev, mu_prev, iterations=30):
         ea = self.geometry.rack_youngs_modulus * self.geometry.rack_area
         stretch = np.concatenate([np.ones(3), self.geometry.convergent_stretch])
+        at_length = {}    # L -> its grid, moment samples, rack grid and tension map
+
+        def grid_at(length):
+            # Of the Jacobian's columns only L's moves the grid: the others share their base's.
+            if length not in at_length:
+                s = _grid(length, self.steps, self.loads)
+                mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
+                at_length[length] = (s, mu, ProfileRacks(self.geometry, s, length),
+                                     tension_map(self.geometry, length))
+            return at_length[length]
 
         def residual(pp):
-            s = _grid(pp[0], self.steps, self.loads)
-            mu = np.stack([np.interp(s, s_prev, mu_prev[:, k]) for k in range(2)], axis=1)
-            lengths = ProfileRacks(self.geometry, s, pp[0]).lengths(self.profile(pp, s, mu))
-            t = self.tensions(pp)
+            s, mu, racks, tensions_of = grid_at(pp[0])
+            lengths = racks.lengths(self.profile(pp, s, mu))
+            t = self.tensions(pp, tensions_of)
             # Held lengths stretch with tension; the pretensions must keep the axial balance.
             return np.concatenate([self.q * (1 + t / ea) - lengths,
                                    [(np.sum(t / stretch) - self.axial_load) / ea]])
