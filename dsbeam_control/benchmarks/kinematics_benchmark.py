@@ -21,7 +21,12 @@ import time
 import numpy as np
 from dsbeam_control.benchmarking import update_readme_section, write_results
 from dsbeam_control.kinematics import ArmGeometry, disk_chain, make_tier, racks, shape, solve_ik
+from dsbeam_control.kinematics.configuration import (
+    boundary_configurations,
+    uniform_configurations,
+)
 from dsbeam_control.kinematics.estimation import configuration_from_racks
+from dsbeam_control.kinematics.ik import StartTable, start_table
 from dsbeam_control.kinematics.so3 import rotation_angle_between
 from dsbeam_control.kinematics.tiers import is_planar
 
@@ -176,6 +181,85 @@ def ik_rows(geometry, xs, repeats):
     return rows
 
 
+def turning_angle(x, samples=201):
+    """Total angle the backbone's tangent turns through, integral of |u(s)| ds [rad]."""
+    s = np.linspace(0.0, x[0], samples)
+    speed = np.linalg.norm(x[1:3] + np.outer(s, x[3:5]), axis=1)
+    return float(np.sum((speed[1:] + speed[:-1]) / 2 * np.diff(s)))
+
+
+def cold_ik_sweep(geometry, count):
+    """Cold IK (no seed) over ``count`` uniform and ``count`` boundary configurations per tier.
+
+    Returns rows with the converged count and the turning angles of the targets not solved.
+    """
+    rows = []
+    for tier_name in ('planar', 'exact_3d'):
+        tier = make_tier(tier_name)
+        rng = np.random.default_rng(13)
+        xs = np.concatenate([uniform_configurations(geometry, rng, count),
+                             boundary_configurations(geometry, rng, count)])
+        if tier_name == 'planar':
+            xs[:, [2, 4]] = 0.0
+        unsolved = []
+        for x in xs:
+            p, rot = tier.tip_pose(geometry, x)
+            result = solve_ik(geometry, p, rot[:, 2], tier=tier, position_tol=1e-6,
+                              direction_tol=1e-6)
+            if not result.converged:
+                unsolved.append(turning_angle(x))
+        rows.append({'tier': tier_name, 'count': len(xs), 'converged': len(xs) - len(unsolved),
+                     'unsolved_turning_rad': sorted(unsolved),
+                     'median_turning_rad': float(np.median([turning_angle(x) for x in xs]))})
+    return rows
+
+
+def cold_ik_rows(geometry, xs, boundary_count):
+    """Cold-start inverse kinematics: no seed near the solution, over the set and the boundary.
+
+    Targets: the tip poses of the benchmark's configurations (the planar ones for the planar
+    tier) and of ``boundary_count`` seeded configurations on the limits (full or shortest
+    length, the bend limit at one or both ends). Starts: no seed at all, and the straight arm
+    at 0.2 m as the seed (what the controller passes when its arm is straight: a seed far
+    from most solutions). The table of cold starts is built before the timing (its build
+    time is reported apart).
+    """
+    rows = []
+    boundary = boundary_configurations(geometry, np.random.default_rng(12), boundary_count)
+    for tier_name in ('planar', 'exact_3d'):
+        tier = make_tier(tier_name)
+        start = time.perf_counter()
+        StartTable(geometry, tier)           # a fresh one: start_table's may be built already
+        build_s = time.perf_counter() - start
+        start_table(geometry, tier)
+        targets = [x for x in xs if is_planar(x) or tier_name == 'exact_3d']
+        edge = boundary.copy()
+        if tier_name == 'planar':
+            edge[:, [2, 4]] = 0.0   # planar bending: the planar tier's targets
+        for seed_name, seed in (('none', None), ('straight arm', [0.2, 0, 0, 0, 0])):
+            for subset, configurations in (('workspace', targets), ('boundary', edge)):
+                times, pos_errs, dir_errs, converged, iterations = [], [], [], 0, []
+                for x in configurations:
+                    p, rot = tier.tip_pose(geometry, x)
+                    start = time.perf_counter()
+                    result = solve_ik(geometry, p, rot[:, 2], tier=tier, seed=seed,
+                                      position_tol=1e-6, direction_tol=1e-6)
+                    times.append(time.perf_counter() - start)
+                    converged += result.converged
+                    iterations.append(result.iterations)
+                    pos_errs.append(result.position_error)
+                    dir_errs.append(result.direction_error)
+                rows.append({'tier': tier_name, 'seed': seed_name, 'targets': subset,
+                             'count': len(configurations), 'converged': converged,
+                             'median_time_s': float(np.median(times)),
+                             'p99_time_s': float(np.percentile(times, 99)),
+                             'median_iterations': float(np.median(iterations)),
+                             'max_position_error_m': max(pos_errs),
+                             'max_direction_error_rad': max(dir_errs),
+                             'table_build_s': build_s})
+    return rows
+
+
 def fmt(value, unit=''):
     """Format a table cell (blank when not applicable)."""
     if value == '' or value is None:
@@ -185,7 +269,7 @@ def fmt(value, unit=''):
     return '%.1e' % value
 
 
-def write_outputs(rows, ik, targets, header):
+def write_outputs(rows, ik, cold, sweep, targets, header):
     """Write the CSV and the Markdown table; return the Markdown text."""
     lines = [header, '',
              '| quantity | tier | resolution | rack error [m] | rack error, typical bends [m] '
@@ -206,6 +290,28 @@ def write_outputs(rows, ik, targets, header):
         lines.append('| %s | %d | %d | %.3g | %.1e | %.1e |' % (
             r['tier'], r['targets'], r['converged'], r['median_time_s'] * 1e3,
             r['max_position_error_m'], r['max_direction_error_rad']))
+    lines += ['', 'Inverse kinematics from a cold start (no seed, or the straight arm as the seed: '
+              'far from most solutions), to 1e-6 m and 1e-6 rad, over the set above and over '
+              'configurations on the limits; the table of cold starts took %s s to build '
+              '(planar tier) and %s s (exact_3d tier):' % tuple(
+                  '%.2g' % next(r['table_build_s'] for r in cold if r['tier'] == name)
+                  for name in ('planar', 'exact_3d')), '',
+              '| tier | seed | targets | count | converged | median time [ms] | p99 time [ms] '
+              '| median iterations | max position error [m] | max direction error [rad] |',
+              '|---|---|---|---|---|---|---|---|---|---|']
+    for r in cold:
+        lines.append('| %s | %s | %s | %d | %d | %.3g | %.3g | %g | %.1e | %.1e |' % (
+            r['tier'], r['seed'], r['targets'], r['count'], r['converged'],
+            r['median_time_s'] * 1e3, r['p99_time_s'] * 1e3, r['median_iterations'],
+            r['max_position_error_m'], r['max_direction_error_rad']))
+    for r in sweep:
+        lines += ['', 'Cold IK of the %s tier (no seed) over %d seeded targets, half inside the '
+                  'limits and half on them: %d converged%s (the median target turns through '
+                  '%.2f rad).' % (r['tier'], r['count'], r['converged'], (
+                      '; not solved: %d, arms curled by %s rad' % (
+                          r['count'] - r['converged'], ', '.join(
+                              '%.2f' % a for a in r['unsolved_turning_rad'])))
+                      if r['unsolved_turning_rad'] else '', r['median_turning_rad'])]
     lines += ['', 'Targets (medians on this machine):', '']
     lines += ['- %s: %s (%s)' % t for t in targets]
     text = '\n'.join(lines) + '\n'
@@ -258,6 +364,9 @@ def main(argv=None):
     rows = rack_rows(geometry, xs, ref_q, repeats, batch)
     rows += tip_rows(geometry, xs, ref_tip, repeats, batch)
     ik = ik_rows(geometry, xs, max(1, repeats // 4))
+    print('cold-start inverse kinematics ...', file=sys.stderr)
+    cold = cold_ik_rows(geometry, xs, 20 if args.quick else 100)
+    sweep = cold_ik_sweep(geometry, 50 if args.quick else 1000)
 
     def find(quantity, tier, resolution):
         return next(r for r in rows if r['quantity'] == quantity and r['tier'] == tier
@@ -282,10 +391,20 @@ def main(argv=None):
                         % r['tier'], '%.3g ms, %d/%d converged' % (
                             r['median_time_s'] * 1e3, r['converged'], r['targets']),
                         'met' if ok else 'NOT met'))
+    for tier_name, limit in (('planar', 1e-3), ('exact_3d', 2e-3)):
+        mine = [r for r in cold if r['tier'] == tier_name]
+        total, solved = sum(r['count'] for r in mine), sum(r['converged'] for r in mine)
+        median = max(r['median_time_s'] for r in mine)
+        targets.append(('IK (%s tier) from a cold start to 1 um and 1e-6 rad in <= %g ms median, '
+                        'every target converged (workspace and boundary, no seed and a far '
+                        'seed)' % (tier_name, limit * 1e3),
+                        '%.3g ms (the largest of the four medians), %d/%d converged' % (
+                            median * 1e3, solved, total),
+                        'met' if median <= limit and solved == total else 'NOT met'))
     header = ('Kinematics benchmark: %d configurations (seeded, plus extremes); %s, Python %s, '
               'numpy %s; %s' % (len(xs), platform.machine(), platform.python_version(),
                                 np.__version__, time.strftime('%Y-%m-%d')))
-    text = write_outputs(rows, ik, targets, header)
+    text = write_outputs(rows, ik, cold, sweep, targets, header)
     print(text)
     os.makedirs(RESULTS, exist_ok=True)
     plot(rows)

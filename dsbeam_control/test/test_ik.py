@@ -3,6 +3,12 @@
 import numpy as np
 import pytest
 from dsbeam_control.kinematics import KinematicsError, make_tier, solve_ik, solve_ik_planar
+from dsbeam_control.kinematics.configuration import (
+    boundary_configurations,
+    configuration_problem,
+    uniform_configurations,
+)
+from dsbeam_control.kinematics.ik import start_table
 from kin_helpers import random_configurations
 
 
@@ -29,7 +35,12 @@ def test_warm_start_converges_in_few_iterations(geometry, rng):
         seed = x + rng.normal(scale=1e-3, size=5)
         result = solve_ik(geometry, p, rot[:, 2], tier='exact_3d', seed=seed)
         assert result.converged and result.iterations <= 6
-        np.testing.assert_allclose(result.x, x, atol=1e-6)
+        # The same configuration: the length to 1e-6 m and the curvature at both ends, u(0) = a
+        # and u(L) = a + b L, to 1e-6 1/m (b itself is resolved only to 1e-6 / L 1/m^2 by the
+        # pose: on a short arm the tolerance of 1e-9 m leaves it a few 1e-6 1/m^2).
+        def ends(v):
+            return np.concatenate([[v[0]], v[1:3], v[1:3] + v[3:5] * v[0]])
+        np.testing.assert_allclose(ends(result.x), ends(x), atol=1e-6)
 
 
 def test_target_on_the_workspace_boundary(geometry):
@@ -85,3 +96,89 @@ def test_bad_seed_and_tier_are_refused(geometry):
         solve_ik(geometry, [0, 0, 0.2], [0, 0, 1], seed=[0.2, 0])
     with pytest.raises(KinematicsError, match='unknown tier'):
         solve_ik(geometry, [0, 0, 0.2], [0, 0, 1], tier='fastest')
+
+
+@pytest.mark.parametrize('name', ['planar', 'exact_3d'])
+@pytest.mark.parametrize('sampler', [uniform_configurations, boundary_configurations])
+def test_cold_start_converges_over_the_workspace_and_its_boundary(geometry, name, sampler):
+    # No seed: the solver finds its own start (the table of cold starts). The targets are
+    # reachable by construction, anywhere inside the limits or on them (full length, the bend
+    # limit at either end of the arm, the corners where they meet).
+    tier = make_tier(name)
+    xs = sampler(geometry, np.random.default_rng(21), 30)
+    if name == 'planar':
+        xs[:, [2, 4]] = 0.0   # the planar tier's targets: bending in one plane
+    for x in xs:
+        p, rot = tier.tip_pose(geometry, x)
+        result = solve_ik(geometry, p, rot[:, 2], tier=name, position_tol=1e-6,
+                          direction_tol=1e-6)
+        assert result.converged, (x, result.message)
+        assert not configuration_problem(geometry, result.x)
+
+
+def test_a_solution_on_the_length_limit_is_reached_without_crawling(geometry):
+    # The arm at full length with a strong planar S-bend. Clipping the solver's steps back onto
+    # the length limit used to cost 831 iterations here (steps that cross a limit are now
+    # solved with the limit held).
+    x = np.array([geometry.length_max, 30.485, 0.0, -67.119, 0.0])
+    p, rot = make_tier('planar').tip_pose(geometry, x)
+    result = solve_ik(geometry, p, rot[:, 2], tier='planar', position_tol=1e-6,
+                      direction_tol=1e-6)
+    assert result.converged and result.iterations <= 30, result
+    assert result.x[0] == pytest.approx(geometry.length_max, abs=1e-6)
+
+
+def test_start_table_picks_nearby_and_distinct_starts(geometry):
+    tier = make_tier('exact_3d')
+    table = start_table(geometry, tier)
+    assert start_table(geometry, tier) is table   # built once per geometry and tier
+    x = np.array([0.3, 10.0, -5.0, -20.0, 30.0])
+    p, rot = tier.tip_pose(geometry, x)
+    starts, distances = table.nearest(p, rot[:, 2], 6, 32, 0.25)
+    assert len(starts) == 6 and np.all(np.diff(distances) >= 0)
+    assert not any(configuration_problem(geometry, s) for s in starts)
+    # Each distance is the IK residual at that start (the table holds the coarse model's
+    # poses, within 1e-4 m of the tier's).
+    for start, distance in zip(starts, distances, strict=True):
+        q, r = tier.tip_pose(geometry, start)
+        residual = np.concatenate([q - p, (r[:, 2] - rot[:, 2]) * 0.1])
+        assert np.linalg.norm(residual) == pytest.approx(distance, abs=1e-4)
+    scaled = np.column_stack([(starts[:, 0] - geometry.length_min)
+                              / (geometry.length_max - geometry.length_min),
+                              starts[:, 1:3] / geometry.max_curvature,
+                              (starts[:, 1:3] + starts[:, 3:5] * starts[:, :1])
+                              / geometry.max_curvature])
+    gaps = np.linalg.norm(scaled[:, None] - scaled[None], axis=2)
+    assert np.all(gaps[~np.eye(6, dtype=bool)] >= 0.25)
+    # Without a spread the nearest come first, whatever their configurations.
+    nearest, near_distances = table.nearest(p, rot[:, 2], 3)
+    assert near_distances[0] == pytest.approx(distances[0]) and len(nearest) == 3
+
+
+@pytest.mark.parametrize('sampler', [uniform_configurations, boundary_configurations])
+def test_configuration_samplers_stay_inside_the_limits(geometry, sampler):
+    xs = sampler(geometry, np.random.default_rng(3), 2000)
+    assert xs.shape == (2000, 5)
+    assert not any(configuration_problem(geometry, x) for x in xs)
+    u0 = np.linalg.norm(xs[:, 1:3], axis=1)
+    u1 = np.linalg.norm(xs[:, 1:3] + xs[:, 3:5] * xs[:, :1], axis=1)
+    on_bend_limit = np.maximum(u0, u1) >= geometry.max_curvature * (1 - 1e-8)
+    if sampler is boundary_configurations:
+        # Every one on the bend limit at an end; a quarter at either length limit.
+        assert on_bend_limit.all()
+        assert 0.2 < np.mean(xs[:, 0] == geometry.length_max) < 0.3
+        assert 0.2 < np.mean(xs[:, 0] == geometry.length_min) < 0.3
+    else:
+        assert not on_bend_limit.any()
+        assert xs[:, 0].min() < geometry.length_min + 0.01 and xs[:, 0].max() > (
+            geometry.length_max - 0.01)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match='count must be a positive integer'):
+            sampler(geometry, np.random.default_rng(3), bad)
+
+
+def test_start_table_has_no_start_for_a_target_at_an_overflowing_distance(geometry):
+    table = start_table(geometry, make_tier('planar'))
+    starts, distances = table.nearest(np.array([0.0, 0.0, 1e200]), np.array([0.0, 0.0, 1.0]),
+                                      6, 32, 0.25)
+    assert starts.shape == (0, 5) and distances.shape == (0,)

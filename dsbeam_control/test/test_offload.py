@@ -82,7 +82,8 @@ def test_an_exception_reaches_the_awaiting_side(offload):
         future.result()
 
 
-def test_a_killed_worker_fails_its_job_and_a_new_one_takes_the_next(offload):
+def _kill_the_worker_mid_job(offload):
+    """SIGKILL the worker while it runs a job: that job fails, a new worker takes the next."""
     worker = _wait(offload.submit(os.getpid)).result()
     job = offload.submit(time.sleep, 30.0)
     time.sleep(0.5)
@@ -90,6 +91,10 @@ def test_a_killed_worker_fails_its_job_and_a_new_one_takes_the_next(offload):
     with pytest.raises(Exception, match='terminated abruptly|broken'):
         _wait(job).result()
     assert _wait(offload.submit(os.getpid)).result() != worker
+
+
+def test_a_killed_worker_fails_its_job_and_a_new_one_takes_the_next(offload):
+    _kill_the_worker_mid_job(offload)
 
 
 def _parent(tmp_path):
@@ -145,5 +150,26 @@ def test_preloaded_modules_are_imported_at_start_up_and_a_bad_one_breaks_nothing
         future = o.submit(os.getpid)
         _wait(future)
         assert future.result() != os.getpid()
+    finally:
+        o.close()
+
+
+def _start_tables_built():
+    from dsbeam_control.kinematics.ik import start_table
+    return start_table.cache_info().currsize
+
+
+def test_preparations_run_ahead_of_requests_and_again_in_a_restarted_worker():
+    from dsbeam_control.controller.core import prepare_tip_goals
+    from dsbeam_control.kinematics import ArmGeometry
+    o = Offload()
+    try:
+        o.prepare(prepare_tip_goals, ArmGeometry.default(), 'planar')
+        o.prepare(prepare_tip_goals, ArmGeometry.default(), 'planar')   # kept once
+        future = _wait(o.submit(_start_tables_built))
+        assert future.result() == 1             # built before this request ran
+        _kill_the_worker_mid_job(o)
+        future = _wait(o.submit(_start_tables_built))
+        assert future.result() == 1             # the new worker prepared the table again
     finally:
         o.close()

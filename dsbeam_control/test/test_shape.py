@@ -142,3 +142,39 @@ def test_disk_chain_converges_to_the_continuum_at_second_order(geometry, rng):
     for coarse, fine in zip(errors[:-1], errors[1:], strict=True):
         assert 3.0 < coarse[0] / fine[0] < 5.0
         assert 2.0 < coarse[1] / fine[1] < 6.0
+
+
+@pytest.mark.parametrize('steps', [1, 8, 16, 17, 48])   # the float path (<= 16) and numpy's
+def test_batched_3d_tip_matches_one_by_one(geometry, rng, steps):
+    xs = random_configurations(geometry, rng, 20)
+    positions, rotations = shape.tip_pose_3d(xs, steps)
+    for x, p, r in zip(xs, positions, rotations, strict=True):
+        q, s = shape.tip_pose_3d(x, steps)
+        np.testing.assert_allclose(p, q, atol=1e-14)
+        np.testing.assert_allclose(r, s, atol=1e-13)
+
+
+@pytest.mark.parametrize('name', ['first_order', 'planar', 'exact_3d', 'disk_chain'])
+def test_tip_poses_is_tip_pose_for_a_batch(geometry, rng, name):
+    # Planar and 3D configurations, the straight arm included (the 3D tier's batch takes the
+    # planar closed form for the planar ones, as its tip_pose does).
+    tier = make_tier(name)
+    xs = np.concatenate([random_configurations(geometry, rng, 6),
+                         random_configurations(geometry, rng, 6, planar=True),
+                         [[0.2, 0.0, 0.0, 0.0, 0.0]]])
+    positions, rotations = tier.tip_poses(geometry, xs)
+    assert positions.shape == (13, 3) and rotations.shape == (13, 3, 3)
+    for x, p, r in zip(xs, positions, rotations, strict=True):
+        q, s = tier.tip_pose(geometry, x)
+        np.testing.assert_allclose(p, q, atol=1e-13)
+        np.testing.assert_allclose(r, s, atol=1e-13)
+
+
+def test_tip_poses_refuses_a_bad_batch_and_names_the_configuration(geometry):
+    tier = make_tier('exact_3d')
+    with pytest.raises(KinematicsError, match=r'shape \(N, 5\), got \(5,\)'):
+        tier.tip_poses(geometry, [0.2, 0, 0, 0, 0])
+    with pytest.raises(KinematicsError, match='configuration 1 of 2 is invalid: exposed length'):
+        tier.tip_poses(geometry, [[0.2, 0, 0, 0, 0], [9.0, 0, 0, 0, 0]])
+    with pytest.raises(KinematicsError, match='configuration 0 of 1 is invalid: non-finite'):
+        tier.tip_poses(geometry, [[0.2, float('nan'), 0, 0, 0]])

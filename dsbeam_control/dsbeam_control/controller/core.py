@@ -32,12 +32,13 @@ from ..kinematics import (
     ConfigurationError,
     KinematicsError,
     configuration_from_racks,
+    make_tier,
     rack_lengths_exact,
     solve_ik,
 )
 from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
 from ..kinematics.estimation import consistency_direction
-from ..kinematics.ik import validate_target
+from ..kinematics.ik import start_table, validate_target
 from ..kinematics.racks import DEFAULT_NODES, ExactRacksFloats, exact_jacobian
 
 # dsbeam_msgs/DriveStatus states.
@@ -566,6 +567,15 @@ def path_problem(geometry, samples, times, guess):
         except ConfigurationError as exc:
             return 'leaves the arm at t = %.3g s: %s' % (t, exc)
     return ''
+
+
+def prepare_tip_goals(geometry, tier):
+    """Build what :func:`solve_tip_goal` needs for ``tier`` ahead of the first goal.
+
+    The IK's table of cold starts (built once per process, geometry and tier: 0.1 s, which
+    the first tip goal would otherwise wait).
+    """
+    start_table(geometry, make_tier(tier))
 
 
 def solve_tip_goal(geometry, tier, position, direction, seed):

@@ -47,6 +47,7 @@ from .core import (
     Mode,
     Outcome,
     path_problem,
+    prepare_tip_goals,
     solve_tip_goal,
     tip_goal_configuration,
 )
@@ -141,6 +142,7 @@ class ControllerNode(GuardedNode):
         self.max_waypoints = values['max_waypoints']
         self._diagnosed_mode = None
         self._offload = Offload(preload=('dsbeam_control.controller.core',))
+        self._offload.prepare(prepare_tip_goals, geometry, values['ik_tier'])
         self._goal_serial = 0            # goals requested so far (the newest wins)
         self._target_busy, self._target_next = False, None
         self.stats = CycleStats(1.0 / rate)
@@ -200,6 +202,9 @@ class ControllerNode(GuardedNode):
             core.limits = Limits(**limits)
         elif name == 'target_timeout':
             self._target_timeout = value
+        elif name == 'ik_tier':
+            core.ik_tier = value
+            self._offload.prepare(prepare_tip_goals, self.geometry, value)
         else:    # the core's attribute of the same meaning
             setattr(core, _CORE_ATTRIBUTES[name], value)
 

@@ -57,6 +57,7 @@ class Offload:
     def __init__(self, max_pending=4, preload=()):
         self.max_pending = max_pending
         self._preload = tuple(preload)
+        self._preparations = []
         self._lock = threading.Lock()
         self._pending = 0
         self._pool = None
@@ -68,6 +69,21 @@ class Offload:
             initializer=_worker_start, initargs=(os.getpid(),))
         # Spawn the worker and import its modules now, not at the first request.
         self._pool.submit(_import, self._preload)
+        for fn, args in self._preparations:   # a restarted worker prepares again
+            self._pool.submit(fn, *args)
+
+    def prepare(self, fn, *args):
+        """Run ``fn(*args)`` in the worker now, ahead of the requests it makes faster.
+
+        No result and no place in ``max_pending``; a worker started after a crash runs it
+        again. For caches of the worker process (the IK's table of cold starts).
+        """
+        if (fn, args) not in self._preparations:
+            self._preparations.append((fn, args))
+        try:
+            self._pool.submit(fn, *args)
+        except concurrent.futures.process.BrokenProcessPool:
+            self._start()
 
     def submit(self, fn, *args):
         """An rclpy Future of ``fn(*args)``, or None when ``max_pending`` jobs already wait."""

@@ -197,3 +197,62 @@ def valid_mask(geometry, xs):
     ok &= bend_ratio(geometry, xs) <= geometry.bend_limit * (1 + _LIMIT_SLACK)
     ok &= min_fold_margin(geometry, xs) > 0.0
     return ok
+
+
+def uniform_configurations(geometry, rng, count):
+    """Configurations spread uniformly over the arm's limits, shape (count, 5).
+
+    L uniform in [length_min, length_max]; the curvatures at both ends, u(0) = a and
+    u(L) = a + b L, each uniform over the disk |u| <= max_curvature (u is linear in s, so its
+    largest magnitude is at an end: every sample is within the bend limit, with a margin of
+    1e-9 of it for rounding).
+
+    Parameters
+    ----------
+    geometry : ArmGeometry
+    rng : numpy.random.Generator
+    count : int
+
+    Returns
+    -------
+    ndarray, shape (count, 5)
+    """
+    _check_count(count)
+    length = rng.uniform(geometry.length_min, geometry.length_max, count)
+    radius = geometry.max_curvature * (1 - 1e-9)
+    base = _in_disk(rng, radius * np.sqrt(rng.random(count)))
+    tip = _in_disk(rng, radius * np.sqrt(rng.random(count)))
+    return np.column_stack([length, base, (tip - base) / length[:, None]])
+
+
+def boundary_configurations(geometry, rng, count):
+    """Configurations on the arm's limits, shape (count, 5).
+
+    Each lies on at least one limit: L at an end of its range (each with probability 1/4,
+    uniform otherwise) and one or both ends of the curvature on the bend limit (base, tip or
+    both with probability 1/3 each; the other end uniform over the disk), 1e-9 of it inside.
+    The corners where all three meet (a long arm bent as far as it goes at both ends, in
+    different directions) are where solvers started from inside get stuck.
+    """
+    _check_count(count)
+    length = rng.uniform(geometry.length_min, geometry.length_max, count)
+    end = rng.random(count)
+    length[end < 0.25] = geometry.length_min
+    length[end > 0.75] = geometry.length_max
+    radius = geometry.max_curvature * (1 - 1e-9)
+    on_limit = rng.integers(0, 3, count)          # 0: base, 1: tip, 2: both
+    inside = radius * np.sqrt(rng.random(count))
+    base = _in_disk(rng, np.where(on_limit != 1, radius, inside))
+    tip = _in_disk(rng, np.where(on_limit != 0, radius, inside))
+    return np.column_stack([length, base, (tip - base) / length[:, None]])
+
+
+def _check_count(count):
+    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+        raise ValueError('count must be a positive integer, got %r' % (count,))
+
+
+def _in_disk(rng, radii):
+    """Points (N, 2) at the given radii (N,) in uniformly random directions."""
+    angle = rng.uniform(0.0, 2 * np.pi, len(radii))
+    return np.column_stack([radii * np.cos(angle), radii * np.sin(angle)])

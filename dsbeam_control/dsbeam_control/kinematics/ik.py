@@ -1,22 +1,47 @@
 """Inverse kinematics: a tip target (position plus pointing direction) to a configuration.
 
 Five degrees of freedom, five unknowns (L, a, b). Damped least squares (Levenberg-Marquardt) on
-the residual [p(x) - p*, (t(x) - d*) * L_ref] with the tier's analytic tip Jacobian, a warm
-start from a seed (or a constant-curvature arc through the target), and projection onto the
-arm's limits after every step (L clipped to its range, u scaled back inside the bend limit).
-A target the arm cannot reach ends with ``converged = False`` and the closest pose found.
+the residual [p(x) - p*, (t(x) - d*) * L_ref] with the tier's analytic tip Jacobian. Starts:
+the seed when it is close (a warm start), else the nearest poses of a table of configurations
+over the whole workspace (:class:`StartTable`: a cold start needs no seed), then a
+constant-curvature arc through the target and a coarse grid. A step that would cross a limit is
+solved with that limit held (:func:`_limited_step`), in the coordinates (L, u(0), u(L)) where
+the bend limit is a disk at each end, and every trial point is projected onto the limits (L
+clipped to its range, each end's curvature into its disk). A target the arm cannot reach ends
+with ``converged = False`` and the closest pose found.
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .configuration import as_config_vector, configuration_problem
+from .configuration import (
+    as_config_vector,
+    boundary_configurations,
+    configuration_problem,
+    uniform_configurations,
+)
 from .tiers import DEFAULT_TIER, make_tier
 from .validation import KinematicsError, finite_array
 
 _DIRECTION_LENGTH = 0.1  # [m]: weight of the direction residual against the position residual
+# Configurations in the table of cold starts: about seven per axis of the five-dimensional
+# configuration space. Measured over 400 cold exact_3d targets (inside the limits and on them):
+# 4,096 leave 2 unsolved and 13.5 iterations on average, 16,384 none and 9.1, 65,536 none and
+# 7.3 but take 0.55 s to build against 0.07 s. Built once per geometry and tier.
+START_TABLE_SIZE = 16384
+BOUNDARY_SHARE = 0.25   # of the table on the limits: solutions there are hard to reach from inside
+# Cold starts: the nearest tabled poses are tried first, each for at most QUICK_ITERATIONS
+# (from a start in the basin the solver converges in 3 to 6; measured over 200 random targets:
+# the nearest start converges in 9 of 10, one of the next five in most of the rest).
+TABLED_STARTS = 6
+QUICK_ITERATIONS = 12
+CLOSE_SEED = 1e-3     # [m] of residual: a seed this close goes first without asking the table
+STARTS_POOL = 32      # the tabled starts are picked among this many nearest poses ...
+STARTS_SPREAD = 0.25  # ... each this far from the others (StartTable.nearest)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +88,88 @@ def arc_guess(geometry, position):
     # The tangent turns towards +x for u_y > 0 and towards -y for u_x > 0 (model.md section 2).
     a = kappa * np.array([-position[1], position[0]]) / lateral
     return _project(geometry, np.array([length, a[0], a[1], 0.0, 0.0]))
+
+
+class StartTable:
+    """Tip poses of a fixed, seeded set of configurations: the cold starts of :func:`solve_ik`.
+
+    :func:`uniform_configurations` inside the arm's limits and a quarter of
+    :func:`boundary_configurations` on them (plus the straight arm at both length limits),
+    each with the tip pose of the tier (of its ``coarse`` model when it has one) as the point
+    ``[p, t * 0.1 m]`` of the IK's residual space, in a k-d tree. The nearest tabled point to
+    a target is a start in the basin of its solution for targets anywhere in the workspace,
+    where the constant-curvature arc of :func:`arc_guess` misses S-shaped and strongly bent
+    solutions. Use :func:`start_table` for the shared table of a geometry and tier.
+    """
+
+    def __init__(self, geometry, tier, size=None, seed=0):
+        size = START_TABLE_SIZE if size is None else size
+        rng = np.random.default_rng(seed)
+        straight = [[geometry.length_min, 0, 0, 0, 0], [geometry.length_max, 0, 0, 0, 0]]
+        boundary = int(size * BOUNDARY_SHARE)
+        self.configurations = np.concatenate(
+            [straight, uniform_configurations(geometry, rng, size - boundary),
+             boundary_configurations(geometry, rng, boundary)])
+        xs = self.configurations
+        self._scaled = np.column_stack([
+            (xs[:, 0] - geometry.length_min) / (geometry.length_max - geometry.length_min),
+            xs[:, 1:3] / geometry.max_curvature,
+            (xs[:, 1:3] + xs[:, 3:5] * xs[:, :1]) / geometry.max_curvature])
+        positions, rotations = (tier.coarse or tier).tip_poses(geometry, xs)
+        self._tree = cKDTree(np.hstack([positions, rotations[:, :, 2] * _DIRECTION_LENGTH]))
+
+    def nearest(self, position, direction, count=1, pool=1, spread=0.0):
+        """Up to ``count`` tabled configurations with tips near the target, nearest first.
+
+        Near the edge of the workspace the nearest tabled poses often all lie on a fold of it
+        whose configurations end in one local minimum, while the solution's neighbours are
+        only a little further away. So the starts are picked among the ``pool`` nearest:
+        each next one the nearest whose configuration lies at least ``spread`` (a distance
+        in (L, u(0), u(L)) scaled by the arm's range of each) from every one picked before.
+
+        Returns
+        -------
+        configurations : ndarray, shape (k, 5), k <= count
+            Copies.
+        distances : ndarray, shape (k,)
+            Norms of the IK residual [p - p*, (t - d*) * 0.1 m] at each [m].
+        """
+        point = np.concatenate([position, direction * _DIRECTION_LENGTH])
+        distances, indices = self._tree.query(point, k=[k + 1 for k in range(max(pool, count))])
+        # Past the last finite distance there are no neighbours (a target of ~1e154 m).
+        found = int(np.count_nonzero(np.isfinite(distances)))   # sorted: the finite ones first
+        indices, distances = indices[:found], distances[:found]
+        scaled = self._scaled[indices]
+        ranks = []
+        free = np.ones(found, dtype=bool)   # at least spread away from every one picked
+        while len(ranks) < count and free.any():
+            rank = int(np.argmax(free))     # the nearest free one
+            ranks.append(rank)
+            free &= ((scaled - scaled[rank]) ** 2).sum(axis=1) >= spread * spread
+            free[rank] = False              # (a spread of 0 would free it again)
+        return self.configurations[indices[ranks]], distances[ranks]
+
+
+@functools.lru_cache(maxsize=16)
+def start_table(geometry, tier):
+    """The :class:`StartTable` of ``geometry`` and ``tier`` (a Tier), built once and shared."""
+    return StartTable(geometry, tier)
+
+
+def inward_starts(geometry, x):
+    """Starts a little inside the limits from ``x``, when ``x`` lies on one; else none.
+
+    The bend limit has local minima of the residual (within micrometres of the target where
+    the arm is close to a fold of its workspace) that a solver on it cannot leave, though the
+    solution lies just inside. Measured: restarting with u scaled by 0.95, 0.9 or 0.8 reaches
+    it in about five iterations in each such case found over 600 random targets.
+    """
+    length, ax, ay, bx, by = x.tolist()
+    ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
+                                             math.hypot(ax + bx * length, ay + by * length))
+    if ratio < geometry.bend_limit * (1 - 1e-6):
+        return []
+    return [np.array([length, ax * k, ay * k, bx * k, by * k]) for k in (0.95, 0.9, 0.8)]
 
 
 def fallback_starts(geometry, position):
@@ -147,17 +254,41 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     target_p, target_d = validate_target(position, direction)
     model = make_tier(tier) if isinstance(tier, str) else tier
     def starts():
-        # Lazily: the fallback grid costs time only when the first starts fail.
-        if seed is not None:
-            yield _project(geometry, as_config_vector(seed))
-        yield arc_guess(geometry, target_p)
-        yield from fallback_starts(geometry, target_p)
+        # First quick tries, each cut short after QUICK_ITERATIONS: the seed when it is at
+        # least as close to the target as the nearest tabled pose (a warm start, and the
+        # solution nearest the current arm), then the nearest tabled starts. Then full tries,
+        # lazily (the fallback grid costs time only when everything before it failed), the
+        # first from the best quick try's end: near folds of the workspace (Jacobian condition
+        # numbers of 1e6) a try can crawl in a flat valley with its damping grown, and the
+        # same point converges in a few iterations with the damping reset (measured).
+        quick = min(QUICK_ITERATIONS, max_iterations)
+        warm = None if seed is None else _project(geometry, as_config_vector(seed))
+        near = np.inf if warm is None else _residual_norm(model, geometry, warm, target_p,
+                                                          target_d)
+        if near <= CLOSE_SEED:
+            yield warm, quick   # a warm start: the table is not even asked
+        tabled, distances = start_table(geometry, model).nearest(
+            target_p, target_d, TABLED_STARTS, STARTS_POOL, STARTS_SPREAD)
+        if warm is not None and CLOSE_SEED < near <= (distances[0] if len(distances)
+                                                       else np.inf):
+            yield warm, quick
+        for start in tabled:
+            yield start, quick
+        if best is not None:   # the enclosing loop's best, as it stands now
+            yield best.x, max_iterations
+            for start in inward_starts(geometry, best.x):
+                yield start, quick
+        if warm is not None:
+            yield warm, max_iterations
+        yield arc_guess(geometry, target_p), max_iterations
+        for start in fallback_starts(geometry, target_p):
+            yield start, max_iterations
 
     best = None
     total_iterations = 0
-    for start in starts():
+    for start, iterations in starts():
         result = _levenberg_marquardt(geometry, model, start, target_p, target_d, position_tol,
-                                      direction_tol, max_iterations)
+                                      direction_tol, iterations)
         total_iterations += result.iterations
         if best is None or _cost(result) < _cost(best):
             best = result
@@ -166,19 +297,112 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     return dataclasses.replace(best, iterations=total_iterations)
 
 
+def _residual_norm(model, geometry, x, target_p, target_d):
+    # On the coarse model where there is one: it only decides which start goes first.
+    position, rotation = (model.coarse or model).tip_pose(geometry, x)
+    return math.hypot(*(position - target_p),
+                      *((rotation[:, 2] - target_d) * _DIRECTION_LENGTH))
+
+
 def _cost(result):
     return result.position_error ** 2 + (result.direction_error * _DIRECTION_LENGTH) ** 2
 
 
+_EYE5 = np.eye(5)
+_EYE5.setflags(write=False)
+
+
+def _ends(x):
+    """(L, u(0), u(L)) of x = (L, a, b), (5,): the coordinates the solver steps in.
+
+    In them the bend limit is two separate disks (|u(0)|, |u(L)| <= max_curvature) instead of
+    one coupled bound, and a change of L leaves the curvature at the tip as it is: measured
+    over 4,000 cold targets, 5 left unsolved against 6 (exact_3d) and none against 1
+    (planar), with fewer iterations (9.3 against 9.6 on average).
+    """
+    length, ax, ay, bx, by = x.tolist()
+    return np.array([length, ax, ay, ax + bx * length, ay + by * length])
+
+
+def _from_ends(y):
+    """(L, a, b) of y = (L, u(0), u(L)), (5,)."""
+    length, ax, ay, cx, cy = y.tolist()
+    return np.array([length, ax, ay, (cx - ax) / length, (cy - ay) / length])
+
+
+def _ends_jacobian(y):
+    """Jacobian dx/dy (5, 5) of x = _from_ends(y)."""
+    length, ax, ay, cx, cy = y.tolist()
+    inv = 1.0 / length
+    return np.array([[1.0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0], [0, 0, 1.0, 0, 0],
+                     [-(cx - ax) * inv * inv, -inv, 0, inv, 0],
+                     [-(cy - ay) * inv * inv, 0, -inv, 0, inv]])
+
+
+def _project_ends(geometry, y):
+    """Clip L into its range and each end's curvature into the bend limit's disk."""
+    length, ax, ay, cx, cy = y.tolist()
+    length = min(max(length, geometry.length_min), geometry.length_max)
+    edge = geometry.max_curvature * (1 - 1e-9)
+    base, tip = math.hypot(ax, ay), math.hypot(cx, cy)
+    sa = edge / base if base > edge else 1.0
+    sc = edge / tip if tip > edge else 1.0
+    return np.array([length, ax * sa, ay * sa, cx * sc, cy * sc])
+
+
+def _crossed_limits(geometry, y, step):
+    """The limits y + step crosses, linearised at y: rows (k, 5) and targets (k,)."""
+    length, ax, ay, cx, cy = y.tolist()
+    sl, sax, say, scx, scy = step.tolist()
+    rows, targets = [], []
+    if length + sl > geometry.length_max or length + sl < geometry.length_min:
+        end = geometry.length_max if length + sl > geometry.length_max else geometry.length_min
+        rows.append((1.0, 0.0, 0.0, 0.0, 0.0))
+        targets.append(end - length)
+    edge = geometry.max_curvature * (1 - 1e-9)
+    if math.hypot(ax + sax, ay + say) > edge:
+        rows.append((0.0, ax, ay, 0.0, 0.0))
+        targets.append(0.5 * (edge * edge - ax * ax - ay * ay))
+    if math.hypot(cx + scx, cy + scy) > edge:
+        rows.append((0.0, 0.0, 0.0, cx, cy))
+        targets.append(0.5 * (edge * edge - cx * cx - cy * cy))
+    return rows, targets
+
+
+def _limited_step(geometry, y, hessian, gradient):
+    """Step of the damped normal equations, put onto the limits it would cross.
+
+    Clipping or scaling an outward step back afterwards breaks the step's balance between
+    the unknowns: near a solution on a limit (the arm at full length, or bent as far as it
+    goes) every trial point then costs more than the last and the solver crawls, measured
+    at over 800 iterations. Solving with the crossed limits as equality constraints (the KKT
+    system) lets the other unknowns take up what the limit holds back.
+    """
+    step = np.linalg.solve(hessian, -gradient)
+    rows, targets = _crossed_limits(geometry, y, step)
+    if not rows:
+        return step
+    k = len(rows)
+    kkt = np.zeros((5 + k, 5 + k))
+    kkt[:5, :5] = hessian
+    kkt[:5, 5:] = np.transpose(rows)
+    kkt[5:, :5] = rows
+    try:
+        return np.linalg.solve(kkt, np.concatenate([-gradient, targets]))[:5]
+    except np.linalg.LinAlgError:
+        return step   # dependent limits: the projection alone
+
+
 def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, direction_tol,
                          max_iterations):
-    def evaluate(xx):
+    def evaluate(yy):
         # Pose and Jacobian together: an accepted trial point needs its Jacobian next.
-        p, rot, jt = model.tip_pose_and_jacobian_kernel(geometry, xx)
+        p, rot, jt = model.tip_pose_and_jacobian_kernel(geometry, _from_ends(yy))
         res = np.concatenate([p - target_p, (rot[:, 2] - target_d) * _DIRECTION_LENGTH])
         jac = np.vstack([jt[:3], _tangent_rows(jt[3:], rot[:, 2]) * _DIRECTION_LENGTH])
-        return p, rot, res, jac
+        return p, rot, res, jac @ _ends_jacobian(yy)
 
+    x = _project_ends(geometry, _ends(x))   # from here on x holds (L, u(0), u(L))
     p, rot, res, jac = evaluate(x)
     cost = res @ res
     damping = 1e-6
@@ -191,23 +415,30 @@ def _levenberg_marquardt(geometry, model, x, target_p, target_d, position_tol, d
         jtj = jac.T @ jac
         grad = jac.T @ res
         improved = False
+        growth = 2.0
         while damping < 1e12:
-            step = np.linalg.solve(jtj + damping * (np.diag(np.diag(jtj)) + 1e-12 * np.eye(5)),
-                                   -grad)
-            x_new = _project(geometry, x + step)
+            step = _limited_step(geometry, x, jtj + damping * (np.diag(np.diag(jtj))
+                                                               + 1e-12 * _EYE5), grad)
+            x_new = _project_ends(geometry, x + step)
             p_new, rot_new, res_new, jac_new = evaluate(x_new)
             cost_new = res_new @ res_new
             if cost_new < cost:
-                damping = max(damping / 10, 1e-12)
+                # Nielsen's update by the gain ratio (actual over predicted decrease): the
+                # damping falls fast where the linear model is good and stays where it is not.
+                predicted = cost - float(np.sum((res + jac @ (x_new - x)) ** 2))
+                gain = (cost - cost_new) / predicted if predicted > 0 else 1.0
+                damping = max(damping * max(1 / 3, 1 - (2 * min(gain, 1.0) - 1) ** 3), 1e-12)
                 improved = True
                 break
-            damping *= 10
+            damping *= growth
+            growth *= 2
         if not improved:
             break  # no descent left: a local minimum of the (projected) problem
         moved = np.max(np.abs(x_new - x))
         x, p, rot, res, jac, cost = x_new, p_new, rot_new, res_new, jac_new, cost_new
         if moved < 1e-15:
             break
+    x = _from_ends(x)
     pos_err, dir_err = _errors(p, rot, target_p, target_d)
     converged = pos_err <= position_tol and dir_err <= direction_tol and not configuration_problem(
         geometry, x)

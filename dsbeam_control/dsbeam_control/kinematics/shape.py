@@ -259,12 +259,40 @@ def backbone_3d(x, s, steps=DEFAULT_STEPS):
 
 
 def tip_pose_3d(x, steps=DEFAULT_STEPS):
-    """Tip pose by fourth-order Magnus integration with ``steps`` steps: ((3,), (3, 3))."""
+    """Tip pose by fourth-order Magnus integration with ``steps`` equal steps.
+
+    Parameters
+    ----------
+    x : ndarray, shape (5,) or (N, 5)
+        Validated configuration(s).
+    steps : int
+
+    Returns
+    -------
+    position : ndarray, shape (3,) or (N, 3) [m]
+    rotation : ndarray, shape (3, 3) or (N, 3, 3)
+    """
     _check_steps(steps)
+    if x.ndim != 1:
+        return _tip_pose_3d_batch(x, steps)
     if steps <= _FLOAT_STEPS:
         return _tip_pose_3d_floats(x, steps)
     positions, rotations = _integrate_magnus(x, x[0] * _unit_grid(steps))
     return positions[-1], rotations[-1]
+
+
+def _tip_pose_3d_batch(x, steps):
+    """tip_pose_3d of (N, 5) configurations: integrate_profile's steps, vectorised over N."""
+    h = x[:, 0] / steps
+    sigma = h[:, None] * _STEP_POINTS                                  # (N, 3)
+    rotations = np.broadcast_to(np.eye(3), (len(x), 3, 3)).copy()
+    positions = np.zeros((len(x), 3))
+    for k in range(steps):
+        incr = exp_so3(magnus_exponent(x[:, None, :], (k * h)[:, None], sigma))  # (N, 3, 3, 3)
+        step = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+        positions += np.einsum('nij,nj->ni', rotations, step)
+        rotations = rotations @ incr[:, 2]
+    return positions, rotations
 
 
 # Up to this many steps the tip is integrated in plain floats: the same method as

@@ -21,7 +21,12 @@ import functools
 import numpy as np
 
 from . import disk_chain, racks, shape
-from .configuration import as_config_vector, check_configuration
+from .configuration import (
+    as_config_vector,
+    check_configuration,
+    configuration_problem,
+    valid_mask,
+)
 from .differences import difference_jacobian, relative_steps
 from .so3 import log_so3
 from .validation import KinematicsError
@@ -37,7 +42,7 @@ def pose_jacobian_by_differences(pose, x, step=1e-7):
     return difference_jacobian(pose, x, relative_steps(x, step), subtract=_pose_difference)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)   # compared and hashed by identity (caches)
 class Tier:
     """A model tier bound to its resolution. Methods take (geometry, x) with x of shape (5,).
 
@@ -48,6 +53,14 @@ class Tier:
         The knobs this tier was built with (``nodes``, ``steps``, ``tol``, ...).
     racks : RackMap
         Its rack map (kernels: what the estimator inverts for this tier).
+    coarse : Tier or None
+        A cheaper model of the same arm, near this one (the 3D tiers: eight Magnus steps, tip
+        within 1e-4 m), for what only needs to be close: the table of cold IK starts. None
+        when the tier is cheap itself.
+
+    Every method validates its configuration and refuses an invalid one; ``tip_poses``
+    evaluates a batch (vectorised where the tier has a batch kernel, the same poses as
+    ``tip_pose`` one by one).
     """
 
     name: str
@@ -58,6 +71,8 @@ class Tier:
     _tip_jacobian: object = dataclasses.field(repr=False)
     _backbone: object = dataclasses.field(repr=False)
     _tip_and_jacobian: object = dataclasses.field(repr=False, default=None)
+    coarse: object = dataclasses.field(repr=False, default=None)
+    _tip_batch: object = dataclasses.field(repr=False, default=None)
 
     def _checked(self, geometry, x):
         x = as_config_vector(x)
@@ -75,6 +90,22 @@ class Tier:
     def tip_pose(self, geometry, x):
         """Tip position (3,) [m] and rotation (3, 3) in dsbeam_base."""
         return self._tip(geometry, self._checked(geometry, x))
+
+    def tip_poses(self, geometry, xs):
+        """Tip positions (N, 3) [m] and rotations (N, 3, 3) of configurations xs (N, 5)."""
+        xs = np.asarray(xs, dtype=float)
+        if xs.ndim != 2 or xs.shape[1] != 5:
+            raise KinematicsError('configurations must have shape (N, 5), got %s'
+                                  % (xs.shape,))
+        bad = np.flatnonzero(~(np.all(np.isfinite(xs), axis=1) & valid_mask(geometry, xs)))
+        if len(bad):
+            raise KinematicsError('configuration %d of %d is invalid: %s' % (
+                bad[0], len(xs), configuration_problem(geometry, xs[bad[0]])
+                or 'non-finite values %s' % xs[bad[0]]))
+        if self._tip_batch is not None:
+            return self._tip_batch(geometry, xs)
+        poses = [self._tip(geometry, x) for x in xs]
+        return np.array([p for p, _ in poses]), np.array([r for _, r in poses])
 
     def tip_jacobian(self, geometry, x):
         """d(tip position, spatial tip rotation)/dx, shape (6, 5)."""
@@ -128,6 +159,19 @@ def _tip_and_jacobian_3d(steps):
     return both
 
 
+def _tip_batch_3d(steps):
+    # As _tip_3d per configuration: the planar closed form for the planar ones.
+    def tips(g, xs):
+        positions, rotations = shape.tip_pose_3d(xs, steps)
+        ax, ay, bx, by = xs[:, 1], xs[:, 2], xs[:, 3], xs[:, 4]   # is_planar, vectorised
+        planar = np.abs(ax * by - ay * bx) <= 1e-13 * (np.abs(ax) + np.abs(ay)) * (
+            np.abs(bx) + np.abs(by))
+        if planar.any():
+            positions[planar], rotations[planar] = shape.tip_pose_planar(xs[planar])
+        return positions, rotations
+    return tips
+
+
 def _planar_backbone(nodes):
     return lambda g, x, s: shape.backbone_planar(x, s, nodes)
 
@@ -156,7 +200,7 @@ def _first_order(nodes, steps, tol):
                 {'nodes': n}, racks.first_order_map(),
                 lambda g, x: shape.tip_pose_planar(x, n),
                 lambda g, x: shape.tip_jacobian_planar(x, n),
-                _planar_backbone(n))
+                _planar_backbone(n), _tip_batch=lambda g, xs: shape.tip_pose_planar(xs, n))
 
 
 def _planar(nodes, steps, tol):
@@ -165,7 +209,8 @@ def _planar(nodes, steps, tol):
                 'and b are parallel)', {'nodes': n}, racks.exact_map(n),
                 lambda g, x: shape.tip_pose_planar(x),
                 lambda g, x: shape.tip_jacobian_planar(x),
-                _planar_backbone(shape.DEFAULT_PLANAR_NODES))
+                _planar_backbone(shape.DEFAULT_PLANAR_NODES),
+                _tip_batch=lambda g, xs: shape.tip_pose_planar(xs))
 
 
 def _exact_3d(nodes, steps, tol):
@@ -177,7 +222,17 @@ def _exact_3d(nodes, steps, tol):
                 _tip_3d(k),
                 lambda g, x: shape.tip_jacobian_3d(x, k),
                 lambda g, x, s: shape.backbone_3d(x, s, k),
-                _tip_and_jacobian_3d(k))
+                _tip_and_jacobian_3d(k), _coarse_3d(nodes, k), _tip_batch_3d(k))
+
+
+_COARSE_STEPS = 8
+
+
+def _coarse_3d(nodes, steps):
+    """The exact_3d tier at eight Magnus steps, or None when ``steps`` is no finer than that."""
+    if steps is not None and steps <= _COARSE_STEPS:
+        return None
+    return make_tier('exact_3d', nodes, _COARSE_STEPS)
 
 
 def _disk_chain(nodes, steps, tol):
@@ -187,7 +242,7 @@ def _disk_chain(nodes, steps, tol):
                 disk_chain.tip_pose_disk_chain,
                 lambda g, x: pose_jacobian_by_differences(
                     lambda xx: disk_chain.tip_pose_disk_chain(g, xx), x),
-                _disk_chain_backbone)
+                _disk_chain_backbone, coarse=_coarse_3d(None, None))
 
 
 def _reference(nodes, steps, tol):
@@ -196,7 +251,7 @@ def _reference(nodes, steps, tol):
                 {'tol': t, 'rtol': 1e-12}, racks.adaptive_map(t),
                 lambda g, x: shape.tip_pose_3d_adaptive(x, 1e-12),
                 lambda g, x: shape.tip_jacobian_3d(x, 400),
-                lambda g, x, s: shape.backbone_3d(x, s, 2000))
+                lambda g, x, s: shape.backbone_3d(x, s, 2000), coarse=_coarse_3d(None, None))
 
 
 TIERS = {'first_order': _first_order, 'planar': _planar, 'exact_3d': _exact_3d,
