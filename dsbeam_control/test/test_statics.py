@@ -2,7 +2,9 @@
 
 import numpy as np
 import pytest
-from dsbeam_control.kinematics import KinematicsError, make_tier
+from dsbeam_control.kinematics import KinematicsError, make_tier, rack_lengths_exact
+from dsbeam_control.kinematics.contact import PointContact
+from dsbeam_control.kinematics.obstacles import Cylinder, Sphere
 from dsbeam_control.kinematics.so3 import rotation_angle_between
 from dsbeam_control.kinematics.statics import StaticsError, solve_statics, stiffness
 
@@ -112,3 +114,51 @@ def test_needs_exactly_one_of_racks_and_configuration(geometry):
         solve_statics(geometry)
     with pytest.raises(KinematicsError, match='exactly one'):
         solve_statics(geometry, racks=[0.3] * 6, configuration=STRAIGHT)
+
+
+# Two cases of the cold-start benchmark (benchmarks/statics_cold_benchmark.py, seed 2026) that
+# the contact iteration used to refuse though they have a solution: a post whose first secant
+# force bent the arm past its limit (refused: "bends the arm past its limit"), and a sphere
+# whose contact point slid over a strongly bent arm for more rounds than were allowed.
+_CONTACT_CASES = {
+    'post': ([0.3341186249934988, -19.425174789573713, 26.749114711676718, 105.98541800211846,
+              -138.90045974228], [0.10389368048098747, 0.06011932153560594, -0.15644584654624039],
+             [0.13540597008959052, -0.9548290426614436, -0.2645122351694303],
+             [0.7637459585947198, -0.06947785397199618, 0.6417670438232855],
+             0.012523660319335678, 0.002963896032406516),
+    'sphere': ([0.13264425585890052, 10.040931270354518, -24.671341474257744, -75.15455710584003,
+                203.86512993612362], [-0.060128860365509074, -0.025359529128022053,
+                                      0.04993045965619998],
+               [0.3667673306756574, -0.7771525604151027, 0.5113859823942216], None,
+               0.025951254837432058, 0.006919875574884239),
+}
+
+
+def _pushed_obstacle(kind, point, normal, axis, radius, depth):
+    centre = np.array(point) + np.array(normal) * (0.015 + radius - depth)
+    return (Sphere(centre, radius) if kind == 'sphere'
+            else Cylinder(centre, np.array(axis), radius))
+
+
+@pytest.mark.parametrize('kind', sorted(_CONTACT_CASES))
+def test_contact_cases_that_were_refused_solve_cold_and_agree_with_a_ramp(geometry, kind):
+    x, point, normal, axis, radius, depth = _CONTACT_CASES[kind]
+    q = rack_lengths_exact(geometry, x)
+
+    def solve(fraction, initial=None):
+        contact = PointContact([_pushed_obstacle(kind, point, normal, axis, radius,
+                                                 fraction * depth)], 100.0, 0.015)
+        return solve_statics(geometry, racks=q, unloaded=x, contact=contact, initial=initial), (
+            contact)
+    cold, contact = solve(1.0)
+    assert cold.contact_forces[0] > 0
+    assert contact.max_penetration(cold.positions) < 1e-5
+    ramped = None
+    for k in range(1, 21):       # the push ramped up, every solve warm-started
+        ramped, _ = solve(k / 20, ramped)
+    # The same equilibrium: a contact point is a node of the 64-step grid (5 mm apart here),
+    # so solutions reached from different sides may press at neighbouring points; the tips
+    # then differ by about 1e-5 m (sim benchmark: warm-started contact streams against cold
+    # solves), about one and a half encoder counts (7.7 um each).
+    np.testing.assert_allclose(cold.tip_position, ramped.tip_position, atol=2e-5)
+    assert cold.contact_forces[0] == pytest.approx(ramped.contact_forces[0], rel=2e-2)

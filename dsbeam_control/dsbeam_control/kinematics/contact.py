@@ -57,7 +57,7 @@ class PointContact:
         return max(0.0, *depth) if depth else 0.0
 
 
-def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, warm=None):
+def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=16, warm=None):
     """Solve statics with point contacts.
 
     Parameters
@@ -76,7 +76,9 @@ def solve_with_contact(solve, contact, tol=1e-7, max_solves=80, max_rounds=8, wa
     StaticsResult
         With ``contact_forces``, ``contact_points`` and ``contact_slopes`` filled in.
 
-    Rounds: with each contact's point (arc length) and normal held, every force magnitude f is
+    Rounds (at most ``max_rounds``; a contact whose point slides over a strongly bent arm was
+    measured to take 9 to settle, ``max_solves`` bounds the cost): with each contact's point
+    (arc length) and normal held, every force magnitude f is
     the root of depth(f) = 0 (or f = 0 when the arm is clear), found by a secant kept inside a
     bracket [depth > 0, depth < 0] with bisection as the fallback; then the contact points and
     normals are taken again from the solved shape, until they stop moving.
@@ -157,8 +159,28 @@ class _ContactSolve:
             for i, depth in enumerate(depths):
                 self._step_force(i, depth, low, high, previous, mixed)
             mixed = False
-            self.result = self.solve(_loads(self.applied, self.forces))
-            self.solves += 1
+            self._solve_or_back_off(low, high)
+
+    def _solve_or_back_off(self, low, high):
+        """Solve at the current forces; a force the arm cannot carry bounds the bracket.
+
+        A trial force past what the arm carries (the solve refuses: bent past its limit) is an
+        upper end of the root's bracket: the forces that rose above their lower ends go back
+        halfway and the solve is tried again (measured: 3 of 140 seeded cold contact cases
+        were refused on such a first secant step, each solvable).
+        """
+        while True:
+            try:
+                self.result = self.solve(_loads(self.applied, self.forces))
+                self.solves += 1
+                return
+            except StaticsError:
+                self.solves += 1
+                rose = self.forces > low
+                if not rose.any() or self.solves >= self.max_solves:
+                    raise
+                high[rose] = np.minimum(high[rose], self.forces[rose])
+                self.forces[rose] = (low[rose] + high[rose]) / 2
 
     def _step_force(self, i, depth, low, high, previous, mixed):
         """Secant on the latest slope (this stream's last one at first), else the gain."""
