@@ -22,6 +22,7 @@ import os
 import platform
 import sys
 import time
+import tracemalloc
 
 import numpy as np
 import ruckig
@@ -79,6 +80,66 @@ def core_timing(repeats):
             'projection_us': 1e6 * np.median(times['projection']),
             'ik_planar_ms': 1e3 * np.median([t for n, t in ik if n == 'planar']),
             'ik_exact_3d_ms': 1e3 * np.median([t for n, t in ik if n == 'exact_3d'])}
+
+
+def cycle_allocations(cycles=2000):
+    """Python memory a control cycle allocates, as the node runs it (core step, message fill).
+
+    A ControllerCore moving back and forth between two goals with ideal feedback, and the
+    node's RackCommand filled from each set-point (the publish itself is rclpy's C code; the
+    goals are planned between the measured cycles, as the node plans them off the loop). Per
+    cycle: the peak of tracemalloc's traced memory above its level at the start of the cycle
+    (what the cycle allocates at most at one time, freed again by its end), as the median and
+    maximum over the cycles, and the net change of Python's allocated blocks per cycle over
+    them all (a retained allocation would show as a positive figure).
+    """
+    from dsbeam_control.controller.core import DRIVE_ENABLED, ControllerCore, Limits
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+
+    from dsbeam_msgs.msg import RackCommand
+    g = ArmGeometry.default()
+    core = ControllerCore(g, 500.0, Limits(0.05, 0.5, 10.0))
+    msg = RackCommand()
+    goals = ([0.3, 0.0, 5.0, 2.0, 10.0], [0.2, 3.0, -4.0, -10.0, 5.0])
+    clock = np.zeros(1)          # the cycle time [s] (an array: no float object per cycle)
+    moves = np.zeros(1)
+
+    def plan_if_arrived():
+        if core.goal is None:
+            moves[0] += 1
+            core.move_to_configuration(goals[int(moves[0]) % 2], now=clock[0])
+
+    def cycle():
+        clock[0] += core.dt
+        now = clock[0]
+        command = core.step(now)
+        if command is not None:
+            q, v, a = command
+            core.on_feedback(q, now)              # an ideal drive: at the command at once
+            core.on_drive_status(DRIVE_ENABLED, False, 'following', now)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(now * 1e9),
+                                                                    1_000_000_000)
+            msg.position, msg.velocity, msg.acceleration = q.tolist(), v.tolist(), a.tolist()
+
+    core.on_drive_status(DRIVE_ENABLED, False, 'following', 0.0)
+    core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)
+    for _ in range(200):                          # warm: caches, the first plans
+        plan_if_arrived()
+        cycle()
+    peaks = np.zeros(cycles)
+    tracemalloc.start()
+    blocks = sys.getallocatedblocks()
+    for k in range(cycles):
+        plan_if_arrived()
+        base = tracemalloc.get_traced_memory()[0]
+        tracemalloc.reset_peak()
+        cycle()
+        peaks[k] = tracemalloc.get_traced_memory()[1] - base
+    net_blocks = (sys.getallocatedblocks() - blocks) / cycles
+    tracemalloc.stop()
+    return {'alloc_peak_median_bytes': float(np.median(peaks)),
+            'alloc_peak_max_bytes': float(np.max(peaks)), 'net_blocks_per_cycle': net_blocks,
+            'moves': int(moves[0]), 'cycles': cycles}
 
 
 def consistency(strategy, moves, seed=5):
@@ -306,6 +367,13 @@ def main(argv=None):
               'a seed near the solution): planar tier %.3g ms, exact_3d tier %.3g ms.' % (
                   core['ruckig_update_us'], core['projection_us'], core['ik_planar_ms'],
                   core['ik_exact_3d_ms'])]
+    alloc = cycle_allocations(500 if args.quick else 5000)
+    lines += ['', 'Allocations per control cycle (the core step and the command message, in '
+              'one process, %d moves between two goals over %d cycles): at most %.0f bytes at a '
+              'time (median over the cycles; %.0f bytes in the worst), freed within the cycle; '
+              'net Python blocks retained per cycle %.3g.' % (
+                  alloc['moves'], alloc['cycles'], alloc['alloc_peak_median_bytes'],
+                  alloc['alloc_peak_max_bytes'], alloc['net_blocks_per_cycle'])]
     moves = 3 if args.quick else 12
     from dsbeam_control.kinematics import ArmGeometry
     step = ArmGeometry.default().encoder_step
