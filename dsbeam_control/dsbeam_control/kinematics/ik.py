@@ -161,8 +161,9 @@ def inward_starts(geometry, x):
 
     The bend limit has local minima of the residual (within micrometres of the target where
     the arm is close to a fold of its workspace) that a solver on it cannot leave, though the
-    solution lies just inside. Measured: restarting with u scaled by 0.95, 0.9 or 0.8 reaches
-    it in about five iterations in each such case found over 600 random targets.
+    solution lies just inside. Measured on the three such cases found among 600 random
+    targets: from the stuck end with u scaled by 0.95, 0.9 or 0.8 (one of them in each case)
+    the solver reached the solution in 5 or 6 iterations.
     """
     length, ax, ay, bx, by = x.tolist()
     ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
