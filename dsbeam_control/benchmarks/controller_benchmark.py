@@ -340,13 +340,18 @@ def main(argv=None):
     section = len(lines)
     lines += ['', 'Against the ceiling (a bare rclpy node that only publishes a RackCommand from a '
               'timer, next to a running sim_node; then the controller at the same rate, moving '
-              'between two goals; each counted by a separate process over %g s):' % window, '',
+              'between two goals; each counted by a separate process over %g s; the first row '
+              'of each rate gives the bare publisher\'s own arrivals):' % window, '',
               '| rate [Hz] | ceiling delivered [Hz] | controller delivered [Hz] | ratio | '
               'arrival interval p99 / max [ms] | intervals over 5 ms | controller period p99 '
               '[periods] / max [ms] | busy per cycle [ms] |', '|---|---|---|---|---|---|---|---|']
     ceilings = []
     for rate in (500.0, 1000.0):
         ceiling, ctrl = loop_ceiling(rate, window)
+        # The bare publisher's own arrivals: how much jitter rclpy shows here with no work.
+        lines.append('| %d | %.0f (the bare publisher) | - | - | %.3g / %.3g | %d | - | - |' % (
+            rate, ceiling['rate_hz'], ceiling['interval_p99_ms'], ceiling['interval_max_ms'],
+            ceiling['gaps_over_5ms']))
         ratio = ctrl['rate_hz'] / ceiling['rate_hz'] if ceiling['rate_hz'] else float('nan')
         ceilings.append({'rate': rate, 'ratio': ratio,
                          **{'ceiling_' + k: v for k, v in ceiling.items()},
