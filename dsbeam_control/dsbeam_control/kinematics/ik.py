@@ -22,6 +22,7 @@ from .configuration import (
     as_config_vector,
     boundary_configurations,
     configuration_problem,
+    limit_clearance,
     uniform_configurations,
 )
 from .tiers import DEFAULT_TIER, make_tier
@@ -165,12 +166,9 @@ def inward_starts(geometry, x):
     targets: from the stuck end with u scaled by 0.95, 0.9 or 0.8 (one of them in each case)
     the solver reached the solution in 5 or 6 iterations.
     """
-    length, ax, ay, bx, by = x.tolist()
-    ratio = geometry.rack_circumradius * max(math.hypot(ax, ay),
-                                             math.hypot(ax + bx * length, ay + by * length))
-    if ratio < geometry.bend_limit * (1 - 1e-6):
+    if limit_clearance(geometry, x)[1] > geometry.bend_limit * 1e-6:
         return []
-    return [np.array([length, ax * k, ay * k, bx * k, by * k]) for k in (0.95, 0.9, 0.8)]
+    return [np.concatenate([x[:1], x[1:] * k]) for k in (0.95, 0.9, 0.8)]
 
 
 def fallback_starts(geometry, position):

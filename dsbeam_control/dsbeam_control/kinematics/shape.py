@@ -199,6 +199,19 @@ def _integrate_magnus(x, grid):
     return integrate_profile(grid, u)
 
 
+def _magnus_steps(x, s0, h):
+    """Steps [s0, s0 + h] of u = a + b s for configurations x (K, 5), s0 and h (K,).
+
+    Returns each step's rotation increment (K, 3, 3) and its position increment in the frame
+    of the step's start (K, 3): the z column of the Magnus rotation integrated by two-point
+    Gauss.
+    """
+    sigma = h[:, None] * _STEP_POINTS
+    incr = exp_so3(magnus_exponent(x[:, None, :], s0[:, None], sigma))   # (K, 3, 3, 3)
+    step = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+    return incr[:, 2], step
+
+
 def integrate_profile(s, u):
     """Poses on a grid for a curvature profile linear between grid nodes (fourth-order Magnus).
 
@@ -220,12 +233,10 @@ def integrate_profile(s, u):
     slope = np.diff(u, axis=0) / h[:, None]
     # Per step the profile is a + b sigma on sigma in [0, h]: Magnus with local coordinates.
     local = np.column_stack([h, u[:-1], slope])
-    sig = h[:, None] * _STEP_POINTS
-    incr = exp_so3(magnus_exponent(local[:, None, :], np.zeros_like(sig), sig))   # (S, 3, 3, 3)
-    step_pos = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+    incr, step_pos = _magnus_steps(local, np.zeros_like(h), h)
     rotations = np.empty((len(s), 3, 3))
     rotations[0] = np.eye(3)
-    rotations[1:] = prefix_products(incr[:, 2])
+    rotations[1:] = prefix_products(incr)
     positions = np.zeros((len(s), 3))
     np.cumsum(np.einsum('kij,kj->ki', rotations[:-1], step_pos), axis=0, out=positions[1:])
     return positions, rotations
@@ -284,14 +295,12 @@ def tip_pose_3d(x, steps=DEFAULT_STEPS):
 def _tip_pose_3d_batch(x, steps):
     """tip_pose_3d of (N, 5) configurations: integrate_profile's steps, vectorised over N."""
     h = x[:, 0] / steps
-    sigma = h[:, None] * _STEP_POINTS                                  # (N, 3)
     rotations = np.broadcast_to(np.eye(3), (len(x), 3, 3)).copy()
     positions = np.zeros((len(x), 3))
     for k in range(steps):
-        incr = exp_so3(magnus_exponent(x[:, None, :], (k * h)[:, None], sigma))  # (N, 3, 3, 3)
-        step = (incr[:, 0, :, 2] * _GAUSS2_W[0] + incr[:, 1, :, 2] * _GAUSS2_W[1]) * h[:, None]
+        incr, step = _magnus_steps(x, k * h, h)
         positions += np.einsum('nij,nj->ni', rotations, step)
-        rotations = rotations @ incr[:, 2]
+        rotations = rotations @ incr
     return positions, rotations
 
 

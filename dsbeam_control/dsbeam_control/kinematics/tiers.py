@@ -139,7 +139,11 @@ def is_planar(x):
 
     The planar closed form is then exact.
     """
-    ax, ay, bx, by = float(x[1]), float(x[2]), float(x[3]), float(x[4])
+    return _parallel(float(x[1]), float(x[2]), float(x[3]), float(x[4]))
+
+
+def _parallel(ax, ay, bx, by):
+    """Whether (ax, ay) and (bx, by) are parallel; floats, or arrays element by element."""
     return abs(ax * by - ay * bx) <= 1e-13 * (abs(ax) + abs(ay)) * (abs(bx) + abs(by))
 
 
@@ -163,9 +167,7 @@ def _tip_batch_3d(steps):
     # As _tip_3d per configuration: the planar closed form for the planar ones.
     def tips(g, xs):
         positions, rotations = shape.tip_pose_3d(xs, steps)
-        ax, ay, bx, by = xs[:, 1], xs[:, 2], xs[:, 3], xs[:, 4]   # is_planar, vectorised
-        planar = np.abs(ax * by - ay * bx) <= 1e-13 * (np.abs(ax) + np.abs(ay)) * (
-            np.abs(bx) + np.abs(by))
+        planar = _parallel(xs[:, 1], xs[:, 2], xs[:, 3], xs[:, 4])   # is_planar of each
         if planar.any():
             positions[planar], rotations[planar] = shape.tip_pose_planar(xs[planar])
         return positions, rotations
