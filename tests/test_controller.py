@@ -114,8 +114,10 @@ def time_steps(commands):
 
 
 @pytest.fixture
-def stack(ros_context):
-    s = Stack(ros_context)
+def stack(ros_context, request):
+    # Parametrized indirectly by a test that runs with either loop (the node's default if not).
+    loop = getattr(request, 'param', None)
+    s = Stack(ros_context, controller_params=['loop:=%s' % loop] if loop else [])
     s.enable()
     yield s
     assert s.children.alive(), 'a node died during the test'
@@ -202,6 +204,7 @@ def test_stop_decelerates_to_a_hold(stack):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('stack', ['timer', 'thread'], indirect=True)
 def test_follow_a_five_waypoint_trajectory_with_feedback(stack):
     from dsbeam_control.ros_msgs import duration_msg
     from rclpy.action import ActionClient
@@ -310,6 +313,48 @@ def test_control_rates_at_the_ends_of_the_range(ros_context, rate):
         steps = np.abs(np.diff(positions, axis=0))
         assert np.all(steps <= 0.05 * time_steps(s.commands) * 1.001)
         assert np.max(steps) <= 0.05 * MAX_ADVANCE_PERIODS / rate * 1.001
+    finally:
+        s.close()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('loop', ['thread', 'timer'])
+def test_either_loop_moves_stops_and_reports(ros_context, loop):
+    # loop:=thread (the default): the cycle on a thread of its own, the callbacks (goals,
+    # feedback, the action) sharing the core with it under the callback lock; loop:=timer:
+    # the cycle from an rclpy timer on the executor.
+    from diagnostic_msgs.msg import DiagnosticArray
+    from dsbeam_control.kinematics import ArmGeometry
+    g = ArmGeometry.default()
+    s = Stack(ros_context, controller_params=['rate:=500.0', 'loop:=%s' % loop])
+    try:
+        s.enable()
+        target, direction = np.array([0.04, 0.0, 0.22]), [0.45, 0.0, 1.0]
+        response = s.move(tip=target, direction=direction)
+        assert response.success, response.message
+        s.spin_for(response.planned_duration + 0.15)
+        assert np.linalg.norm(s.tip() - target) < 1e-6
+        assert s.move(config=[0.32, 0, 0, 0, 0]).success
+        s.spin_for(0.5)
+        s.commands.clear()
+        assert s.command('controller/stop').success
+        s.spin_for(0.6)
+        velocities = np.array([c.velocity for c in s.commands])
+        accelerations = np.array([c.acceleration for c in s.commands])
+        assert np.max(np.abs(velocities[0])) > 1e-3          # it was moving
+        np.testing.assert_allclose(velocities[-1], 0.0, atol=1e-12)
+        assert np.max(np.abs(np.diff(accelerations, axis=0)) / time_steps(s.commands)) \
+            <= g.rack_max_jerk
+        diags = []
+        s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
+        assert spin_until(s.executor, lambda: any(
+            d.status[0].name.startswith('/controller') for d in diags), 5.0)
+        values = {v.key: v.value for d in diags for v in d.status[0].values
+                  if d.status[0].name.startswith('/controller')}
+        assert values['loop'] == loop and int(values['callback_errors']) == 0
+        if loop == 'thread':     # the loop's own profile, and how it is scheduled
+            assert float(values['late_p99_s']) >= 0.0 and float(values['lock_wait_p99_s']) >= 0
+            assert values['loop_scheduling'].startswith(('SCHED_FIFO 50', 'normal'))
     finally:
         s.close()
 

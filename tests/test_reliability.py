@@ -423,6 +423,8 @@ def _start(argv):
     ('dsbeam_control', 'controller', 'ik_tier:=fastest', 'ik_tier'),
     ('dsbeam_control', 'controller', 'rate:=5000.0', 'rate'),
     ('dsbeam_control', 'controller', 'rate:=fast', 'rate'),
+    ('dsbeam_control', 'controller', 'loop:=fiber', 'loop'),
+    ('dsbeam_control', 'controller', 'loop_priority:=100', 'loop_priority'),
     ('dsbeam_sim_node', 'sim_node', 'rate:=-3', 'rate'),
     ('dsbeam_control', 'can_driver', 'mode:=turbo', 'mode'),
 ])

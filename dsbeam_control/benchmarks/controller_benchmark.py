@@ -36,6 +36,7 @@ from dsbeam_control.benchmarking import (
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 RESULTS = os.path.join(HERE, 'results')
+PRIORITY = 50     # SCHED_FIFO priority of the loop threads measured
 TARGETS = [([0.04, 0.0, 0.22], [0.45, 0.0, 1.0]), ([0.0, -0.06, 0.20], [0.0, -0.7, 1.0]),
            ([-0.05, 0.03, 0.25], [-0.4, 0.2, 1.0]), ([0.02, 0.02, 0.30], [0.1, 0.1, 1.0])]
 
@@ -248,28 +249,39 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             'max_tracking_tip_error_m': dynamic}
 
 
-def loop_ceiling(rate, seconds):
-    """Delivered command rate of a bare publisher (the ceiling) and of the controller.
+def publisher_run(rate, seconds, loop='timer', priority=0):
+    """Arrivals of a bare publisher (the ceiling) next to a running sim_node, and its periods.
 
-    One after the other, each next to a running sim_node, counted by a separate process over
-    ``seconds``: first ``loop_probe.py publish`` alone; then the controller at the same rate,
-    moving between two goals all along (the drives enabled). Returns (ceiling, controller)
-    summaries; the controller's adds its own diagnostics (cycle periods, busy time).
+    ``loop_probe.py publish`` with ``loop`` and ``priority``, counted by a separate process
+    over ``seconds``. Returns the counter's summary with the publisher's own period figures
+    (``own_period_p99_ms``, ``own_period_max_ms``, ``own_periods_over_5ms``) added.
+    """
+    from dsbeam_control.bringup import Stack
+    stack = Stack(sim=True, quiet=True, controller=False)
+    try:
+        counter = start_probe('count', 'rack_command', str(seconds))
+        publisher = start_probe('publish', str(rate), str(seconds + 30.0), loop, str(priority))
+        arrivals = probe_summary(counter, seconds + 90.0)
+        own = probe_summary(publisher, 60.0)
+    finally:
+        stack.stop()
+    return {**arrivals, **{'own_' + k: v for k, v in own.items()}}
+
+
+def controller_run(rate, seconds, loop='timer', priority=0):
+    """Arrivals of the controller's commands next to sim_node, moving between two goals.
+
+    The controller at ``rate`` with ``loop`` and ``loop_priority``, the drives enabled, counted
+    by a separate process over ``seconds``. Returns the counter's summary with the controller's
+    own diagnostics added (cycle periods, busy time).
     """
     from diagnostic_msgs.msg import DiagnosticArray
     from dsbeam_control.bringup import Stack
     from dsbeam_control.cli.ros_commands import RosClient
 
     from dsbeam_msgs.srv import Command, MoveTo
-    stack = Stack(sim=True, quiet=True, controller=False)
-    try:
-        counter = start_probe('count', 'rack_command', str(seconds))
-        publisher = start_probe('publish', str(rate), str(seconds + 30.0))
-        ceiling = probe_summary(counter, seconds + 90.0)
-        probe_summary(publisher, 60.0)
-    finally:
-        stack.stop()
-    stack = Stack(sim=True, quiet=True, params=['rate:=%.1f' % rate])
+    stack = Stack(sim=True, quiet=True, params=['rate:=%.1f' % rate, 'loop:=%s' % loop,
+                                                 'loop_priority:=%d' % priority])
     client = RosClient('loop_ceiling')
     try:
         response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
@@ -284,11 +296,37 @@ def loop_ceiling(rate, seconds):
             'goals': k, 'own_rate_hz': float(values.get('achieved_rate_hz', 'nan')),
             'own_period_p99_ms': 1e3 * float(values.get('period_p99_s', 'nan')),
             'own_period_max_ms': 1e3 * float(values.get('period_max_s', 'nan')),
+            'own_periods_over_5ms': int(float(values.get('stalls', -1))),
+            'late_p99_ms': 1e3 * float(values.get('late_p99_s', 'nan')),
+            'lock_wait_p99_ms': 1e3 * float(values.get('lock_wait_p99_s', 'nan')),
             'busy_ms': 1e3 * float(values.get('busy_mean_s', 'nan'))})
     finally:
         client.close()
         stack.stop()
-    return ceiling, controller
+    return controller
+
+
+def loop_floor(rate, seconds, priority):
+    """The periods of a thread that only wakes at absolute deadlines (loop_probe.py floor)."""
+    own = probe_summary(start_probe('floor', str(rate), str(seconds), str(priority)),
+                        seconds + 30.0)
+    return {'own_' + k: v for k, v in own.items()}
+
+
+def _ceiling_row(rate, name, r, ratio):
+    """One row of the ceiling table (a figure a run does not have is '-')."""
+    def figure(fmt, *keys, scale=1.0):
+        values = [r.get(k) for k in keys]
+        if any(v is None or v != v for v in values):
+            return '-'
+        return fmt % tuple(v * scale for v in values)
+    return '| %d | %s | %s | %s | %s | %s | %s | %s | %s | %s |' % (
+        rate, name, figure('%.0f', 'rate_hz'), '**%.3f**' % ratio if ratio == ratio else '-',
+        figure('%.3g / %.3g', 'interval_p99_ms', 'interval_max_ms'),
+        figure('%d', 'gaps_over_5ms'),
+        figure('%.2f', 'own_period_p99_ms', scale=rate / 1e3) + ' / '
+        + figure('%.3g', 'own_period_max_ms'), figure('%d', 'own_periods_over_5ms'),
+        figure('%.3g', 'busy_ms'), figure('%.3g / %.3g', 'late_p99_ms', 'lock_wait_p99_ms'))
 
 
 def _dynamic_error(commands, truth):
@@ -338,29 +376,35 @@ def main(argv=None):
         print(lines[-1], file=sys.stderr)
     window = 10.0 if args.quick else 60.0
     section = len(lines)
-    lines += ['', 'Against the ceiling (a bare rclpy node that only publishes a RackCommand from a '
-              'timer, next to a running sim_node; then the controller at the same rate, moving '
-              'between two goals; each counted by a separate process over %g s; the first row '
-              'of each rate gives the bare publisher\'s own arrivals):' % window, '',
-              '| rate [Hz] | ceiling delivered [Hz] | controller delivered [Hz] | ratio | '
-              'arrival interval p99 / max [ms] | intervals over 5 ms | controller period p99 '
-              '[periods] / max [ms] | busy per cycle [ms] |', '|---|---|---|---|---|---|---|---|']
+    lines += ['', 'The control loop against its ceiling, one after the other in this run, each '
+              'next to a running sim_node and counted by a separate process over %g s: the ceiling '
+              'is a bare rclpy node that only publishes a RackCommand from a timer; the controller '
+              'moves between two goals all along, its cycle run by an rclpy timer, by a thread '
+              'of its own woken at absolute deadlines (loop:=thread), and by that thread under '
+              'SCHED_FIFO (loop_priority:=%d). The floor is a thread that only wakes at absolute '
+              'deadlines, no ROS and no work (SCHED_FIFO %d): what this machine\'s scheduler '
+              'gives any loop. Own periods are each process\'s own cycle periods; late is how '
+              'long after its deadline the loop thread ran, lock wait how long it then waited '
+              'for the callbacks to release the core.' % (window, PRIORITY, PRIORITY), '',
+              '| rate [Hz] | loop | delivered [Hz] | ratio to the ceiling | arrival interval p99 '
+              '/ max [ms] | arrivals over 5 ms apart | own period p99 [periods] / max [ms] | own '
+              'periods over 5 ms | busy per cycle [ms] | late / lock wait p99 [ms] |',
+              '|---|---|---|---|---|---|---|---|---|---|']
     ceilings = []
     for rate in (500.0, 1000.0):
-        ceiling, ctrl = loop_ceiling(rate, window)
-        # The bare publisher's own arrivals: how much jitter rclpy shows here with no work.
-        lines.append('| %d | %.0f (the bare publisher) | - | - | %.3g / %.3g | %d | - | - |' % (
-            rate, ceiling['rate_hz'], ceiling['interval_p99_ms'], ceiling['interval_max_ms'],
-            ceiling['gaps_over_5ms']))
-        ratio = ctrl['rate_hz'] / ceiling['rate_hz'] if ceiling['rate_hz'] else float('nan')
-        ceilings.append({'rate': rate, 'ratio': ratio,
-                         **{'ceiling_' + k: v for k, v in ceiling.items()},
-                         **{'controller_' + k: v for k, v in ctrl.items()}})
-        lines.append('| %d | %.0f | %.0f | **%.3f** | %.3g / %.3g | %d | %.2f / %.3g | %.3g |' % (
-            rate, ceiling['rate_hz'], ctrl['rate_hz'], ratio, ctrl['interval_p99_ms'],
-            ctrl['interval_max_ms'], ctrl['gaps_over_5ms'], ctrl['own_period_p99_ms'] * rate
-            / 1e3, ctrl['own_period_max_ms'], ctrl['busy_ms']))
-        print(lines[-1], file=sys.stderr)
+        runs = [('floor (no ROS)', loop_floor(rate, window, PRIORITY)),
+                ('ceiling: bare timer publisher', publisher_run(rate, window)),
+                ('bare publisher, FIFO thread', publisher_run(rate, window, 'thread',
+                                                              PRIORITY)),
+                ('controller, timer', controller_run(rate, window)),
+                ('controller, thread', controller_run(rate, window, 'thread')),
+                ('controller, FIFO thread', controller_run(rate, window, 'thread', PRIORITY))]
+        ceiling = runs[1][1]['rate_hz']
+        for name, r in runs:
+            ratio = r['rate_hz'] / ceiling if 'rate_hz' in r and ceiling else float('nan')
+            ceilings.append({'rate': rate, 'loop': name, 'ratio': ratio, **r})
+            lines.append(_ceiling_row(rate, name, r, ratio))
+            print(lines[-1], file=sys.stderr)
     write_results(RESULTS, 'controller_ceiling', '\n'.join(lines[section + 1:]) + '\n',
                   ceilings)
     if args.ceiling_only:

@@ -1,9 +1,13 @@
 #!/usr/bin/env python3
 """The two helper processes of the control loop's ceiling (controller_benchmark.py).
 
-``loop_probe.py publish RATE SECONDS``: a bare rclpy node that only publishes one prefilled
-RackCommand (the racks of the home configuration) from a timer at RATE [Hz] for SECONDS: the
-most a Python timer loop on this executor delivers, the ceiling the controller is held to.
+``loop_probe.py publish RATE SECONDS [timer|thread [PRIORITY]]``: a bare rclpy node that only
+publishes one prefilled RackCommand (the racks of the home configuration) at RATE [Hz] for
+SECONDS, from a timer or a deadline thread: the most a Python loop on this executor delivers,
+the ceiling the controller is held to.
+
+``loop_probe.py floor RATE SECONDS [PRIORITY]``: a thread that only wakes at absolute deadlines
+(no ROS, no work): the periods this machine's scheduler gives any loop, the floor under both.
 
 ``loop_probe.py count TOPIC SECONDS``: counts the arrivals on TOPIC (``rack_command``, or
 ``joint_states``: a driver's cycles) for SECONDS from the first one, in a process of its own,
@@ -19,9 +23,19 @@ import time
 import numpy as np
 
 
-def publish(rate, seconds):
-    """Publish the home racks at ``rate`` for ``seconds``; print how many were published."""
+def publish(rate, seconds, loop='timer', priority=0):
+    """Publish the home racks at ``rate`` for ``seconds``; print what was published.
+
+    ``loop``: ``timer`` (an rclpy timer on a SingleThreadedExecutor) or ``thread`` (a thread of
+    its own that sleeps to absolute deadlines and publishes directly, the executor spinning
+    beside it), the two ways the controller can run its cycle; ``priority`` > 0 puts the thread
+    that publishes (the loop thread, or the executor's for a timer) under SCHED_FIFO. Prints
+    one JSON line: how many were published and the publisher's own periods (p99, max, how many
+    exceed 5 ms).
+    """
     import rclpy
+    from dsbeam_control.controller.loop import DeadlineLoop, set_realtime_priority
+    from dsbeam_control.controller.timing import CycleStats
     from dsbeam_control.kinematics import RACK_NAMES, ArmGeometry, rack_lengths_exact
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -34,13 +48,20 @@ def publish(rate, seconds):
     msg.position = rack_lengths_exact(ArmGeometry.default(), [0.2, 0, 0, 0, 0]).tolist()
     msg.velocity = [0.0] * 6
     msg.acceleration = [0.0] * 6
-    sent = [0]
+    stats = CycleStats(1.0 / rate, capacity=int(seconds * rate) + 1000)
+    clock = node.get_clock()
 
     def cycle():
-        msg.header.stamp = node.get_clock().now().to_msg()
+        stats.tick(time.monotonic())
+        msg.header.stamp = clock.now().to_msg()
         publisher.publish(msg)
-        sent[0] += 1
-    node.create_timer(1.0 / rate, cycle)
+    thread = None
+    if loop == 'thread':
+        thread = DeadlineLoop(1.0 / rate, cycle, name='probe_loop', priority=priority).start()
+        refused = thread.priority_refused
+    else:
+        node.create_timer(1.0 / rate, cycle)
+        refused = set_realtime_priority(priority)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     gc.freeze()          # as the stack's nodes do (node_tools.run_node)
@@ -51,9 +72,34 @@ def publish(rate, seconds):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        print(json.dumps({'published': sent[0]}), flush=True)
+        if thread is not None:
+            thread.stop()
+        print(json.dumps({'published': stats.count + 1, 'loop': loop, 'priority': priority,
+                          'priority_refused': refused, **_periods(stats)}), flush=True)
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _periods(stats):
+    """The period figures of a CycleStats as the probes print them."""
+    summary = stats.summary()
+    n = min(stats.count, len(stats.periods))
+    return {'period_p99_ms': 1e3 * summary['period_p99_s'],
+            'period_max_ms': 1e3 * summary['period_max_s'],
+            'periods_over_5ms': int(np.sum(stats.periods[:n] > 5e-3))}
+
+
+def floor(rate, seconds, priority=0):
+    """Wake at ``rate`` for ``seconds`` doing nothing; print the periods as JSON."""
+    from dsbeam_control.controller.loop import DeadlineLoop
+    from dsbeam_control.controller.timing import CycleStats
+    stats = CycleStats(1.0 / rate, capacity=int(seconds * rate) + 1000)
+    loop = DeadlineLoop(1.0 / rate, lambda: stats.tick(time.monotonic()), name='floor',
+                        priority=priority).start()
+    time.sleep(seconds)
+    loop.stop()
+    print(json.dumps({'loop': 'floor', 'priority': priority,
+                      'priority_refused': loop.priority_refused, **_periods(stats)}), flush=True)
 
 
 def count(topic, seconds):
@@ -101,15 +147,18 @@ def count(topic, seconds):
 
 
 def main(argv=None):
-    """``publish RATE SECONDS`` or ``count TOPIC SECONDS``."""
+    """``publish RATE SECONDS [LOOP [PRIORITY]]``, ``floor ...`` or ``count TOPIC SECONDS``."""
     argv = sys.argv[1:] if argv is None else argv
-    if len(argv) == 3 and argv[0] == 'publish':
-        publish(float(argv[1]), float(argv[2]))
+    if 3 <= len(argv) <= 5 and argv[0] == 'publish' and argv[3:4] in ([], ['timer'], ['thread']):
+        publish(float(argv[1]), float(argv[2]), *argv[3:4], *(int(v) for v in argv[4:]))
+    elif len(argv) in (3, 4) and argv[0] == 'floor':
+        floor(float(argv[1]), float(argv[2]), *(int(v) for v in argv[3:]))
     elif len(argv) == 3 and argv[0] == 'count' and argv[1] in ('rack_command', 'joint_states'):
         count(argv[1], float(argv[2]))
     else:
-        print('usage: loop_probe.py publish RATE SECONDS | count rack_command|joint_states '
-              'SECONDS', file=sys.stderr)
+        print('usage: loop_probe.py publish RATE SECONDS [timer|thread [PRIORITY]] | '
+              'floor RATE SECONDS [PRIORITY] | count rack_command|joint_states SECONDS',
+              file=sys.stderr)
         return 2
     return 0
 

@@ -235,7 +235,7 @@ def report(summary, rows):
         lines.append('| %s | %.1f | %.1f |' % (name, value, summary['rss_end_mib'][name]))
     if rows:
         lines += ['', '| window | t [s] | rate [Hz] | p99 period [ms] | max period [ms] | '
-                  'overruns in the last 20,000 cycles |', '|---|---|---|---|---|---|']
+                  'overruns in the last 60 s of cycles |', '|---|---|---|---|---|---|']
         for r in rows:
             lines.append('| %(window)d | %(t_s)g | %(achieved_rate_hz).1f | %(period_p99_ms).2f '
                          '| %(period_max_ms).2f | %(overruns)d |' % r)

@@ -3,6 +3,8 @@
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm
     rate: 250.0                # control rate [Hz] (50 .. 1000)
+    loop: thread               # thread (own thread, absolute deadlines) | timer (rclpy timer)
+    loop_priority: 50          # SCHED_FIFO priority of the loop thread (loop: thread); 0: off
     max_velocity: 0.05         # rack limits [m/s, m/s^2, m/s^3]
     max_acceleration: 0.5
     max_jerk: 10.0

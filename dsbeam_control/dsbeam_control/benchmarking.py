@@ -18,12 +18,17 @@ REPO_README = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
 
 
 def write_results(directory, stem, text, rows):
-    """Write ``<stem>.md`` (the text) and ``<stem>.csv`` (the rows, dicts) into ``directory``."""
+    """Write ``<stem>.md`` (the text) and ``<stem>.csv`` (the rows, dicts) into ``directory``.
+
+    The CSV's columns are every key of the rows, in the order they first appear; a row without
+    one leaves it empty.
+    """
     os.makedirs(directory, exist_ok=True)
     with open(os.path.join(directory, stem + '.md'), 'w') as stream:
         stream.write(text)
     with open(os.path.join(directory, stem + '.csv'), 'w', newline='') as stream:
-        writer = csv.DictWriter(stream, fieldnames=list(rows[0]))
+        columns = list(dict.fromkeys(k for row in rows for k in row))
+        writer = csv.DictWriter(stream, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
 

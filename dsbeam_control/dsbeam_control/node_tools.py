@@ -1,5 +1,6 @@
 """Helpers shared by the stack's nodes: parameters, guarded callbacks and the Jazzy main pattern."""
 
+import contextlib
 import functools
 import gc
 import inspect
@@ -52,11 +53,45 @@ class GuardedNode(Node):
       ``error_code=INTERNAL`` with the reason, and the node keeps its last good state.
     - ``declare_parameter`` accepts an integer for a double parameter (``rate:=500``) and turns
       a refused start-up value into :class:`StartupError` (one line, exit status 1).
+    - :meth:`serialize_callbacks` makes every guarded callback hold a lock while it runs (a
+      coroutine only between its awaits), for a node that also works on a thread of its own.
     """
 
     def __init__(self, name, **kwargs):
         super().__init__(name, **kwargs)
         self.callback_errors = 0
+        self._callback_lock = None
+
+    # ------------------------------------------------------------------------ serialization
+    def serialize_callbacks(self, lock):
+        """Hold ``lock`` (a threading.RLock) in every guarded callback from now on.
+
+        A coroutine callback holds it only while it runs, never across an await: a callback
+        waiting for a solver must not hold off the thread that shares the lock.
+        """
+        self._callback_lock = lock
+
+    def callback_section(self):
+        """The lock of :meth:`serialize_callbacks` as a context (none: a null context)."""
+        lock = self._callback_lock
+        return lock if lock is not None else contextlib.nullcontext()
+
+    def serialized(self, callback):
+        """``callback`` (a function or a coroutine function) holding the callback lock."""
+        if inspect.iscoroutinefunction(callback):
+            @functools.wraps(callback)
+            async def locked_async(*args):
+                lock = self._callback_lock
+                if lock is None:
+                    return await callback(*args)
+                return await LockedSteps(callback(*args), lock)
+            return locked_async
+
+        @functools.wraps(callback)
+        def locked(*args):
+            with self.callback_section():
+                return callback(*args)
+        return locked
 
     # ------------------------------------------------------------------------------ parameters
     def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
@@ -88,20 +123,27 @@ class GuardedNode(Node):
     def create_service(self, srv_type, srv_name, callback, **kwargs):
         """Create a service whose callback answers INTERNAL instead of raising."""
         return super().create_service(srv_type, srv_name,
-                                      self._guard(callback, 'service ' + srv_name, True),
+                                      self._guard(self.serialized(callback),
+                                                  'service ' + srv_name, True),
                                       **kwargs)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         """Create a subscription whose callback drops a message instead of raising."""
         return super().create_subscription(msg_type, topic,
-                                           self._guard(callback, 'topic ' + topic),
+                                           self._guard(self.serialized(callback),
+                                                       'topic ' + topic),
                                            qos_profile, **kwargs)
 
-    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
-        """Create a timer whose callback logs instead of raising."""
+    def create_timer(self, timer_period_sec, callback, *args, serialize=True, **kwargs):
+        """Create a timer whose callback logs instead of raising.
+
+        ``serialize=False``: the callback does not hold the callback lock (it takes it itself
+        where it must, for a part of its work).
+        """
         name = getattr(callback, '__name__', 'timer')
-        return super().create_timer(timer_period_sec, self._guard(callback, name), *args,
-                                    **kwargs)
+        return super().create_timer(timer_period_sec,
+                                    self._guard(self.serialized(callback) if serialize
+                                                else callback, name), *args, **kwargs)
 
     def on_callback_error(self, what, exc):
         """Bring the node to its safe state after a failed callback; say what that is.
@@ -110,13 +152,20 @@ class GuardedNode(Node):
         """
         return 'the node keeps its last good state'
 
-    def _guard(self, callback, what, service=False):
-        def fail(exc, args):
+    def report_callback_error(self, what, exc):
+        """Count and log a failed callback, bring the node to its safe state; return that."""
+        with self.callback_section():
             self.callback_errors += 1
             safe = self.on_callback_error(what, exc)
-            self.get_logger().error('%s: %s: %s (%s; %d so far)'
-                                    % (what, type(exc).__name__, exc, safe,
-                                       self.callback_errors), throttle_duration_sec=1.0)
+        self.get_logger().error('%s: %s: %s (%s; %d so far)'
+                                % (what, type(exc).__name__, exc, safe, self.callback_errors),
+                                throttle_duration_sec=1.0)
+        return safe
+
+    def _guard(self, callback, what, service=False):
+
+        def fail(exc, args):
+            safe = self.report_callback_error(what, exc)
             if not service:
                 return None
             response = args[1]
@@ -147,6 +196,32 @@ class GuardedNode(Node):
             except Exception as exc:  # noqa: BLE001 - the node's boundary: report, keep state
                 return fail(exc, args)
         return guarded
+
+
+class LockedSteps:
+    """Await ``coroutine``, holding ``lock`` only while it runs: not across its awaits."""
+
+    def __init__(self, coroutine, lock):
+        self._coroutine = coroutine
+        self._lock = lock
+
+    def __await__(self):
+        coroutine, value, error = self._coroutine, None, None
+        while True:
+            with self._lock:
+                try:
+                    waiting = (coroutine.send(value) if error is None
+                               else coroutine.throw(error))
+                except StopIteration as done:
+                    return done.value
+            value, error = None, None
+            try:
+                value = yield waiting
+            except GeneratorExit:
+                coroutine.close()
+                raise
+            except BaseException as exc:  # noqa: BLE001 - thrown into the task: passed on
+                error = exc
 
 
 # The drives' jump guards and consistency bound, parameters of sim_node and can_driver alike

@@ -1,10 +1,11 @@
-"""controller: task-space goals to the rack command stream, at a fixed rate from a timer.
+"""controller: task-space goals to the rack command stream, at a fixed rate.
 
 - ``~/move_to`` (dsbeam_msgs/MoveTo), ``~/stop`` and ``~/home`` (dsbeam_msgs/Command),
   ``~/follow_trajectory`` (dsbeam_msgs/FollowTaskTrajectory), ``~/target`` (dsbeam_msgs/TaskGoal,
   streaming: the latest wins, dropped after ``target_timeout``);
 - ``~/forward_kinematics`` and ``~/inverse_kinematics`` model queries;
-- subscribes ``joint_states`` and ``drive_status``; publishes ``rack_command`` every cycle, the
+- subscribes ``joint_states`` and ``drive_status``; publishes ``rack_command`` every cycle (from
+  a thread woken at absolute deadlines, or with ``loop:=timer`` from an rclpy timer), the
   estimated ``~/arm_state`` (dsbeam_msgs/ArmState) and ``diagnostics`` (rate, jitter, overruns,
   mode, goal) on every mode change and once a second.
 
@@ -12,6 +13,7 @@ Every name is relative: ``--ros-args -r __ns:=/left`` moves the whole interface 
 """
 
 import dataclasses
+import threading
 import time
 
 import numpy as np
@@ -52,6 +54,7 @@ from .core import (
     tip_goal_configuration,
 )
 from .follow import follow_trajectory
+from .loop import MAX_PRIORITY, DeadlineLoop, share_interpreter_lock_promptly
 from .offload import Offload
 from .queries import forward_kinematics, inverse_kinematics
 from .timing import CycleStats
@@ -68,6 +71,8 @@ def diagnostic_name(node_name):
     return '%s: %s' % (node_name, DIAGNOSTIC_TASK)
 
 
+LOOPS = ('thread', 'timer')     # what runs the control cycle (the loop parameter)
+
 GEOMETRY_PARAMETERS = (
     Param('geometry_file', '', 'arm geometry YAML; empty: the embedded default'),)
 
@@ -76,6 +81,11 @@ def controller_parameters(geometry):
     """The controller's parameters (after geometry_file: the rack limits come from the arm)."""
     return (
         Param('rate', 250.0, 'control rate [Hz]', 50.0, 1000.0),
+        Param('loop', 'thread', 'what runs the control cycle: a thread of its own woken at '
+              'absolute deadlines, or an rclpy timer on the executor', choices=LOOPS),
+        Param('loop_priority', 50, 'SCHED_FIFO priority of the loop thread (loop:=thread); 0: '
+              'normal scheduling; refused by the system: normal scheduling and a warning', 0,
+              MAX_PRIORITY),
         Param('max_velocity', geometry.rack_max_velocity, 'rack velocity limit [m/s]', 1e-6,
               geometry.rack_max_velocity, read_only=False),
         Param('max_acceleration', geometry.rack_max_acceleration,
@@ -130,6 +140,12 @@ class ControllerNode(GuardedNode):
             raise SystemExit('controller: %s' % exc) from None
         self.geometry = geometry
         values = declare_table(self, controller_parameters(geometry), self._apply_parameter)
+        self._loop = None
+        if values['loop'] == 'thread':
+            # The cycle runs on its own thread; the callbacks share the core with it.
+            self._core_lock = threading.RLock()
+            self.serialize_callbacks(self._core_lock)
+            share_interpreter_lock_promptly()
         rate = values['rate']
         self.core = ControllerCore(
             geometry, rate, Limits(values['max_velocity'], values['max_acceleration'],
@@ -177,12 +193,22 @@ class ControllerNode(GuardedNode):
                             callback_group=solving)
         self.create_service(InverseKinematics, '~/inverse_kinematics', self._on_ik,
                             callback_group=solving)
-        ActionServer(self, FollowTaskTrajectory, '~/follow_trajectory', self._execute_follow,
-                     goal_callback=self._accept_follow,
+        ActionServer(self, FollowTaskTrajectory, '~/follow_trajectory',
+                     self.serialized(self._execute_follow), goal_callback=self._accept_follow,
                      cancel_callback=lambda _: CancelResponse.ACCEPT)
-        self.create_timer(1.0 / rate, self._cycle)
-        self.create_timer(0.02, self._publish_state)
-        self.create_timer(1.0, self._publish_diagnostics)
+        # These two take the callback lock themselves, only to read the core.
+        self.create_timer(0.02, self._publish_state, serialize=False)
+        self.create_timer(1.0, self._publish_diagnostics, serialize=False)
+        if values['loop'] == 'thread':
+            self._loop = DeadlineLoop(
+                1.0 / rate, self._cycle, name='control_loop', lock=self._core_lock,
+                on_error=lambda exc: self.report_callback_error('control loop', exc),
+                priority=values['loop_priority']).start()
+            if self._loop.priority_refused:
+                self.get_logger().warning('%s: the loop runs with normal scheduling'
+                                          % self._loop.priority_refused)
+        else:
+            self.create_timer(1.0 / rate, self._cycle)
 
     def on_callback_error(self, what, exc):
         """A failed callback may have started a motion it did not report: brake and hold."""
@@ -195,6 +221,10 @@ class ControllerNode(GuardedNode):
     # ------------------------------------------------------------------------------ parameters
     def _apply_parameter(self, name, value):
         """A run-time change of a writable parameter, already checked against its row."""
+        with self.callback_section():
+            self._apply_checked(name, value)
+
+    def _apply_checked(self, name, value):
         core = self.core
         if name in ('max_velocity', 'max_acceleration', 'max_jerk'):
             limits = dataclasses.asdict(core.limits)
@@ -449,14 +479,17 @@ class ControllerNode(GuardedNode):
 
     # ---------------------------------------------------------------------------------- state
     def _publish_state(self):
-        if self.core.mode == Mode.WAITING:
+        # The estimate is computed outside the callback lock (it takes about a millisecond, a
+        # late cycle of loop:=thread): the core replaces, never mutates, the arrays read here.
+        with self.callback_section():
+            mode, measured, config = self.core.mode, self.core.measured, self.core.config
+        if mode == Mode.WAITING:
             return
         try:
-            est = configuration_from_racks(self.geometry, self.core.measured,
-                                           initial=self.core.config, tol=1e-9)
+            est = configuration_from_racks(self.geometry, measured, initial=config, tol=1e-9)
             p, rot = self.state_tier.tip_pose(self.geometry, est.x)
-            snapshot = ArmSnapshot(self.core.measured, est.x, p, rot, None, None, est.residual,
-                                   est.residual_vector / self.core.measured, np.zeros(0),
+            snapshot = ArmSnapshot(measured, est.x, p, rot, None, None, est.residual,
+                                   est.residual_vector / measured, np.zeros(0),
                                    'exact_3d', 'estimate from joint_states', (), True, 'ok')
         except KinematicsError as exc:
             self.get_logger().warning('state estimate failed: %s' % exc,
@@ -466,22 +499,32 @@ class ControllerNode(GuardedNode):
         self.state_pub.publish(arm_state_msg(snapshot, self.get_clock().now().to_msg()))
 
     def destroy_node(self):
-        """Stop the solver thread before the node goes."""
+        """Stop the control loop and the solver before the node goes."""
+        if self._loop is not None:
+            self._loop.stop()
         self._offload.close()
         return super().destroy_node()
 
     def _publish_diagnostics(self):
+        # The statistics are read outside the callback lock (the loop thread writes their
+        # rings meanwhile: a torn read moves one figure by one cycle at most).
         summary = self.stats.summary()
+        if self._loop is not None:
+            summary.update(self._loop.profile())
+        with self.callback_section():
+            mode, message, goal = self.core.mode, self.core.message, self.core.goal
+            self._diagnosed_mode = mode
         status = DiagnosticStatus(name=diagnostic_name(self.get_fully_qualified_name()),
-                                  hardware_id='dsbeam')
-        status.level = DiagnosticStatus.OK if self.core.mode not in (
+                                  hardware_id='dsbeam', message=message)
+        status.level = DiagnosticStatus.OK if mode not in (
             Mode.FEEDBACK_LOST, Mode.DRIVES_OFF) else DiagnosticStatus.WARN
-        status.message = self.core.message
         status.values = [KeyValue(key=k, value='%.6g' % v) for k, v in summary.items()]
-        status.values.append(KeyValue(key='mode', value=self.core.mode.name))
+        status.values.append(KeyValue(key='mode', value=mode.name))
+        status.values.append(KeyValue(key='loop', value='timer' if self._loop is None else
+                                      'thread'))
+        if self._loop is not None:
+            status.values.append(KeyValue(key='loop_scheduling', value=self._loop.scheduling))
         status.values.append(KeyValue(key='callback_errors', value=str(self.callback_errors)))
-        self._diagnosed_mode = self.core.mode
-        goal = self.core.goal
         status.values.append(KeyValue(key='goal', value='none' if goal is None else
                                       ' '.join('%.5g' % v for v in goal[0])))
         msg = DiagnosticArray(status=[status])

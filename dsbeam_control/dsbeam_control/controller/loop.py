@@ -1,0 +1,164 @@
+"""A fixed-rate loop on a thread of its own, woken at absolute deadlines (no rclpy import).
+
+The controller's default way to run its cycle (``loop:=thread``; ``loop:=timer`` runs it from an
+rclpy timer): the executor thread keeps the callbacks, this thread only runs the cycle. Deadlines
+are absolute (start + k periods), so a late wake-up does not shift the ones after it; a cycle
+that falls more than one period behind starts the schedule again from now instead of running
+the missed cycles back to back (the trajectory advances by the time that passed either way).
+"""
+
+import contextlib
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+
+MAX_PRIORITY = 99     # the highest SCHED_FIFO priority on Linux
+
+# [s] The interpreter's switch interval beside a loop thread. A thread that wants the GIL waits
+# this long before it asks the holder to let go (Python's default: 5 ms); the loop thread wakes
+# at its deadline and then waits for the executor thread's Python work. Measured at 500 Hz
+# (controller benchmark): the loop's period p99 1.67 periods with 5 ms, 1.27 with 0.1 ms and
+# 1.21 with 0.05 ms; the cost is a hand-over every 50 us only while two threads want the lock.
+SWITCH_INTERVAL = 5e-5
+
+
+def share_interpreter_lock_promptly():
+    """Shorten the process's switch interval to SWITCH_INTERVAL (never lengthen it)."""
+    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
+
+
+def set_realtime_priority(priority):
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1 to 99); 0 leaves it as is.
+
+    Returns '' when done (or not asked), else why not (the thread keeps its scheduling): a
+    process without the right (CAP_SYS_NICE, ``ulimit -r``) runs on, only less punctual.
+    """
+    priority = int(priority)
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError('a real-time priority is 0 (off) to %d, got %r' % (MAX_PRIORITY,
+                                                                           priority))
+    if priority == 0:
+        return ''
+    if not hasattr(os, 'sched_setscheduler'):
+        return 'SCHED_FIFO is not available on this system'
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return 'SCHED_FIFO priority %d refused: %s' % (priority, exc.strerror or exc)
+    return ''
+
+
+class DeadlineLoop:
+    """Run ``cycle()`` every ``period`` seconds on a daemon thread.
+
+    Parameters
+    ----------
+    period : float
+        The cycle period [s], > 0.
+    cycle : callable
+        Called with no argument once per period. An exception it raises goes to ``on_error``
+        and the loop goes on (the next cycle is the caller's safe state to restore).
+    name : str
+        The thread's name.
+    on_error : callable, optional
+        ``on_error(exc)``; without it an exception ends the loop.
+    lock : threading.Lock or RLock, optional
+        Held while ``cycle()`` runs (the state it shares with other threads).
+    priority : int
+        SCHED_FIFO priority of the thread (1 to 99), 0: the process's own scheduling. Whether
+        it was granted is in ``priority_refused`` ('' when granted) once the loop runs.
+    clock : callable
+        The monotonic clock [s] the deadlines are counted on.
+    """
+
+    def __init__(self, period, cycle, name='control_loop', on_error=None, lock=None,
+                 priority=0, clock=time.monotonic, capacity=30000):
+        period = float(period)
+        if not period > 0.0:
+            raise ValueError('a loop period must be > 0 s, got %r' % period)
+        self.period = period
+        self._cycle = cycle
+        self._lock = lock if lock is not None else contextlib.nullcontext()
+        # Per cycle, in preallocated rings: how late the thread ran after its deadline (the
+        # scheduler and the interpreter lock), and how long it then waited for ``lock``.
+        self.late = np.zeros(capacity)
+        self.lock_wait = np.zeros(capacity)
+        self.cycles = 0
+        if not 0 <= int(priority) <= MAX_PRIORITY:
+            raise ValueError('a real-time priority is 0 (off) to %d, got %r' % (MAX_PRIORITY,
+                                                                               priority))
+        self.priority = int(priority)
+        self.priority_refused = None    # set by the thread when it starts
+        self._started = threading.Event()
+        self._on_error = on_error
+        self._clock = clock
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self.restarts = 0       # times the schedule fell more than a period behind
+
+    def start(self, timeout=1.0):
+        """Start the thread (waiting up to ``timeout`` s for it to run); returns self."""
+        self._thread.start()
+        self._started.wait(timeout)
+        return self
+
+    def stop(self, timeout=1.0):
+        """Ask the loop to end and wait up to ``timeout`` s for it; returns whether it ended."""
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    @property
+    def scheduling(self):
+        """How the thread is scheduled: 'SCHED_FIFO <priority>', or 'normal' and why."""
+        if self.priority and not self.priority_refused:
+            return 'SCHED_FIFO %d' % self.priority
+        return 'normal' + (' (%s)' % self.priority_refused if self.priority_refused else '')
+
+    @property
+    def running(self):
+        """Whether the thread is running."""
+        return self._thread.is_alive()
+
+    def profile(self):
+        """Dict of the recorded cycles: lateness and lock wait p50, p99, max [s]."""
+        n = min(self.cycles, len(self.late))
+        out = {}
+        for name, values in (('late', self.late[:n]), ('lock_wait', self.lock_wait[:n])):
+            p50, p99 = np.percentile(values, (50, 99)) if n else (0.0, 0.0)
+            out.update({name + '_p50_s': float(p50), name + '_p99_s': float(p99),
+                        name + '_max_s': float(values.max()) if n else 0.0})
+        return out
+
+    def _run(self):
+        self.priority_refused = set_realtime_priority(self.priority)
+        self._started.set()
+        clock, late, lock_wait = self._clock, self.late, self.lock_wait
+        deadline = clock()
+        while True:
+            deadline += self.period
+            delay = deadline - clock()
+            if delay > 0.0:
+                if self._stop.wait(delay):
+                    return
+            elif self._stop.is_set():
+                return
+            woke = clock()
+            k = self.cycles % len(late)
+            late[k] = woke - deadline
+            if woke - deadline > self.period:
+                self.restarts += 1
+                deadline = woke
+            try:
+                with self._lock:
+                    lock_wait[k] = clock() - woke
+                    self._cycle()
+            except Exception as exc:  # noqa: BLE001 - the loop's boundary: report, go on
+                if self._on_error is None:
+                    raise
+                self._on_error(exc)
+            self.cycles += 1

@@ -1,0 +1,205 @@
+"""The controller's deadline loop and the callback lock it shares (no ROS graph)."""
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from dsbeam_control.controller.loop import (
+    SWITCH_INTERVAL,
+    DeadlineLoop,
+    set_realtime_priority,
+    share_interpreter_lock_promptly,
+)
+from dsbeam_control.node_tools import LockedSteps
+
+PERIOD = 0.004
+
+
+def _run_until(loop, predicate, timeout=30.0):
+    """Start ``loop``, wait (awake time is not needed: generous) for ``predicate``, stop."""
+    loop.start()
+    end = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < end:
+        time.sleep(0.005)
+    assert loop.stop(), 'the loop did not end when asked'
+    return predicate()
+
+
+@pytest.mark.parametrize('period, priority', [(0.0, 0), (-1e-3, 0), (float('nan'), 0),
+                                              (1e-3, -1), (1e-3, 100)])
+def test_bad_periods_and_priorities_are_refused_by_name(period, priority):
+    with pytest.raises(ValueError, match='period|priority'):
+        DeadlineLoop(period, lambda: None, priority=priority)
+
+
+def test_a_late_cycle_starts_the_schedule_again_instead_of_a_burst():
+    calls = []
+
+    def cycle():
+        calls.append(time.monotonic())
+        if len(calls) == 3:
+            time.sleep(6 * PERIOD)        # the 4th deadline and the next ones are missed
+    loop = DeadlineLoop(PERIOD, cycle)
+    assert _run_until(loop, lambda: len(calls) >= 8)
+    assert loop.restarts >= 1
+    # Late, the 4th cycle runs at once; the 5th is a period after it, not back to back (the
+    # missed cycles are not made up). A loaded machine only lengthens these gaps.
+    assert calls[4] - calls[3] >= 0.5 * PERIOD
+    assert loop.cycles >= 8 and loop.profile()['late_max_s'] >= 5 * PERIOD
+
+
+def test_a_failing_cycle_is_reported_and_the_loop_goes_on():
+    errors, calls = [], []
+
+    def cycle():
+        calls.append(None)
+        if len(calls) == 2:
+            raise RuntimeError('cycle two fails')
+    loop = DeadlineLoop(PERIOD, cycle, on_error=errors.append)
+    assert _run_until(loop, lambda: len(calls) >= 5)
+    assert [str(e) for e in errors] == ['cycle two fails']
+
+
+def test_without_an_error_handler_a_failing_cycle_ends_the_loop(monkeypatch):
+    # The thread's exception goes to threading.excepthook; keep it out of the test log.
+    monkeypatch.setattr(threading, 'excepthook', lambda args: None)
+    loop = DeadlineLoop(PERIOD, lambda: 1 / 0).start()
+    end = time.monotonic() + 30.0
+    while loop.running and time.monotonic() < end:
+        time.sleep(0.005)
+    assert not loop.running
+
+
+def test_the_cycle_holds_the_lock_and_its_wait_is_recorded():
+    lock = threading.Lock()
+    held = []
+
+    def cycle():
+        held.append(not lock.acquire(blocking=False))   # taken: the loop holds it
+    loop = DeadlineLoop(PERIOD, cycle, lock=lock)
+    with lock:                        # held here first: the loop's first cycle must wait
+        loop.start()
+        time.sleep(10 * PERIOD)
+    end = time.monotonic() + 30.0
+    while len(held) < 5 and time.monotonic() < end:
+        time.sleep(0.005)
+    assert loop.stop()
+    assert held and all(held)
+    assert loop.profile()['lock_wait_max_s'] >= 5 * PERIOD
+
+
+def test_a_loop_stops_from_its_own_cycle():
+    loops = []
+
+    def cycle():
+        assert loops[0].stop() is False     # its own thread: it cannot have ended yet
+    loops.append(DeadlineLoop(PERIOD, cycle, on_error=lambda exc: None))
+    loops[0].start()
+    end = time.monotonic() + 30.0
+    while loops[0].running and time.monotonic() < end:
+        time.sleep(0.005)
+    assert not loops[0].running and loops[0].cycles == 1
+
+
+def test_the_real_time_priority_is_set_or_refused_with_a_reason():
+    assert set_realtime_priority(0) == ''
+    with pytest.raises(ValueError, match='0 \\(off\\) to 99, got 120'):
+        set_realtime_priority(120)
+    result = []
+
+    def probe():
+        refused = set_realtime_priority(3)
+        result.append((refused, os.sched_getscheduler(0)))
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join(10.0)
+    refused, policy = result[0]
+    if refused:                                   # a process without the right
+        assert 'SCHED_FIFO priority 3 refused' in refused and policy == os.SCHED_OTHER
+    else:
+        assert policy == os.SCHED_FIFO
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER    # only that thread changed
+
+
+def test_an_unprivileged_process_is_refused_and_told_why():
+    drop = 'os.setgroups([]); os.setgid(65534); os.setuid(65534)' if os.geteuid() == 0 else ''
+    code = ('import os\nfrom dsbeam_control.controller.loop import set_realtime_priority\n'
+            '%s\nprint(repr(set_realtime_priority(10)))' % drop)
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout
+    assert 'SCHED_FIFO priority 10 refused' in out
+
+
+class _Step:
+    """An awaitable that suspends its coroutine once (as an rclpy Future not yet done)."""
+
+    def __await__(self):
+        yield None
+        return 'resumed'
+
+
+def test_a_locked_coroutine_holds_the_lock_only_while_it_runs():
+    lock = threading.RLock()
+    seen = []
+
+    async def callback():
+        seen.append(lock._is_owned())
+        seen.append(await _Step())
+        seen.append(lock._is_owned())
+        return 'done'
+
+    async def outer():
+        return await LockedSteps(callback(), lock)
+    coroutine = outer()
+    coroutine.send(None)                          # runs up to the first suspension
+    assert seen == [True] and not lock._is_owned()
+    with pytest.raises(StopIteration) as finished:
+        coroutine.send(None)
+    assert finished.value.value == 'done' and seen == [True, 'resumed', True]
+    assert not lock._is_owned()
+
+
+def test_an_exception_thrown_into_a_locked_coroutine_reaches_it():
+    lock = threading.RLock()
+
+    async def callback():
+        try:
+            await _Step()
+        except KeyError:
+            return 'caught'
+
+    async def outer():
+        return await LockedSteps(callback(), lock)
+    coroutine = outer()
+    coroutine.send(None)
+    with pytest.raises(StopIteration) as finished:
+        coroutine.throw(KeyError('thrown'))
+    assert finished.value.value == 'caught' and not lock._is_owned()
+
+
+def test_the_loop_says_how_it_is_scheduled():
+    normal = DeadlineLoop(PERIOD, lambda: None)
+    assert _run_until(normal, lambda: normal.cycles >= 1) and normal.scheduling == 'normal'
+    fifo = DeadlineLoop(PERIOD, lambda: None, priority=2)
+    assert _run_until(fifo, lambda: fifo.cycles >= 1)
+    if fifo.priority_refused:
+        assert fifo.scheduling == 'normal (%s)' % fifo.priority_refused
+    else:
+        assert fifo.scheduling == 'SCHED_FIFO 2'
+
+
+def test_the_switch_interval_is_shortened_never_lengthened():
+    before = sys.getswitchinterval()
+    try:
+        sys.setswitchinterval(0.005)
+        share_interpreter_lock_promptly()
+        # Python keeps the interval in whole microseconds.
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL, abs=1e-6)
+        sys.setswitchinterval(SWITCH_INTERVAL / 2)
+        share_interpreter_lock_promptly()
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL / 2, abs=1e-6)
+    finally:
+        sys.setswitchinterval(before)
