@@ -196,10 +196,10 @@ def test_the_switch_interval_is_shortened_never_lengthened():
     try:
         sys.setswitchinterval(0.005)
         share_interpreter_lock_promptly()
-        # Python keeps the interval in whole microseconds.
-        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL, abs=1e-6)
+        # Python keeps the interval in whole microseconds, truncated.
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL, abs=1.5e-6)
         sys.setswitchinterval(SWITCH_INTERVAL / 2)
         share_interpreter_lock_promptly()
-        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL / 2, abs=1e-6)
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL / 2, abs=1.5e-6)
     finally:
         sys.setswitchinterval(before)

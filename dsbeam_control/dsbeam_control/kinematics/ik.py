@@ -40,6 +40,7 @@ BOUNDARY_SHARE = 0.25   # of the table on the limits: solutions there are hard t
 # the nearest start converges in 9 of 10, one of the next five in most of the rest).
 TABLED_STARTS = 6
 QUICK_ITERATIONS = 12
+RESTARTS = 3          # fresh-damping restarts of a full try that ran out of iterations
 CLOSE_SEED = 1e-3     # [m] of residual: a seed this close goes first without asking the table
 STARTS_POOL = 32      # the tabled starts are picked among this many nearest poses ...
 STARTS_SPREAD = 0.25  # ... each this far from the others (StartTable.nearest)
@@ -252,6 +253,18 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     """
     target_p, target_d = validate_target(position, direction)
     model = make_tier(tier) if isinstance(tier, str) else tier
+    def resumed(x):
+        # A full try from x, and again from where it stopped while it was still descending
+        # when its iterations ran out: on an ill-conditioned target (condition numbers of 1e5
+        # near a loop) the damping grows as the solver crawls along a valley, and from the
+        # same point with the damping reset it converges in a few iterations (measured).
+        yield x, max_iterations
+        for _ in range(RESTARTS):
+            last, cap = tries[-1]
+            if last.converged or last.iterations < cap:
+                return
+            yield last.x, max_iterations
+
     def starts():
         # First quick tries, each cut short after QUICK_ITERATIONS: the seed when it is at
         # least as close to the target as the nearest tabled pose (a warm start, and the
@@ -273,10 +286,16 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
             yield warm, quick
         for start in tabled:
             yield start, quick
-        if best is not None:   # the enclosing loop's best, as it stands now
-            yield best.x, max_iterations
-            for start in inward_starts(geometry, best.x):
+        ends = sorted((r for r, cap in tries if cap < max_iterations), key=_cost)
+        if ends:    # the quick tries' ends, the closest first
+            yield from resumed(ends[0].x)
+            for start in inward_starts(geometry, ends[0].x):
                 yield start, quick
+        # The other quick tries go on next: near a loop of the arm (its tip back at the base)
+        # most starts lead into one local minimum a millimetre off, which the closest quick
+        # try may be heading for, while a start further off reaches the solution.
+        for result in ends[1:]:
+            yield from resumed(result.x)
         if warm is not None:
             yield warm, max_iterations
         yield arc_guess(geometry, target_p), max_iterations
@@ -284,11 +303,13 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
             yield start, max_iterations
 
     best = None
+    tries = []     # (result, iteration cap) of each try so far: starts() reads them
     total_iterations = 0
     for start, iterations in starts():
         result = _levenberg_marquardt(geometry, model, start, target_p, target_d, position_tol,
                                       direction_tol, iterations)
         total_iterations += result.iterations
+        tries.append((result, iterations))
         if best is None or _cost(result) < _cost(best):
             best = result
         if result.converged:
