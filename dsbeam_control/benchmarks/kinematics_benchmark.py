@@ -269,7 +269,40 @@ def fmt(value, unit=''):
     return '%.1e' % value
 
 
-def write_outputs(rows, ik, cold, sweep, targets, header):
+# The configuration set's near-closed circle (rounded): constant curvature turning by 6.26 rad,
+# the tip 1 mm from the base.
+LOOP = np.array([0.2045, -18.188, -25.0062, 1.865, 2.5642])
+
+
+def loop_neighbours(geometry, count, spread=3e-3):
+    """Cold IK (no seed) of ``count`` seeded neighbours of LOOP, per tier.
+
+    Each is LOOP with every coordinate perturbed by ``spread`` (relative, normal) and its
+    bending plane turned about z by a uniform angle. Returns rows: converged count, median and
+    maximum time.
+    """
+    rows = []
+    for tier_name in ('planar', 'exact_3d'):
+        tier = make_tier(tier_name)
+        rng = np.random.default_rng(21)
+        times, converged = [], 0
+        for _ in range(count):
+            x = LOOP * (1 + spread * rng.standard_normal(5))
+            c, s = np.cos(rng.uniform(0, 2 * np.pi)), np.sin(rng.uniform(0, 2 * np.pi))
+            turn = np.array([[c, -s], [s, c]])
+            x[1:3], x[3:5] = turn @ x[1:3], turn @ x[3:5]
+            p, rot = tier.tip_pose(geometry, x)
+            start = time.perf_counter()
+            result = solve_ik(geometry, p, rot[:, 2], tier=tier, position_tol=1e-6,
+                              direction_tol=1e-6)
+            times.append(time.perf_counter() - start)
+            converged += result.converged
+        rows.append({'tier': tier_name, 'count': count, 'converged': converged,
+                     'median_time_s': float(np.median(times)), 'max_time_s': max(times)})
+    return rows
+
+
+def write_outputs(rows, ik, cold, sweep, loops, targets, header):
     """Write the CSV and the Markdown table; return the Markdown text."""
     lines = [header, '',
              '| quantity | tier | resolution | rack error [m] | rack error, typical bends [m] '
@@ -312,6 +345,13 @@ def write_outputs(rows, ik, cold, sweep, targets, header):
                           r['count'] - r['converged'], ', '.join(
                               '%.2f' % a for a in r['unsolved_turning_rad'])))
                       if r['unsolved_turning_rad'] else '', r['median_turning_rad'])]
+    lines += ['', 'Cold IK near a loop: %d seeded neighbours of the set\'s near-closed circle '
+              '(L = %.4g m turning by %.2f rad; each coordinate perturbed by 0.3 %%, the bending '
+              'plane turned at random): %s.' % (loops[0]['count'], LOOP[0], turning_angle(LOOP),
+                                                '; '.join(
+        '%s tier %d converged, median %.3g ms, longest %.3g ms' % (
+            r['tier'], r['converged'], r['median_time_s'] * 1e3, r['max_time_s'] * 1e3)
+        for r in loops))]
     lines += ['', 'Targets (medians on this machine):', '']
     lines += ['- %s: %s (%s)' % t for t in targets]
     text = '\n'.join(lines) + '\n'
@@ -404,7 +444,8 @@ def main(argv=None):
     header = ('Kinematics benchmark: %d configurations (seeded, plus extremes); %s, Python %s, '
               'numpy %s; %s' % (len(xs), platform.machine(), platform.python_version(),
                                 np.__version__, time.strftime('%Y-%m-%d')))
-    text = write_outputs(rows, ik, cold, sweep, targets, header)
+    loops = loop_neighbours(geometry, 10 if args.quick else 40)
+    text = write_outputs(rows, ik, cold, sweep, loops, targets, header)
     print(text)
     os.makedirs(RESULTS, exist_ok=True)
     plot(rows)

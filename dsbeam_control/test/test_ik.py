@@ -190,3 +190,29 @@ def test_start_table_has_no_start_for_a_target_at_an_overflowing_distance(geomet
     starts, distances = table.nearest(np.array([0.0, 0.0, 1e200]), np.array([0.0, 0.0, 1.0]),
                                       6, 32, 0.25)
     assert starts.shape == (0, 5) and distances.shape == (0,)
+
+
+def _tried(x, converged, iterations):
+    from dsbeam_control.kinematics.ik import IKResult
+    return IKResult(np.asarray(x, dtype=float), converged, 1e-3, 1e-3, iterations,
+                    np.zeros(3), np.eye(3), '')
+
+
+def test_a_try_that_ran_out_of_iterations_restarts_from_its_end_a_few_times():
+    from dsbeam_control.kinematics import ik
+    tries = []
+    starts = ik._resumed(tries, [0.2, 1, 2, 3, 4], 60)
+    assert next(starts)[0] == [0.2, 1, 2, 3, 4]
+    for k in range(ik.RESTARTS):          # each time out of iterations: again from its end
+        tries.append((_tried([0.2, k, 0, 0, 0], False, 60), 60))
+        x, cap = next(starts)
+        np.testing.assert_array_equal(x, [0.2, k, 0, 0, 0])
+        assert cap == 60
+    tries.append((_tried([0.2, 9, 0, 0, 0], False, 60), 60))
+    assert list(starts) == []             # at most RESTARTS restarts
+    for ended in (_tried([0.2, 0, 0, 0, 0], True, 7), _tried([0.2, 0, 0, 0, 0], False, 31)):
+        tries = []
+        starts = ik._resumed(tries, [0.2, 0, 0, 0, 0], 60)
+        next(starts)
+        tries.append((ended, 60))         # converged, or stopped with no descent left
+        assert list(starts) == []

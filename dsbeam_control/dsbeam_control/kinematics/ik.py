@@ -253,59 +253,11 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     """
     target_p, target_d = validate_target(position, direction)
     model = make_tier(tier) if isinstance(tier, str) else tier
-    def resumed(x):
-        # A full try from x, and again from where it stopped while it was still descending
-        # when its iterations ran out: on an ill-conditioned target (condition numbers of 1e5
-        # near a loop) the damping grows as the solver crawls along a valley, and from the
-        # same point with the damping reset it converges in a few iterations (measured).
-        yield x, max_iterations
-        for _ in range(RESTARTS):
-            last, cap = tries[-1]
-            if last.converged or last.iterations < cap:
-                return
-            yield last.x, max_iterations
-
-    def starts():
-        # First quick tries, each cut short after QUICK_ITERATIONS: the seed when it is at
-        # least as close to the target as the nearest tabled pose (a warm start, and the
-        # solution nearest the current arm), then the nearest tabled starts. Then full tries,
-        # lazily (the fallback grid costs time only when everything before it failed), the
-        # first from the best quick try's end: near folds of the workspace (Jacobian condition
-        # numbers of 1e6) a try can crawl in a flat valley with its damping grown, and the
-        # same point converges in a few iterations with the damping reset (measured).
-        quick = min(QUICK_ITERATIONS, max_iterations)
-        warm = None if seed is None else _project(geometry, as_config_vector(seed))
-        near = np.inf if warm is None else _residual_norm(model, geometry, warm, target_p,
-                                                          target_d)
-        if near <= CLOSE_SEED:
-            yield warm, quick   # a warm start: the table is not even asked
-        tabled, distances = start_table(geometry, model).nearest(
-            target_p, target_d, TABLED_STARTS, STARTS_POOL, STARTS_SPREAD)
-        if warm is not None and CLOSE_SEED < near <= (distances[0] if len(distances)
-                                                       else np.inf):
-            yield warm, quick
-        for start in tabled:
-            yield start, quick
-        ends = sorted((r for r, cap in tries if cap < max_iterations), key=_cost)
-        if ends:    # the quick tries' ends, the closest first
-            yield from resumed(ends[0].x)
-            for start in inward_starts(geometry, ends[0].x):
-                yield start, quick
-        # The other quick tries go on next: near a loop of the arm (its tip back at the base)
-        # most starts lead into one local minimum a millimetre off, which the closest quick
-        # try may be heading for, while a start further off reaches the solution.
-        for result in ends[1:]:
-            yield from resumed(result.x)
-        if warm is not None:
-            yield warm, max_iterations
-        yield arc_guess(geometry, target_p), max_iterations
-        for start in fallback_starts(geometry, target_p):
-            yield start, max_iterations
-
     best = None
-    tries = []     # (result, iteration cap) of each try so far: starts() reads them
+    tries = []     # (result, iteration cap) of each try so far: the starts read them
     total_iterations = 0
-    for start, iterations in starts():
+    for start, iterations in _starts(geometry, model, target_p, target_d, seed, max_iterations,
+                                     tries):
         result = _levenberg_marquardt(geometry, model, start, target_p, target_d, position_tol,
                                       direction_tol, iterations)
         total_iterations += result.iterations
@@ -315,6 +267,64 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
         if result.converged:
             break
     return dataclasses.replace(best, iterations=total_iterations)
+
+
+def _resumed(tries, x, max_iterations):
+    """A full try from ``x``; again from where it stopped, while its iterations ran out.
+
+    On an ill-conditioned target (condition numbers of 1e5 near a loop) the damping grows as
+    the solver crawls along a valley; from the same point with the damping reset it converges
+    in a few iterations (measured). ``tries`` is the solver's list of (result, cap), appended
+    as the tries run; up to RESTARTS restarts.
+    """
+    yield x, max_iterations
+    for _ in range(RESTARTS):
+        last, cap = tries[-1]
+        if last.converged or last.iterations < cap:
+            return
+        yield last.x, max_iterations
+
+
+def _starts(geometry, model, target_p, target_d, seed, max_iterations, tries):
+    """The starts of :func:`solve_ik`, lazily: (configuration (5,), iteration cap) pairs.
+
+    ``tries`` is the solver's list of (result, cap) so far: later starts depend on them.
+    """
+    # First quick tries, each cut short after QUICK_ITERATIONS: the seed when it is at
+    # least as close to the target as the nearest tabled pose (a warm start, and the
+    # solution nearest the current arm), then the nearest tabled starts. Then full tries,
+    # lazily (the fallback grid costs time only when everything before it failed), the
+    # first from the best quick try's end: near folds of the workspace (Jacobian condition
+    # numbers of 1e6) a try can crawl in a flat valley with its damping grown, and the
+    # same point converges in a few iterations with the damping reset (measured).
+    quick = min(QUICK_ITERATIONS, max_iterations)
+    warm = None if seed is None else _project(geometry, as_config_vector(seed))
+    near = np.inf if warm is None else _residual_norm(model, geometry, warm, target_p,
+                                                      target_d)
+    if near <= CLOSE_SEED:
+        yield warm, quick   # a warm start: the table is not even asked
+    tabled, distances = start_table(geometry, model).nearest(
+        target_p, target_d, TABLED_STARTS, STARTS_POOL, STARTS_SPREAD)
+    if warm is not None and CLOSE_SEED < near <= (distances[0] if len(distances)
+                                                   else np.inf):
+        yield warm, quick
+    for start in tabled:
+        yield start, quick
+    ends = sorted((r for r, cap in tries if cap < max_iterations), key=_cost)
+    if ends:    # the quick tries' ends, the closest first
+        yield from _resumed(tries, ends[0].x, max_iterations)
+        for start in inward_starts(geometry, ends[0].x):
+            yield start, quick
+    # The other quick tries go on next: near a loop of the arm (its tip back at the base)
+    # most starts lead into one local minimum a millimetre off, which the closest quick
+    # try may be heading for, while a start further off reaches the solution.
+    for result in ends[1:]:
+        yield from _resumed(tries, result.x, max_iterations)
+    if warm is not None:
+        yield warm, max_iterations
+    yield arc_guess(geometry, target_p), max_iterations
+    for start in fallback_starts(geometry, target_p):
+        yield start, max_iterations
 
 
 def _residual_norm(model, geometry, x, target_p, target_d):
