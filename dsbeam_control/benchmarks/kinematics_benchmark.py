@@ -277,8 +277,9 @@ LOOP = np.array([0.2045, -18.188, -25.0062, 1.865, 2.5642])
 def loop_neighbours(geometry, count, spread=3e-3):
     """Cold IK (no seed) of ``count`` seeded neighbours of LOOP, per tier.
 
-    Each is LOOP with every coordinate perturbed by ``spread`` (relative, normal) and its
-    bending plane turned about z by a uniform angle. Returns rows: converged count, median and
+    Each is LOOP with every coordinate perturbed by ``spread`` (relative, normal), its bending
+    plane turned about z by a uniform angle, and scaled back inside the bend limit where it
+    left it. Returns rows: converged count, median and
     maximum time.
     """
     rows = []
@@ -291,6 +292,10 @@ def loop_neighbours(geometry, count, spread=3e-3):
             c, s = np.cos(rng.uniform(0, 2 * np.pi)), np.sin(rng.uniform(0, 2 * np.pi))
             turn = np.array([[c, -s], [s, c]])
             x[1:3], x[3:5] = turn @ x[1:3], turn @ x[3:5]
+            # Back inside the bend limit where the perturbation pushed an end past it.
+            peak = geometry.rack_circumradius * max(np.linalg.norm(x[1:3]),
+                                                    np.linalg.norm(x[1:3] + x[3:5] * x[0]))
+            x[1:] *= min(1.0, geometry.bend_limit / peak * (1 - 1e-9))
             p, rot = tier.tip_pose(geometry, x)
             start = time.perf_counter()
             result = solve_ik(geometry, p, rot[:, 2], tier=tier, position_tol=1e-6,

@@ -201,7 +201,7 @@ def _tried(x, converged, iterations):
 def test_a_try_that_ran_out_of_iterations_restarts_from_its_end_a_few_times():
     from dsbeam_control.kinematics import ik
     tries = []
-    starts = ik._resumed(tries, [0.2, 1, 2, 3, 4], 60)
+    starts = ik.resumed_starts(tries, [0.2, 1, 2, 3, 4], 60)
     assert next(starts)[0] == [0.2, 1, 2, 3, 4]
     for k in range(ik.RESTARTS):          # each time out of iterations: again from its end
         tries.append((_tried([0.2, k, 0, 0, 0], False, 60), 60))
@@ -212,7 +212,7 @@ def test_a_try_that_ran_out_of_iterations_restarts_from_its_end_a_few_times():
     assert list(starts) == []             # at most RESTARTS restarts
     for ended in (_tried([0.2, 0, 0, 0, 0], True, 7), _tried([0.2, 0, 0, 0, 0], False, 31)):
         tries = []
-        starts = ik._resumed(tries, [0.2, 0, 0, 0, 0], 60)
+        starts = ik.resumed_starts(tries, [0.2, 0, 0, 0, 0], 60)
         next(starts)
         tries.append((ended, 60))         # converged, or stopped with no descent left
         assert list(starts) == []

@@ -133,6 +133,20 @@ def test_an_unprivileged_process_is_refused_and_told_why():
     assert 'SCHED_FIFO priority 10 refused' in out
 
 
+def _held(lock):
+    """Whether a thread holds ``lock`` (asked from another thread: an RLock is reentrant)."""
+    free = []
+
+    def probe():
+        if lock.acquire(blocking=False):
+            lock.release()
+            free.append(True)
+    thread = threading.Thread(target=probe)
+    thread.start()
+    thread.join(10.0)
+    return not free
+
+
 class _Step:
     """An awaitable that suspends its coroutine once (as an rclpy Future not yet done)."""
 
@@ -146,20 +160,20 @@ def test_a_locked_coroutine_holds_the_lock_only_while_it_runs():
     seen = []
 
     async def callback():
-        seen.append(lock._is_owned())
+        seen.append(_held(lock))
         seen.append(await _Step())
-        seen.append(lock._is_owned())
+        seen.append(_held(lock))
         return 'done'
 
     async def outer():
         return await LockedSteps(callback(), lock)
     coroutine = outer()
     coroutine.send(None)                          # runs up to the first suspension
-    assert seen == [True] and not lock._is_owned()
+    assert seen == [True] and not _held(lock)
     with pytest.raises(StopIteration) as finished:
         coroutine.send(None)
     assert finished.value.value == 'done' and seen == [True, 'resumed', True]
-    assert not lock._is_owned()
+    assert not _held(lock)
 
 
 def test_an_exception_thrown_into_a_locked_coroutine_reaches_it():
@@ -177,7 +191,7 @@ def test_an_exception_thrown_into_a_locked_coroutine_reaches_it():
     coroutine.send(None)
     with pytest.raises(StopIteration) as finished:
         coroutine.throw(KeyError('thrown'))
-    assert finished.value.value == 'caught' and not lock._is_owned()
+    assert finished.value.value == 'caught' and not _held(lock)
 
 
 def test_the_loop_says_how_it_is_scheduled():

@@ -19,9 +19,10 @@ MAX_PRIORITY = 99     # the highest SCHED_FIFO priority on Linux
 
 # [s] The interpreter's switch interval beside a loop thread. A thread that wants the GIL waits
 # this long before it asks the holder to let go (Python's default: 5 ms); the loop thread wakes
-# at its deadline and then waits for the executor thread's Python work. Measured at 500 Hz
-# (controller benchmark): the loop's period p99 1.67 periods with 5 ms, 1.27 with 0.1 ms and
-# 1.21 with 0.05 ms; the cost is a hand-over every 50 us only while two threads want the lock.
+# at its deadline and then waits for the executor thread's Python work. In trial runs by hand
+# at 500 Hz (the controller benchmark's controller_run, SCHED_FIFO): the loop's period p99
+# 1.67 periods with 5 ms, 1.27 with 0.1 ms, 1.21 with 0.05 ms; the cost is a hand-over every
+# 50 us, only while two threads want the lock.
 SWITCH_INTERVAL = 5e-5
 
 

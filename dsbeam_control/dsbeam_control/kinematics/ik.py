@@ -269,7 +269,7 @@ def solve_ik(geometry, position, direction, tier=DEFAULT_TIER, seed=None, positi
     return dataclasses.replace(best, iterations=total_iterations)
 
 
-def _resumed(tries, x, max_iterations):
+def resumed_starts(tries, x, max_iterations):
     """A full try from ``x``; again from where it stopped, while its iterations ran out.
 
     On an ill-conditioned target (condition numbers of 1e5 near a loop) the damping grows as
@@ -312,14 +312,14 @@ def _starts(geometry, model, target_p, target_d, seed, max_iterations, tries):
         yield start, quick
     ends = sorted((r for r, cap in tries if cap < max_iterations), key=_cost)
     if ends:    # the quick tries' ends, the closest first
-        yield from _resumed(tries, ends[0].x, max_iterations)
+        yield from resumed_starts(tries, ends[0].x, max_iterations)
         for start in inward_starts(geometry, ends[0].x):
             yield start, quick
     # The other quick tries go on next: near a loop of the arm (its tip back at the base)
     # most starts lead into one local minimum a millimetre off, which the closest quick
     # try may be heading for, while a start further off reaches the solution.
     for result in ends[1:]:
-        yield from _resumed(tries, result.x, max_iterations)
+        yield from resumed_starts(tries, result.x, max_iterations)
     if warm is not None:
         yield warm, max_iterations
     yield arc_guess(geometry, target_p), max_iterations
