@@ -183,8 +183,8 @@ def test_preemption_keeps_the_command_stream_continuous(stack):
     assert np.max(jerk) <= g.rack_max_jerk
 
 
-@pytest.mark.ros
-def test_stop_decelerates_to_a_hold(stack):
+def assert_stop_brakes_within_the_jerk_limit(stack):
+    """Start a long move, stop it after 0.6 s: the stream brakes to rest within the limits."""
     from dsbeam_control.kinematics import ArmGeometry
     g = ArmGeometry.default()
     assert stack.move(config=[0.32, 0, 0, 0, 0]).success
@@ -198,6 +198,11 @@ def test_stop_decelerates_to_a_hold(stack):
     np.testing.assert_allclose(velocities[-1], 0.0, atol=1e-12)
     jerk = np.abs(np.diff(accelerations, axis=0)) / time_steps(stack.commands)
     assert np.max(jerk) <= g.rack_max_jerk
+
+
+@pytest.mark.ros
+def test_stop_decelerates_to_a_hold(stack):
+    assert_stop_brakes_within_the_jerk_limit(stack)
     held = stack.racks()
     stack.spin_for(0.3)
     np.testing.assert_allclose(stack.racks(), held, atol=1e-9)
@@ -324,8 +329,6 @@ def test_either_loop_moves_stops_and_reports(ros_context, loop):
     # feedback, the action) sharing the core with it under the callback lock; loop:=timer:
     # the cycle from an rclpy timer on the executor.
     from diagnostic_msgs.msg import DiagnosticArray
-    from dsbeam_control.kinematics import ArmGeometry
-    g = ArmGeometry.default()
     s = Stack(ros_context, controller_params=['rate:=500.0', 'loop:=%s' % loop])
     try:
         s.enable()
@@ -334,17 +337,7 @@ def test_either_loop_moves_stops_and_reports(ros_context, loop):
         assert response.success, response.message
         s.spin_for(response.planned_duration + 0.15)
         assert np.linalg.norm(s.tip() - target) < 1e-6
-        assert s.move(config=[0.32, 0, 0, 0, 0]).success
-        s.spin_for(0.5)
-        s.commands.clear()
-        assert s.command('controller/stop').success
-        s.spin_for(0.6)
-        velocities = np.array([c.velocity for c in s.commands])
-        accelerations = np.array([c.acceleration for c in s.commands])
-        assert np.max(np.abs(velocities[0])) > 1e-3          # it was moving
-        np.testing.assert_allclose(velocities[-1], 0.0, atol=1e-12)
-        assert np.max(np.abs(np.diff(accelerations, axis=0)) / time_steps(s.commands)) \
-            <= g.rack_max_jerk
+        assert_stop_brakes_within_the_jerk_limit(s)
         diags = []
         s.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 10)
         assert spin_until(s.executor, lambda: any(

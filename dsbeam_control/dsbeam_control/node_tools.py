@@ -163,7 +163,6 @@ class GuardedNode(Node):
         return safe
 
     def _guard(self, callback, what, service=False):
-
         def fail(exc, args):
             safe = self.report_callback_error(what, exc)
             if not service:

@@ -19,10 +19,10 @@ MAX_PRIORITY = 99     # the highest SCHED_FIFO priority on Linux
 
 # [s] The interpreter's switch interval beside a loop thread. A thread that wants the GIL waits
 # this long before it asks the holder to let go (Python's default: 5 ms); the loop thread wakes
-# at its deadline and then waits for the executor thread's Python work. In trial runs by hand
-# at 500 Hz (the controller benchmark's controller_run, SCHED_FIFO): the loop's period p99
-# 1.67 periods with 5 ms, 1.27 with 0.1 ms, 1.21 with 0.05 ms; the cost is a hand-over every
-# 50 us, only while two threads want the lock.
+# at its deadline and then waits for the executor thread's Python work. Chosen in trial runs
+# at 500 Hz under SCHED_FIFO (5 ms, 0.1 ms, 50 us: the loop's period p99 fell with each step;
+# the controller benchmark measures the result); the cost is a hand-over every 50 us, only
+# while two threads want the lock.
 SWITCH_INTERVAL = 5e-5
 
 
@@ -31,16 +31,21 @@ def share_interpreter_lock_promptly():
     sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
 
 
+def checked_priority(priority):
+    """``priority`` as an int in 0 (off) to MAX_PRIORITY, else ValueError naming it."""
+    if not 0 <= int(priority) <= MAX_PRIORITY:
+        raise ValueError('a real-time priority is 0 (off) to %d, got %r' % (MAX_PRIORITY,
+                                                                           priority))
+    return int(priority)
+
+
 def set_realtime_priority(priority):
     """Put the calling thread under SCHED_FIFO at ``priority`` (1 to 99); 0 leaves it as is.
 
     Returns '' when done (or not asked), else why not (the thread keeps its scheduling): a
     process without the right (CAP_SYS_NICE, ``ulimit -r``) runs on, only less punctual.
     """
-    priority = int(priority)
-    if not 0 <= priority <= MAX_PRIORITY:
-        raise ValueError('a real-time priority is 0 (off) to %d, got %r' % (MAX_PRIORITY,
-                                                                           priority))
+    priority = checked_priority(priority)
     if priority == 0:
         return ''
     if not hasattr(os, 'sched_setscheduler'):
@@ -88,10 +93,7 @@ class DeadlineLoop:
         self.late = np.zeros(capacity)
         self.lock_wait = np.zeros(capacity)
         self.cycles = 0
-        if not 0 <= int(priority) <= MAX_PRIORITY:
-            raise ValueError('a real-time priority is 0 (off) to %d, got %r' % (MAX_PRIORITY,
-                                                                               priority))
-        self.priority = int(priority)
+        self.priority = checked_priority(priority)
         self.priority_refused = None    # set by the thread when it starts
         self._started = threading.Event()
         self._on_error = on_error

@@ -7,7 +7,8 @@
 - subscribes ``joint_states`` and ``drive_status``; publishes ``rack_command`` every cycle (from
   a thread woken at absolute deadlines, or with ``loop:=timer`` from an rclpy timer), the
   estimated ``~/arm_state`` (dsbeam_msgs/ArmState) and ``diagnostics`` (rate, jitter, overruns,
-  mode, goal) on every mode change and once a second.
+  stalls, the loop's scheduling, lateness and lock wait, mode, goal) on every mode change and
+  once a second.
 
 Every name is relative: ``--ros-args -r __ns:=/left`` moves the whole interface under ``/left``.
 """
