@@ -125,8 +125,12 @@ def test_the_real_time_priority_is_set_or_refused_with_a_reason():
 
 
 def test_an_unprivileged_process_is_refused_and_told_why():
+    # No real-time budget (RLIMIT_RTPRIO 0: a machine may grant users one) and, as root, no
+    # privilege: the request must be refused.
     drop = 'os.setgroups([]); os.setgid(65534); os.setuid(65534)' if os.geteuid() == 0 else ''
-    code = ('import os\nfrom dsbeam_control.controller.loop import set_realtime_priority\n'
+    code = ('import os, resource\n'
+            'from dsbeam_control.controller.loop import set_realtime_priority\n'
+            'resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))\n'
             '%s\nprint(repr(set_realtime_priority(10)))' % drop)
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          timeout=60, check=True).stdout
