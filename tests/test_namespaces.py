@@ -32,10 +32,18 @@ def test_two_namespaced_arms_in_one_domain_move_apart(ros_context):
         left.enable()
         right.enable()
         # Each arm's whole interface sits under its namespace; nothing of it at the root.
+        # Discovery reports each endpoint on its own (the controller's publishers can be known
+        # before its subscriptions), so the graph is read once every endpoint has been seen.
+        wanted = {ns + '/' + t for ns in ('/left', '/right') for t in ARM_TOPICS}
+
+        def discovered():
+            return (wanted <= {name for name, _ in left.node.get_topic_names_and_types()}
+                    and all(arm.node.count_publishers('rack_command') >= 1
+                            and arm.node.count_subscribers('joint_states') >= 1
+                            for arm in (left, right)))
+        spin_until(left.executor, discovered, 15.0)
         topics = {name for name, _ in left.node.get_topic_names_and_types()}
-        for ns in ('/left', '/right'):
-            missing = {ns + '/' + t for t in ARM_TOPICS} - topics
-            assert not missing, 'not advertised: %s' % sorted(missing)
+        assert not wanted - topics, 'not advertised: %s' % sorted(wanted - topics)
         assert not {'/' + t for t in ARM_TOPICS} & topics, sorted(topics)
         for arm in (left, right):        # one command source per arm: no crosstalk
             assert arm.node.count_publishers('rack_command') == 1
