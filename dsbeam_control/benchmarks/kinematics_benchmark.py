@@ -289,7 +289,8 @@ def loop_neighbours(geometry, count, spread=3e-3):
         times, converged = [], 0
         for _ in range(count):
             x = LOOP * (1 + spread * rng.standard_normal(5))
-            c, s = np.cos(rng.uniform(0, 2 * np.pi)), np.sin(rng.uniform(0, 2 * np.pi))
+            angle = rng.uniform(0, 2 * np.pi)     # one angle: a rotation of the plane
+            c, s = np.cos(angle), np.sin(angle)
             turn = np.array([[c, -s], [s, c]])
             x[1:3], x[3:5] = turn @ x[1:3], turn @ x[3:5]
             # Back inside the bend limit where the perturbation pushed an end past it.

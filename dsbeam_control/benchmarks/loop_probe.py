@@ -83,10 +83,9 @@ def publish(rate, seconds, loop='timer', priority=0):
 def _periods(stats):
     """The period figures of a CycleStats as the probes print them."""
     summary = stats.summary()
-    n = min(stats.count, len(stats.periods))
     return {'period_p99_ms': 1e3 * summary['period_p99_s'],
             'period_max_ms': 1e3 * summary['period_max_s'],
-            'periods_over_5ms': int(np.sum(stats.periods[:n] > 5e-3))}
+            'periods_over_5ms': summary['stalls']}
 
 
 def floor(rate, seconds, priority=0):

@@ -92,20 +92,22 @@ def test_the_cycle_holds_the_lock_and_its_wait_is_recorded():
 
 
 def test_a_loop_stops_from_its_own_cycle():
-    loops = []
+    loops, answers, errors = [], [], []
 
     def cycle():
-        assert loops[0].stop() is False     # its own thread: it cannot have ended yet
-    loops.append(DeadlineLoop(PERIOD, cycle, on_error=lambda exc: None))
+        answers.append(loops[0].stop())     # its own thread: it cannot have ended yet
+    loops.append(DeadlineLoop(PERIOD, cycle, on_error=errors.append))
     loops[0].start()
     end = time.monotonic() + 30.0
     while loops[0].running and time.monotonic() < end:
         time.sleep(0.005)
     assert not loops[0].running and loops[0].cycles == 1
+    assert answers == [False] and errors == []
 
 
 def test_the_real_time_priority_is_set_or_refused_with_a_reason():
     assert set_realtime_priority(0) == ''
+    own_policy = os.sched_getscheduler(0)
     with pytest.raises(ValueError, match='0 \\(off\\) to 99, got 120'):
         set_realtime_priority(120)
     result = []
@@ -118,10 +120,10 @@ def test_the_real_time_priority_is_set_or_refused_with_a_reason():
     thread.join(10.0)
     refused, policy = result[0]
     if refused:                                   # a process without the right
-        assert 'SCHED_FIFO priority 3 refused' in refused and policy == os.SCHED_OTHER
+        assert 'SCHED_FIFO priority 3 refused' in refused and policy == own_policy
     else:
         assert policy == os.SCHED_FIFO
-    assert os.sched_getscheduler(0) == os.SCHED_OTHER    # only that thread changed
+    assert os.sched_getscheduler(0) == own_policy    # only that thread changed
 
 
 def test_an_unprivileged_process_is_refused_and_told_why():

@@ -78,6 +78,8 @@ class DeadlineLoop:
         it was granted is in ``priority_refused`` ('' when granted) once the loop runs.
     clock : callable
         The monotonic clock [s] the deadlines are counted on.
+    capacity : int
+        How many cycles the lateness and lock-wait rings keep.
     """
 
     def __init__(self, period, cycle, name='control_loop', on_error=None, lock=None,

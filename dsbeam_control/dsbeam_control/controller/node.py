@@ -204,7 +204,8 @@ class ControllerNode(GuardedNode):
             self._loop = DeadlineLoop(
                 1.0 / rate, self._cycle, name='control_loop', lock=self._core_lock,
                 on_error=lambda exc: self.report_callback_error('control loop', exc),
-                priority=values['loop_priority']).start()
+                priority=values['loop_priority'],
+                capacity=len(self.stats.periods)).start()   # the same window as the stats
             if self._loop.priority_refused:
                 self.get_logger().warning('%s: the loop runs with normal scheduling'
                                           % self._loop.priority_refused)
