@@ -102,9 +102,25 @@ def test_budget_scales_with_bitrate():
                                                (4, -123456, True), (4, 2 ** 31 - 1, True)])
 def test_sdo_download_round_trip(size, value, signed):
     data = co.sdo_download(0x607A, 0, value, size, signed)
-    kind, index, sub, raw = co.decode_sdo_request(data)
-    assert (kind, index, sub, len(data)) == ('download', 0x607A, 0, 8)
+    kind, index, sub, raw, sized = co.decode_sdo_request(data)
+    assert (kind, index, sub, len(data), sized, len(raw)) == ('download', 0x607A, 0, 8, True,
+                                                               size)
     assert int.from_bytes(raw, 'little', signed=signed) == value
+
+
+def test_expedited_transfers_without_a_size_indication_are_decoded():
+    # CiA 301 allows e = 1, s = 0 (expedited, size not indicated) both ways: the four data
+    # bytes are then the object's value (its size of them).
+    request = bytes((0x22, 0x40, 0x60, 0x00, 0x0F, 0x00, 0x00, 0x00))
+    assert co.decode_sdo_request(request) == ('download', 0x6040, 0, b'\x0f\x00\x00\x00',
+                                              False)
+    reply = bytes((0x42, 0x41, 0x60, 0x00, 0x37, 0x02, 0x00, 0x00))
+    assert co.decode_sdo_response(reply) == ('upload', 0x6041, 0, b'\x37\x02\x00\x00')
+    # A client's abort is decoded (the server must not answer it).
+    assert co.decode_sdo_request(co.sdo_abort(0x6041, 0, 0x05040000)) == (
+        'abort', 0x6041, 0, 0x05040000, True)
+    with pytest.raises(co.FrameError, match='segmented'):
+        co.decode_sdo_response(bytes((0x41, 0x08, 0x10, 0x00, 0x20, 0, 0, 0)))
 
 
 def test_sdo_upload_and_abort_round_trip():

@@ -8,9 +8,12 @@ CiA 402 (IEC 61800-7-201).
 import enum
 
 # Objects of the drive profile used here (index, subindex, size [bytes], signed).
+ABORT_CONNECTION_OPTION = (0x6007, 0, 2, True)   # what the drive does on a lost master
 ERROR_CODE = (0x603F, 0, 2, False)
 CONTROLWORD = (0x6040, 0, 2, False)
 STATUSWORD = (0x6041, 0, 2, False)
+QUICK_STOP_OPTION = (0x605A, 0, 2, True)         # how a quick stop ends
+FAULT_REACTION_OPTION = (0x605E, 0, 2, True)     # how the fault reaction brakes
 MODES_OF_OPERATION = (0x6060, 0, 1, True)
 MODES_DISPLAY = (0x6061, 0, 1, True)
 POSITION_ACTUAL = (0x6064, 0, 4, True)
@@ -23,10 +26,25 @@ SOFT_LIMIT_MAX = (0x607D, 2, 4, True)
 MAX_PROFILE_VELOCITY = (0x607F, 0, 4, False)
 PROFILE_VELOCITY = (0x6081, 0, 4, False)
 PROFILE_ACCELERATION = (0x6083, 0, 4, False)
+PROFILE_DECELERATION = (0x6084, 0, 4, False)
 QUICK_STOP_DECELERATION = (0x6085, 0, 4, False)
 HOMING_METHOD = (0x6098, 0, 1, True)
 INTERPOLATION_PERIOD = (0x60C2, 1, 1, False)   # mantissa; 0x60C2:2 is the power of ten
 INTERPOLATION_EXPONENT = (0x60C2, 2, 1, True)
+SUPPORTED_DRIVE_MODES = (0x6502, 0, 4, False)
+
+# 0x6007 abort connection option codes (CiA 402): the drive's reaction to a lost master.
+ABORT_CONNECTION_NONE, ABORT_CONNECTION_FAULT = 0, 1
+ABORT_CONNECTION_DISABLE_VOLTAGE, ABORT_CONNECTION_QUICK_STOP = 2, 3
+# 0x605A quick stop option codes: 0 disable drive function (no braking), 1 / 2 brake on the
+# slow-down / quick-stop ramp then switch on disabled (2 is CiA 402's default), 5 / 6 the same
+# ramps and stay in QUICK STOP ACTIVE (holding, power on).
+QUICK_STOP_DISABLE, QUICK_STOP_SLOW_TO_DISABLED, QUICK_STOP_RAMP_TO_DISABLED = 0, 1, 2
+QUICK_STOP_SLOW_AND_HOLD, QUICK_STOP_RAMP_AND_HOLD = 5, 6
+QUICK_STOP_OPTIONS = (0, 1, 2, 5, 6)      # the ones the emulated drive implements
+# 0x605E fault reaction option codes: 0 disable drive (coast), 1 slow-down ramp, 2 quick-stop
+# ramp (the emulated drive's default).
+FAULT_REACTION_DISABLE, FAULT_REACTION_SLOW_DOWN, FAULT_REACTION_QUICK_STOP_RAMP = 0, 1, 2
 
 # Modes of operation (0x6060) the stack uses; what each does is its object in modes.py.
 MODE_PP, MODE_HOMING, MODE_CSP, MODE_CSV = 1, 6, 8, 9

@@ -274,12 +274,18 @@ class CanDrive:
     def _recover(self, timeout):
         if self.state.state != DriveState.FAULT:
             return True, ErrorCode.SUCCESS, 'no fault to clear'
-        if self.master.bus_error is not None:
+        m = self.master
+        restart = m.reopen if m.bus_error is not None else (
+            m.start_up if m.needs_start_up() else None)
+        if restart is not None:
+            # A bus fault, or drives that left OPERATIONAL (restarted, or they lost the master
+            # and went pre-operational): configure them all again (blocking, bounded by the
+            # SDO and boot-up timeouts).
             try:
-                self.master.reopen()    # blocking, bounded by the SDO and boot-up timeouts
+                restart()
             except (CanStartupError, SdoAbortError) as exc:
-                return False, ErrorCode.FAULT, 'bus reopened but the drives did not come up: %s' % (
-                    exc,)
+                return False, ErrorCode.FAULT, '%s but the drives did not come up: %s' % (
+                    'bus reopened' if restart == m.reopen else 'drives restarted', exc)
             yield   # the first SYNC after the restart
         self._reset_cycles = 2
         deadline = self.now + timeout

@@ -19,63 +19,59 @@ import can
 from . import cia402 as p402
 from . import modes
 from . import protocol as co
-from .pdo import COB_ID_INVALID, ON_CHANGE, SYNCHRONOUS, pdo_struct, unpack_mapping_entry
+from .dictionary import drive_dictionary
+from .pdo import ON_CHANGE, pdo_struct, unpack_mapping_entry
 
-# Objects the master may not write.
-_READ_ONLY = {co.DEVICE_TYPE[:2], co.ERROR_REGISTER[:2], p402.ERROR_CODE[:2], p402.STATUSWORD[:2],
-              p402.MODES_DISPLAY[:2], p402.POSITION_ACTUAL[:2], p402.VELOCITY_ACTUAL[:2]}
-_DEVICE_TYPE_SERVO = 0x00020192   # CiA 402, servo drive
-
-
-def _object_table():
-    """(index, subindex) -> (size, signed) of every object of the emulated dictionary."""
-    table = {}
-    for obj in (co.DEVICE_TYPE, co.ERROR_REGISTER, co.PRODUCER_HEARTBEAT_TIME, p402.ERROR_CODE,
-                p402.CONTROLWORD, p402.STATUSWORD, p402.MODES_OF_OPERATION, p402.MODES_DISPLAY,
-                p402.POSITION_ACTUAL, p402.VELOCITY_ACTUAL, p402.TARGET_POSITION,
-                p402.TARGET_VELOCITY,
-                p402.HOME_OFFSET, p402.SOFT_LIMIT_MIN, p402.SOFT_LIMIT_MAX,
-                p402.MAX_PROFILE_VELOCITY, p402.PROFILE_VELOCITY, p402.PROFILE_ACCELERATION,
-                p402.QUICK_STOP_DECELERATION, p402.HOMING_METHOD, p402.INTERPOLATION_PERIOD,
-                p402.INTERPOLATION_EXPONENT):
-        table[obj[:2]] = obj[2:]
-    for base in (co.RPDO_COMMUNICATION, co.TPDO_COMMUNICATION):   # COB-ID, transmission type
-        for n in range(co.PDO_RECORDS):
-            table[(base + n, co.PDO_COB_ID)] = (4, False)
-            table[(base + n, co.PDO_TRANSMISSION_TYPE)] = (1, False)
-            if base == co.TPDO_COMMUNICATION:
-                table[(base + n, co.PDO_EVENT_TIMER)] = (2, False)   # [ms]
-    for base in (co.RPDO_MAPPING, co.TPDO_MAPPING):           # PDO mapping: count, up to 8
-        for n in range(co.PDO_RECORDS):
-            table[(base + n, 0)] = (1, False)
-            for sub in range(1, 9):
-                table[(base + n, sub)] = (4, False)
-    return table
-
-
-_TABLE = _object_table()
 _NO_MODE = modes.DriveMode()     # no mode of operation set yet: the motor is held
+_PS = p402.PowerState
+_BRAKING = (_PS.QUICK_STOP_ACTIVE, _PS.FAULT_REACTION_ACTIVE)
+_MAX_PDO_BITS = 64
+_SYNCHRONOUS_TYPES = range(0, 241)       # 0: acyclic synchronous, 1..240: every n-th SYNC
+_TRANSMISSION_TYPES = set(_SYNCHRONOUS_TYPES) | set(co.EVENT_DRIVEN_TYPES)
 
 
 class EmulatedDrive:
-    """One emulated CiA 402 servo drive (a CANopen slave)."""
+    """One emulated CiA 402 servo drive (a CANopen slave).
 
-    def __init__(self, node_id, send, position=0, max_velocity=2.0e5, lag=0.002):
+    Parameters
+    ----------
+    node_id : int
+    send : callable
+        ``send(arbitration_id, data)`` puts a frame on the bus.
+    position : float
+        Initial motor position [counts].
+    max_velocity : float
+        The drive's own velocity limit (0x607F power-on value) [counts/s].
+    lag : float
+        Time constant of the position loop [s].
+    rpdos, tpdos : int
+        PDO parameter records the drive has (1 to 4 each).
+    on_event : callable, optional
+        ``on_event(drive, event, now, detail)`` for what a log of the device would show:
+        boot-up, reset node, a lost master, power state changes, standstill after braking.
+    """
+
+    def __init__(self, node_id, send, position=0, max_velocity=2.0e5, lag=0.002, rpdos=4,
+                 tpdos=4, on_event=None):
         self.node_id = co.check_node_id(node_id)
         self._send = send
+        self._on_event = on_event
         self.lag = lag
+        self.dictionary = drive_dictionary(node_id, rpdos, tpdos)
+        self.entries = self.dictionary.entries
+        # The drive's own settings are its power-on application values.
+        self._application = {p402.MAX_PROFILE_VELOCITY[:2]: int(max_velocity),
+                             p402.PROFILE_VELOCITY[:2]: int(max_velocity / 4),
+                             p402.PROFILE_ACCELERATION[:2]: int(max_velocity * 10),
+                             p402.PROFILE_DECELERATION[:2]: int(max_velocity * 10),
+                             p402.QUICK_STOP_DECELERATION[:2]: int(max_velocity * 50)}
         self.position = float(position)        # motor position [counts]
         self.velocity = 0.0                    # [counts/s]
-        self.od = {key: 0 for key in _TABLE}
-        self.od.update({co.DEVICE_TYPE[:2]: _DEVICE_TYPE_SERVO, p402.MAX_PROFILE_VELOCITY[:2]:
-                        int(max_velocity), p402.PROFILE_VELOCITY[:2]: int(max_velocity / 4),
-                        p402.PROFILE_ACCELERATION[:2]: int(max_velocity * 10),
-                        p402.QUICK_STOP_DECELERATION[:2]: int(max_velocity * 50),
-                        p402.SOFT_LIMIT_MIN[:2]: -2 ** 31, p402.SOFT_LIMIT_MAX[:2]: 2 ** 31 - 1})
         self.silent = False                    # no frames at all: a lost drive
         self.heartbeat_lost = False            # PDOs continue, heartbeats stop
         self.nmt_state = None
-        self.power = p402.PowerState.NOT_READY_TO_SWITCH_ON
+        self.power = _PS.NOT_READY_TO_SWITCH_ON
+        self._reported_power = None
         self._pending_rpdo = {}
         self._last_controlword = 0
         # Mode state (modes.py reads and writes these): the set-point being moved to, whether a
@@ -85,138 +81,248 @@ class EmulatedDrive:
         self.homed = False
         self._next_heartbeat = 0.0
         self._event_sent = {}                  # TPDO number -> (data, time) last sent on change
+        self._sync_count = {}                  # TPDO number -> SYNCs since it was last sent
         self._next_event_check = 0.0
         self._tpdos = self._rpdos = None       # cached PDO layouts (None: rebuild)
-        self.reset_communication()
+        self._master_seen = None               # consumer heartbeat: last one from the master
+        self.od = {}
+        self.reset_node()
 
     # ---------------------------------------------------------------------------- NMT and SDO
+    def reset_node(self):
+        """NMT reset node (and power-on): every object to its power-on value, power stage off."""
+        self.od = self.dictionary.defaults()
+        self.od.update(self._application)
+        if self.power != _PS.NOT_READY_TO_SWITCH_ON:
+            self._event('reset node')
+        self.power = _PS.SWITCH_ON_DISABLED     # the brake holds the motor
+        self._report_power()
+        self.velocity, self.setpoint = 0.0, self.position
+        self.homed = self.setpoint_acknowledged = False
+        self._last_controlword = 0
+        self._reset_communication_objects()
+
     def reset_communication(self):
-        """Default PDO set, pre-operational, boot-up message (NMT reset communication)."""
-        for n in range(co.PDO_RECORDS):
-            self.od[(co.RPDO_COMMUNICATION + n, co.PDO_COB_ID)] = (
-                co.RPDO_BASE[n] + self.node_id) | COB_ID_INVALID
-            self.od[(co.TPDO_COMMUNICATION + n, co.PDO_COB_ID)] = (
-                co.TPDO_BASE[n] + self.node_id) | COB_ID_INVALID
-            self.od[(co.RPDO_MAPPING + n, 0)] = self.od[(co.TPDO_MAPPING + n, 0)] = 0
+        """NMT reset communication: communication objects (0x1000..0x1FFF) to power-on values.
+
+        Then pre-operational and a boot-up message; the drive itself goes on.
+        """
+        if self.power == _PS.OPERATION_ENABLED:
+            self._abort_connection('reset communication')
+        self._reset_communication_objects()
+
+    def _reset_communication_objects(self):
+        self.od.update(self.dictionary.defaults(0x1000, 0x1FFF))
         self._pending_rpdo.clear()
         self._event_sent.clear()
+        self._sync_count.clear()
         self._tpdos = self._rpdos = None
+        self._master_seen = None
         self.nmt_state = co.PRE_OPERATIONAL
-        if self.power == p402.PowerState.NOT_READY_TO_SWITCH_ON:
-            self.power = p402.PowerState.SWITCH_ON_DISABLED
         self._publish_statusword()
         self._emit(co.HEARTBEAT_BASE + self.node_id, bytes((co.BOOT_UP,)))
+        self._event('boot-up')
+
+    def receive(self, cob, data, now):
+        """One standard frame from the bus: what concerns this drive of it."""
+        function, nid = cob & co.COB_FUNCTION_MASK, cob & co.COB_NODE_MASK
+        if cob == co.NMT_ID:
+            if len(data) == 2 and data[1] in (0, self.node_id):
+                self.on_nmt(data[0])
+        elif cob == co.SYNC_ID:
+            self.on_sync(now)
+        elif function == co.HEARTBEAT_BASE:          # the master's, for the consumer
+            if len(data) == 1:
+                self.on_heartbeat(nid, data[0] & 0x7F, now)
+        elif cob == co.SDO_RX_BASE + self.node_id:
+            self.on_sdo(data)
+        else:
+            self.on_rpdo(cob, data, now)             # by the RPDOs' configured COB-IDs
 
     def on_nmt(self, command):
         """Apply an NMT command addressed to this node (or to all)."""
         if command == co.NMT_START:
             self.nmt_state = co.OPERATIONAL
         elif command == co.NMT_STOP:
+            if self.power == _PS.OPERATION_ENABLED:
+                self._abort_connection('NMT stopped')
             self.nmt_state = co.STOPPED
         elif command == co.NMT_PRE_OPERATIONAL:
             self.nmt_state = co.PRE_OPERATIONAL
-        elif command in (co.NMT_RESET_COMMUNICATION, co.NMT_RESET_NODE):
+        elif command == co.NMT_RESET_COMMUNICATION:
             self.reset_communication()
+        elif command == co.NMT_RESET_NODE:
+            self.reset_node()
         # Other NMT commands do not concern the drive.
 
     def on_sdo(self, data):
-        """Serve one SDO request (expedited only)."""
+        """Serve one SDO request (expedited only); a client's abort gets no answer."""
         if self.nmt_state == co.STOPPED:
             return
+        reply = co.SDO_TX_BASE + self.node_id
         try:
-            kind, index, subindex, raw = co.decode_sdo_request(data)
+            kind, index, subindex, raw, sized = co.decode_sdo_request(data)
         except co.FrameError:
             index, subindex = int.from_bytes(bytes(data[1:3]).ljust(2, b'\0'), 'little'), (
                 data[3] if len(data) > 3 else 0)
-            return self._emit(co.SDO_TX_BASE + self.node_id,
-                              co.sdo_abort(index, subindex, co.ABORT_COMMAND))
+            return self._emit(reply, co.sdo_abort(index, subindex, co.ABORT_COMMAND))
+        if kind == 'abort':
+            return      # CiA 301: an abort is not confirmed
         key = (index, subindex)
-        reply = co.SDO_TX_BASE + self.node_id
-        if key not in _TABLE:
-            return self._emit(reply, co.sdo_abort(index, subindex, co.ABORT_NO_OBJECT))
-        size, signed = _TABLE[key]
+        entry = self.entries.get(key)
+        if entry is None:
+            code = co.ABORT_NO_SUBINDEX if self.dictionary.has_object(index) else (
+                co.ABORT_NO_OBJECT)
+            return self._emit(reply, co.sdo_abort(index, subindex, code))
         if kind == 'upload':
-            raw = (self.od[key] & ((1 << 8 * size) - 1)).to_bytes(size, 'little')
+            raw = (self.od[key] & ((1 << 8 * entry.size) - 1)).to_bytes(entry.size, 'little')
             return self._emit(reply, co.sdo_upload_response(index, subindex, raw))
-        if key in _READ_ONLY:
-            return self._emit(reply, co.sdo_abort(index, subindex, co.ABORT_READ_ONLY))
-        if len(raw) != size:
-            return self._emit(reply, co.sdo_abort(index, subindex, co.ABORT_LENGTH))
-        value = int.from_bytes(raw, 'little', signed=signed)
+        self._emit(reply, self._download(key, entry, raw, sized))
+
+    def _download(self, key, entry, raw, sized):
+        """Write one object for an SDO download; the answer's data (a confirmation or abort)."""
+        index, subindex = key
+        if not entry.writable:
+            return co.sdo_abort(index, subindex, co.ABORT_READ_ONLY)
+        if sized and len(raw) != entry.size:
+            return co.sdo_abort(index, subindex, co.ABORT_LENGTH)
+        value = int.from_bytes(raw[:entry.size], 'little', signed=entry.signed)
         problem = self._check_write(key, value)
         if problem:
-            return self._emit(reply, co.sdo_abort(index, subindex, problem))
+            return co.sdo_abort(index, subindex, problem)
         self.od[key] = value
         if co.RPDO_COMMUNICATION <= index < co.PDO_PARAMETERS_END:
             self._tpdos = self._rpdos = None
         if key == p402.MODES_OF_OPERATION[:2]:
             self.od[p402.MODES_DISPLAY[:2]] = value      # the switch is immediate here
+        if key == co.CONSUMER_HEARTBEAT_TIME[:2]:
+            self._master_seen = None                     # armed by the next heartbeat
         if key == p402.CONTROLWORD[:2]:
             self._apply_controlword(value)
             self._publish_statusword()
-        self._emit(reply, co.sdo_download_response(index, subindex))
+        return co.sdo_download_response(index, subindex)
 
     def _check_write(self, key, value):
+        """The abort code refusing ``value`` for ``key``, or 0."""
         index, subindex = key
+        ranges = {p402.QUICK_STOP_OPTION[:2]: p402.QUICK_STOP_OPTIONS,
+                  p402.ABORT_CONNECTION_OPTION[:2]: range(0, 4),
+                  p402.FAULT_REACTION_OPTION[:2]: range(0, 3),
+                  (co.ERROR_BEHAVIOUR, 1): range(0, 3),
+                  p402.HOMING_METHOD[:2]: (0, p402.HOMING_CURRENT_POSITION)}
+        if key in ranges and value not in ranges[key]:
+            return co.ABORT_RANGE
         if key == p402.MODES_OF_OPERATION[:2] and modes.by_code(value) is None:
             return co.ABORT_RANGE
-        if key == p402.HOMING_METHOD[:2] and value not in (0, p402.HOMING_CURRENT_POSITION):
-            return co.ABORT_RANGE
-        rpdo_map = co.RPDO_MAPPING <= index < co.RPDO_MAPPING + co.PDO_RECORDS
-        if rpdo_map or co.TPDO_MAPPING <= index < co.TPDO_MAPPING + co.PDO_RECORDS:
-            # Mapping may change only while the PDO is disabled (CiA 301).
-            comm = (co.RPDO_COMMUNICATION if rpdo_map else co.TPDO_COMMUNICATION) + (
-                index & 0xF)
-            if not self.od[(comm, co.PDO_COB_ID)] & COB_ID_INVALID:
-                return co.ABORT_STATE
-            if subindex == 0:
-                entries = [unpack_mapping_entry(self.od[(index, s)]) for s in range(1, value + 1)]
-                if value > 8 or any((i, s) not in _TABLE or _TABLE[(i, s)][0] != n
-                                    for i, s, n in entries):
-                    return co.ABORT_RANGE
-                if sum(n for _, _, n in entries) > 8:
-                    return co.ABORT_LENGTH
+        pdo = self._pdo_of(index)
+        if pdo is None:
+            return 0
+        direction, n, mapping = pdo
+        comm = (co.RPDO_COMMUNICATION if direction == 'rx' else co.TPDO_COMMUNICATION) + n
+        valid = not self.od[(comm, co.PDO_COB_ID)] & co.COB_ID_INVALID
+        if not mapping:
+            return self._check_communication(direction, subindex, value, comm, valid)
+        # Mapping may change only while the PDO does not exist (CiA 301: bit 31 of its COB-ID).
+        if valid:
+            return co.ABORT_STATE
+        if subindex == 0:
+            if value > 8:
+                return co.ABORT_VALUE_HIGH
+            return self._check_mapping(direction, [self.od[(index, s)]
+                                                   for s in range(1, value + 1)])
+        if self.od[(index, 0)]:
+            return co.ABORT_UNSUPPORTED_ACCESS     # clear the count first (CiA 301 order)
+        entries = [self.od[(index, s)] for s in range(1, subindex)] + [value]
+        return self._check_mapping(direction, [e for e in entries if e])
+
+    def _check_communication(self, direction, subindex, value, comm, valid):
+        if subindex == co.PDO_COB_ID:
+            if value & 0x20000000:
+                return co.ABORT_RANGE            # 29-bit identifiers: not on this drive
+            same = (value & co.COB_ID_MASK) == (self.od[(comm, co.PDO_COB_ID)] & co.COB_ID_MASK)
+            if valid and not value & co.COB_ID_INVALID and not same:
+                return co.ABORT_RANGE            # a valid PDO's identifier cannot change
+        if subindex == co.PDO_TRANSMISSION_TYPE:
+            if value not in _TRANSMISSION_TYPES:
+                return co.ABORT_RANGE            # 241..253: reserved or remote-request only
         return 0
+
+    def _check_mapping(self, direction, values):
+        bits = 0
+        for value in values:
+            index, subindex, size = unpack_mapping_entry(value)
+            entry = self.entries.get((index, subindex))
+            if entry is None or entry.pdo != direction or value & 0xFF != entry.size * 8:
+                return co.ABORT_NOT_MAPPABLE
+            bits += entry.size * 8
+        return co.ABORT_MAPPING_LENGTH if bits > _MAX_PDO_BITS else 0
+
+    def _pdo_of(self, index):
+        """('rx' or 'tx', PDO number, is mapping) of a PDO parameter index, or None."""
+        for base, direction, mapping in ((co.RPDO_COMMUNICATION, 'rx', False),
+                                         (co.RPDO_MAPPING, 'rx', True),
+                                         (co.TPDO_COMMUNICATION, 'tx', False),
+                                         (co.TPDO_MAPPING, 'tx', True)):
+            if base <= index < base + co.PDO_RECORDS:
+                return direction, index - base, mapping
+        return None
 
     # --------------------------------------------------------------------------------- PDOs
     def _mapping(self, base, n):
-        count = self.od[(base + n, 0)]
         objects = []
-        for sub in range(1, count + 1):
+        for sub in range(1, self.od[(base + n, 0)] + 1):
             index, subindex, _ = unpack_mapping_entry(self.od[(base + n, sub)])
-            objects.append((index, subindex) + _TABLE[(index, subindex)])
+            entry = self.entries[(index, subindex)]
+            objects.append((index, subindex, entry.size, entry.signed))
         return objects
 
-    def on_rpdo(self, n, data):
-        """Store an RPDO: synchronous, it takes effect at the next SYNC."""
+    def _rpdo_layouts(self):
         if self._rpdos is None:
             self._rpdos = {}
-            for k in range(co.PDO_RECORDS):
+            for k in range(self.dictionary.rpdos):
+                comm = co.RPDO_COMMUNICATION + k
                 objects = self._mapping(co.RPDO_MAPPING, k)
-                if not self.od[(co.RPDO_COMMUNICATION + k, co.PDO_COB_ID)] & COB_ID_INVALID and (
-                        objects):
-                    self._rpdos[k] = (objects, pdo_struct(objects))
-        if self.nmt_state != co.OPERATIONAL or n not in self._rpdos:
+                cob = self.od[(comm, co.PDO_COB_ID)]
+                if not cob & co.COB_ID_INVALID and objects:
+                    self._rpdos[cob & co.COB_ID_MASK] = (
+                        objects, pdo_struct(objects),
+                        self.od[(comm, co.PDO_TRANSMISSION_TYPE)] in co.EVENT_DRIVEN_TYPES)
+        return self._rpdos
+
+    def on_rpdo(self, cob, data, now=None):
+        """An RPDO: event-driven ones (type 254, 255) act now, synchronous ones at the SYNC."""
+        layout = self._rpdo_layouts().get(cob)
+        if self.nmt_state != co.OPERATIONAL or layout is None:
             return      # not operational, or not a configured PDO: CiA 301 ignores it
-        objects, layout = self._rpdos[n]
-        if len(data) != layout.size:
-            return      # a real drive would send EMCY_PDO_LENGTH here
-        for obj, value in zip(objects, layout.unpack(bytes(data)), strict=True):
-            self._pending_rpdo[obj[:2]] = value
+        objects, packing, event_driven = layout
+        if len(data) != packing.size:
+            self.od[co.ERROR_REGISTER[:2]] |= co.ERROR_REGISTER_COMMUNICATION
+            return self._emit(co.EMCY_BASE + self.node_id, co.emcy(
+                co.EMCY_PDO_LENGTH, self.od[co.ERROR_REGISTER[:2]]))
+        values = dict(zip((o[:2] for o in objects), packing.unpack(bytes(data)), strict=True))
+        if not event_driven:
+            self._pending_rpdo.update(values)
+            return
+        self.od.update(values)
+        if p402.CONTROLWORD[:2] in values:
+            self._apply_controlword(values[p402.CONTROLWORD[:2]])
+        if p402.MODES_OF_OPERATION[:2] in values:
+            self.od[p402.MODES_DISPLAY[:2]] = values[p402.MODES_OF_OPERATION[:2]]
+        self._publish_statusword()
+        self.send_tpdos(time.monotonic() if now is None else now, ON_CHANGE)
 
     def on_sync(self, now):
-        """SYNC: apply the received RPDOs, step the motor, send the TPDOs."""
-        for key, value in self._pending_rpdo.items():
-            self.od[key] = value
+        """SYNC: apply the synchronous RPDOs, step the motor, send the TPDOs."""
         controlword = self._pending_rpdo.get(p402.CONTROLWORD[:2])
+        self.od.update(self._pending_rpdo)
         self._pending_rpdo.clear()
         if controlword is not None:
             self._apply_controlword(controlword)
         mantissa = self.od[p402.INTERPOLATION_PERIOD[:2]]
         dt = mantissa * 10.0 ** self.od[p402.INTERPOLATION_EXPONENT[:2]] if mantissa else 0.004
-        self._step_motor(dt)
+        self._step_motor(dt, now)
         self._publish_statusword()
-        self.send_tpdos(now, SYNCHRONOUS)
+        self.send_tpdos(now, 'sync')
         self.send_tpdos(now, ON_CHANGE)
 
     def _tpdo_layouts(self):
@@ -226,60 +332,110 @@ class EmulatedDrive:
         """
         if self._tpdos is None:
             self._tpdos = []
-            for n in range(co.PDO_RECORDS):
+            for n in range(self.dictionary.tpdos):
                 comm = co.TPDO_COMMUNICATION + n
                 cob = self.od[(comm, co.PDO_COB_ID)]
                 objects = self._mapping(co.TPDO_MAPPING, n)
-                if not cob & COB_ID_INVALID and objects:
+                if not cob & co.COB_ID_INVALID and objects:
                     self._tpdos.append((n, cob & co.COB_ID_MASK, objects, pdo_struct(objects),
                                         self.od[(comm, co.PDO_TRANSMISSION_TYPE)],
                                         self.od[(comm, co.PDO_EVENT_TIMER)] / 1000.0))
         return self._tpdos
 
     def send_tpdos(self, now, transmission):
-        """Send the TPDOs of one transmission type.
+        """Send the TPDOs due.
 
-        On-change ones only when their data changed or their event timer ran out.
+        At a SYNC (``'sync'``) the synchronous ones, else the event-driven ones whose data
+        changed or whose event timer ran out.
         """
         if self.nmt_state != co.OPERATIONAL:
             return
         for n, cob, objects, layout, kind, timer in self._tpdo_layouts():
-            if kind != transmission:
+            event_driven = kind in co.EVENT_DRIVEN_TYPES
+            if event_driven == (transmission == 'sync'):
                 continue
             data = layout.pack(*(self.od[o[:2]] for o in objects))
-            if transmission == ON_CHANGE:
+            if event_driven or kind == 0:          # on change (type 0: at the SYNC)
                 last, when = self._event_sent.get(n, (None, -1e9))
-                if data == last and not (timer and now - when >= timer):
+                if data == last and not (event_driven and timer and now - when >= timer):
                     continue
                 self._event_sent[n] = (data, now)
+            else:                                  # every kind-th SYNC
+                count = self._sync_count.get(n, 0) + 1
+                self._sync_count[n] = count % kind
+                if count < kind:
+                    continue
             self._emit(cob, data)
 
     def event_due(self, now):
-        """Heartbeat and on-change TPDOs whose time has come (called by the serving loop)."""
+        """Heartbeat, consumer heartbeat and on-change TPDOs whose time has come."""
         self.heartbeat_due(now)
+        self._consumer_due(now)
         if now >= self._next_event_check:
             self._next_event_check = now + 0.01
             self.send_tpdos(now, ON_CHANGE)
+
+    # ----------------------------------------------------------------- heartbeat consumer
+    def on_heartbeat(self, node_id, state, now):
+        """A heartbeat of another node: the monitored master's (0x1016) rearms the monitor."""
+        master, period = self._consumer()
+        if period and node_id == master and state != co.BOOT_UP:
+            self._master_seen = now
+
+    def _consumer(self):
+        value = self.od[co.CONSUMER_HEARTBEAT_TIME[:2]]
+        return value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0
+
+    def _consumer_due(self, now):
+        master, period = self._consumer()
+        if not period or self._master_seen is None or now - self._master_seen <= period:
+            return
+        # Heartbeat event (CiA 301): EMCY, the error behaviour, then CiA 402's reaction.
+        silent_for = now - self._master_seen
+        self._master_seen = None          # monitoring starts again with the next heartbeat
+        self.od[co.ERROR_REGISTER[:2]] |= co.ERROR_REGISTER_COMMUNICATION
+        self._emit(co.EMCY_BASE + self.node_id, co.emcy(co.EMCY_HEARTBEAT,
+                                                         self.od[co.ERROR_REGISTER[:2]]))
+        self._event('master lost', now, 'node %d silent for %.3f s (consumer time %.3f s)'
+                    % (master, silent_for, period))
+        self._abort_connection('heartbeat of node %d lost' % master)
+        behaviour = self.od[(co.ERROR_BEHAVIOUR, 1)]
+        if self.nmt_state == co.OPERATIONAL and behaviour != 1:
+            self.nmt_state = co.STOPPED if behaviour == 2 else co.PRE_OPERATIONAL
+
+    def _abort_connection(self, why):
+        """CiA 402 0x6007: what the drive does when its master is gone."""
+        option = self.od.get(p402.ABORT_CONNECTION_OPTION[:2], p402.ABORT_CONNECTION_FAULT)
+        if option == p402.ABORT_CONNECTION_FAULT:
+            self.inject_fault(co.EMCY_HEARTBEAT, co.ERROR_REGISTER_COMMUNICATION)
+        elif option == p402.ABORT_CONNECTION_DISABLE_VOLTAGE:
+            self._apply_controlword(p402.CW_DISABLE_VOLTAGE)
+        elif option == p402.ABORT_CONNECTION_QUICK_STOP:
+            self._apply_controlword(p402.CW_QUICK_STOP)
+        self._publish_statusword()
 
     # ------------------------------------------------------------------------------ CiA 402
     def _apply_controlword(self, word):
         before = self.power
         self.power = p402.apply_controlword(self.power, word, self._last_controlword)
-        if before == p402.PowerState.FAULT and self.power != before:
+        if before == _PS.FAULT and self.power != before:
             self.od[p402.ERROR_CODE[:2]] = self.od[co.ERROR_REGISTER[:2]] = 0
             self._emit(co.EMCY_BASE + self.node_id, co.emcy(co.EMCY_ERROR_RESET, 0))
-        if self.power == p402.PowerState.OPERATION_ENABLED and (
-                before != p402.PowerState.OPERATION_ENABLED):
+        if self.power == _PS.OPERATION_ENABLED and before != _PS.OPERATION_ENABLED:
             # Enabling holds where the motor is: no jump to a stale target.
             self.setpoint = self.position
+        if self.power == _PS.QUICK_STOP_ACTIVE and before != _PS.QUICK_STOP_ACTIVE and (
+                self.od[p402.QUICK_STOP_OPTION[:2]] == p402.QUICK_STOP_DISABLE):
+            self.power = _PS.SWITCH_ON_DISABLED      # option 0: power off at once, no ramp
         rising = bool(word & p402.CW_NEW_SETPOINT and not self._last_controlword
-                      & p402.CW_NEW_SETPOINT) and self.power == p402.PowerState.OPERATION_ENABLED
+                      & p402.CW_NEW_SETPOINT) and self.power == _PS.OPERATION_ENABLED
         if not word & p402.CW_NEW_SETPOINT:
             self.setpoint_acknowledged = False
         code = self.od[p402.MODES_OF_OPERATION[:2]]
         self._mode().on_controlword(self, word, rising)
         self._last_controlword = word
         self.od[p402.MODES_DISPLAY[:2]] = code
+        self._report_power()
 
     def _mode(self):
         # The code was checked when written (0x6060 accepts registered modes only); 0 before.
@@ -290,20 +446,47 @@ class EmulatedDrive:
         low, high = self.od[p402.SOFT_LIMIT_MIN[:2]], self.od[p402.SOFT_LIMIT_MAX[:2]]
         return float(min(max(target, low), high))
 
-    def _step_motor(self, dt):
-        if self.power == p402.PowerState.FAULT_REACTION_ACTIVE:
-            self.power = p402.PowerState.FAULT   # the reaction (motor braked) ends this cycle
+    def _braking_deceleration(self):
+        """Deceleration [counts/s^2] of a quick stop or fault reaction; 0: power off at once."""
+        if self.power == _PS.QUICK_STOP_ACTIVE:
+            option = self.od[p402.QUICK_STOP_OPTION[:2]]
+            slow = option in (p402.QUICK_STOP_SLOW_TO_DISABLED, p402.QUICK_STOP_SLOW_AND_HOLD)
+        else:
+            option = self.od[p402.FAULT_REACTION_OPTION[:2]]
+            slow = option == p402.FAULT_REACTION_SLOW_DOWN
+        if option == 0:
+            return 0.0
+        return float(self.od[(p402.PROFILE_DECELERATION if slow
+                              else p402.QUICK_STOP_DECELERATION)[:2]])
+
+    def _step_motor(self, dt, now=None):
         vmax = float(self.od[p402.MAX_PROFILE_VELOCITY[:2]])
-        if self.power == p402.PowerState.OPERATION_ENABLED:
+        if self.power == _PS.OPERATION_ENABLED:
             self.velocity = max(-vmax, min(vmax, self._mode().motor_velocity(self, dt)))
-        elif self.power == p402.PowerState.QUICK_STOP_ACTIVE:
-            decel = float(self.od[p402.QUICK_STOP_DECELERATION[:2]]) * dt
-            self.velocity = math.copysign(max(0.0, abs(self.velocity) - decel), self.velocity)
+        elif self.power in _BRAKING:
+            decel = self._braking_deceleration() * dt
+            was_moving = self.velocity != 0.0
+            self.velocity = math.copysign(max(0.0, abs(self.velocity) - decel), self.velocity) if (
+                decel) else 0.0
+            if self.velocity == 0.0:
+                self._brake_done(was_moving, now)
         else:
             self.velocity = 0.0      # power stage off: the brake holds the motor
         self.position += self.velocity * dt
         self.od[p402.POSITION_ACTUAL[:2]] = int(round(self.position))
         self.od[p402.VELOCITY_ACTUAL[:2]] = int(round(self.velocity))
+
+    def _brake_done(self, was_moving, now):
+        """Braked to a standstill: the fault reaction ends in FAULT, a quick stop by 0x605A."""
+        if was_moving:
+            self._event('standstill', now)
+        if self.power == _PS.FAULT_REACTION_ACTIVE:
+            self.power = _PS.FAULT
+        elif self.od[p402.QUICK_STOP_OPTION[:2]] not in (p402.QUICK_STOP_SLOW_AND_HOLD,
+                                                         p402.QUICK_STOP_RAMP_AND_HOLD):
+            self.power = _PS.SWITCH_ON_DISABLED
+        self.setpoint = self.position
+        self._report_power(now)
 
     def profile_velocity(self, dt):
         """PP: trapezoidal velocity towards the set-point with 0x6081 and 0x6083."""
@@ -319,7 +502,7 @@ class EmulatedDrive:
 
     def _publish_statusword(self):
         extra = 0
-        if self.power == p402.PowerState.OPERATION_ENABLED:
+        if self.power == _PS.OPERATION_ENABLED:
             if abs(self.setpoint - self.position) < 1.0 and abs(self.velocity) < 1.0:
                 extra |= p402.SW_TARGET_REACHED
             extra |= self._mode().status_bits(self)
@@ -327,12 +510,15 @@ class EmulatedDrive:
 
     # ------------------------------------------------------------------ faults and heartbeat
     def inject_fault(self, error_code=co.EMCY_OVER_CURRENT, register=co.ERROR_REGISTER_CURRENT):
-        """A drive fault: fault reaction, then FAULT, with an EMCY frame carrying the code."""
-        self.power = p402.PowerState.FAULT_REACTION_ACTIVE
+        """A drive fault: fault reaction (braking by 0x605E), then FAULT, with an EMCY frame."""
+        if self.power in (_PS.FAULT, _PS.FAULT_REACTION_ACTIVE):
+            return
+        self.power = _PS.FAULT_REACTION_ACTIVE
         self.od[p402.ERROR_CODE[:2]], self.od[co.ERROR_REGISTER[:2]] = error_code, register
         self._publish_statusword()
         self._emit(co.EMCY_BASE + self.node_id, co.emcy(error_code, register))
         self.send_tpdos(time.monotonic(), ON_CHANGE)
+        self._report_power()
 
     def heartbeat_due(self, now):
         """Send the producer heartbeat when its period (0x1017, ms) has passed."""
@@ -346,6 +532,15 @@ class EmulatedDrive:
         if not self.silent:
             self._send(arbitration_id, data)
 
+    def _report_power(self, now=None):
+        if self.power != self._reported_power:
+            self._reported_power = self.power
+            self._event('power', now, self.power.name)
+
+    def _event(self, name, now=None, detail=''):
+        if self._on_event is not None:
+            self._on_event(self, name, time.monotonic() if now is None else now, detail)
+
 
 class DriveEmulation:
     """The emulated drives of one bus, served by a thread of this process.
@@ -353,14 +548,23 @@ class DriveEmulation:
     Parameters
     ----------
     channel : str
-        python-can ``virtual`` channel shared with the master's bus.
+        python-can channel shared with the master's bus (a ``virtual`` channel name, or the
+        multicast group of ``udp_multicast``).
     node_ids : sequence of int
     positions : sequence of int, optional
         Initial motor positions [counts].
+    interface : str
+        python-can interface: ``virtual`` (the master in this process) or ``udp_multicast``
+        (the master in another process on this host; see ``can/drives.py``).
+    bus_options : dict, optional
+        Further python-can bus arguments (``port``, ``hop_limit`` of udp_multicast).
+    **drive_args
+        Passed to every :class:`EmulatedDrive` (``max_velocity``, ``rpdos``, ``on_event`` ...).
     """
 
-    def __init__(self, channel, node_ids, positions=None, interface='virtual', **drive_args):
-        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+    def __init__(self, channel, node_ids, positions=None, interface='virtual', bus_options=None,
+                 **drive_args):
+        self.bus = can.Bus(interface=interface, channel=channel, **(bus_options or {}))
         self._lock = threading.Lock()
         positions = positions if positions is not None else [0] * len(node_ids)
         self.drives = {nid: EmulatedDrive(nid, self._send, pos, **drive_args)
@@ -391,30 +595,11 @@ class DriveEmulation:
                     drive.event_due(now)
 
     def _dispatch(self, msg, now):
-        cob = msg.arbitration_id
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
-        if cob == co.NMT_ID:
-            if len(msg.data) != 2:
-                return
-            command, target = msg.data[0], msg.data[1]
-            for nid, drive in self.drives.items():
-                if target in (0, nid) and not drive.silent:
-                    drive.on_nmt(command)
-            return
-        if cob == co.SYNC_ID:
-            for drive in self.drives.values():
-                if not drive.silent:
-                    drive.on_sync(now)
-            return
-        function, nid = cob & co.COB_FUNCTION_MASK, cob & co.COB_NODE_MASK
-        drive = self.drives.get(nid)
-        if drive is None or drive.silent:
-            return          # not ours (another node's traffic, or our own replies)
-        if function == co.SDO_RX_BASE:
-            drive.on_sdo(msg.data)
-        elif function in co.RPDO_BASE:
-            drive.on_rpdo(co.RPDO_BASE.index(function), msg.data)
+        for drive in self.drives.values():
+            if not drive.silent:
+                drive.receive(msg.arbitration_id, msg.data, now)
 
     def inject_fault(self, node_id, error_code=co.EMCY_OVER_CURRENT):
         """Fault one drive (thread-safe)."""

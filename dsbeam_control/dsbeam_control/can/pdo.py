@@ -17,6 +17,7 @@ the 50 % ceiling; on change it costs a frame only when the drive state changes.
 import struct
 
 from .cia402 import CONTROLWORD, POSITION_ACTUAL, STATUSWORD, TARGET_POSITION, VELOCITY_ACTUAL
+from .protocol import COB_ID_INVALID  # noqa: F401 (the PDO code's name for it)
 
 RPDOS = ((CONTROLWORD, TARGET_POSITION),)
 TPDOS = ((POSITION_ACTUAL, VELOCITY_ACTUAL), (STATUSWORD,))
@@ -24,7 +25,6 @@ SYNCHRONOUS = 1          # transmission type: every SYNC
 ON_CHANGE = 255          # transmission type: event-driven (device profile specific)
 TPDO_TRANSMISSION = (SYNCHRONOUS, ON_CHANGE)
 TPDO_EVENT_TIMER = (0, 100)   # [ms]: the on-change statusword is also sent every 100 ms
-COB_ID_INVALID = 0x80000000
 
 _FORMAT = {(1, False): 'B', (1, True): 'b', (2, False): 'H', (2, True): 'h', (4, False): 'I',
            (4, True): 'i'}
