@@ -30,6 +30,7 @@ setup(
             'recorder = dsbeam_control.recording.recorder:main',
             'viewer = dsbeam_control.view.node:main',
             'can_driver = dsbeam_control.can.node:main',
+            'can_drives = dsbeam_control.can.drives:main',
         ],
     },
 )

@@ -211,7 +211,7 @@ def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_contex
     from dsbeam_msgs.srv import MoveTo
     # Supervision timeouts above what a loaded 2-core machine delays the emulated drives'
     # heartbeats by (0.4 s seen): this test is about the controller, not supervision timing.
-    stack = Stack(sim=False, can=True, emulate=True, quiet=True, params=LOADED_MACHINE,
+    stack = Stack(sim=False, can=True, emulate='in_process', quiet=True, params=LOADED_MACHINE,
                   driver_params=['heartbeat_timeout:=%s' % ('0.6' if undo else '1.0'),
                                  'feedback_timeout:=0.5', 'watchdog_timeout:=1.0'])
     client = DriveClient(ros_context)

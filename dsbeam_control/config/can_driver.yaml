@@ -3,8 +3,9 @@
 /**/can_driver:   # any namespace (bringup --namespace)
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm
-    interface: virtual         # python-can interface: socketcan | virtual
-    channel: dsbeam_can0
+    interface: virtual         # python-can interface: socketcan | virtual | udp_multicast
+    channel: dsbeam_can0       # udp_multicast: the multicast group (bringup picks one)
+    udp_port: 43113            # udp_multicast only: one port per arm (bringup picks one)
     bitrate: 1000000           # [bit/s], for the bus budget
     node_ids: [1, 2, 3, 4, 5, 6]   # rack_p0, rack_p1, rack_p2, rack_c0, rack_c1, rack_c2
     rate: 250.0                # SYNC / control rate [Hz]; refused above the bus-load ceiling
@@ -21,6 +22,12 @@
     heartbeat_timeout: 0.2     # [s]
     feedback_timeout: 0.1      # [s]
     sdo_timeout: 0.1           # [s]
+    boot_timeout: 5.0          # [s] start-up: NMT reset communication repeated meanwhile
+    master_node_id: 127        # the master's own heartbeat (0x700 + id); no drive's id
+    master_heartbeat_period: 0.05    # [s]
+    master_heartbeat_timeout: 0.25   # [s] written to each drive's 0x1016: then it quick-stops
+    vendor_id: 0               # 0x1018:1 every drive must report; 0: any
+    product_code: 0            # 0x1018:2 every drive must report; 0: any
     watchdog_timeout: 0.2      # [s]
     bus_load_ceiling: 0.5      # [1]
     home_length: 0.2           # [m]

@@ -19,8 +19,17 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+from .can.drives import DEFAULT_GROUP
+
+
+def drives_port(namespace):
+    """The UDP port of one stack's emulated CAN bus: apart per ROS domain and namespace."""
+    domain = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    return 20000 + (domain * 257 + zlib.crc32(namespace.encode())) % 40000
 
 
 def executable(package, name):
@@ -49,7 +58,10 @@ class Stack:
     its relative names move with it, so two stacks in one domain stay apart. ``record``: a bag
     folder the recorder (started first, so it sees every node come up) writes the run to;
     ``view``: the live view for Foxglove (``viewer``), on its default port when True, else on
-    the port given.
+    the port given. ``emulate`` with ``can``: True starts the emulated drives as a device of
+    their own (``can_drives``, a process beside can_driver on a udp_multicast bus of this
+    stack's own port); ``'in_process'`` runs them inside can_driver on the virtual bus (its
+    ``inject_fault`` service needs them there).
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
@@ -67,7 +79,18 @@ class Stack:
             extra = ['scene_file:=%s' % os.path.abspath(scene)] if scene else []
             self._start('dsbeam_sim_node', 'sim_node', extra + list(driver_params))
         if can:
-            extra = ['emulate:=true'] if emulate else []
+            extra = []
+            if emulate == 'in_process':
+                extra = ['emulate:=true']
+            elif emulate:
+                port = drives_port(namespace)
+                bus = ['interface:=udp_multicast', 'channel:=%s' % DEFAULT_GROUP,
+                       'udp_port:=%d' % port]
+                self._start('dsbeam_control', 'can_drives', [
+                    '--channel', DEFAULT_GROUP, '--port', str(port), '--params-file',
+                    share('dsbeam_control', 'config', 'can_driver.yaml')] + [
+                    a for p in driver_params for a in ('-p', p)], ros=False)
+                extra = bus
             self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
         if controller:      # False: the benchmarks' ceiling, a bare publisher in its place
             self._start('dsbeam_control', 'controller', list(params))
@@ -75,7 +98,13 @@ class Stack:
             port = [] if view is True else ['port:=%d' % view]
             self._start('dsbeam_control', 'viewer', port, params_file=False)
 
-    def _start(self, package, name, params, params_file=True):
+    def _start(self, package, name, params, params_file=True, ros=True):
+        if not ros:          # a plain executable (the emulated drives): its own arguments
+            argv = [executable(package, name)] + list(params)
+            self.children.append(subprocess.Popen(argv, stdout=self._out, stderr=self._out,
+                                                  start_new_session=True))
+            self.names.append(name)
+            return
         argv = [executable(package, name), '--ros-args', '-r', '__ns:=' + self._namespace]
         if params_file:
             argv += ['--params-file', share(package, 'config', name + '.yaml')]

@@ -66,7 +66,7 @@ class BusBudget:
 
 
 def cycle_budget(rpdo_bytes, tpdo_bytes, drives, bitrate, heartbeat_period=None,
-                 periodic=()):
+                 periodic=(), master_heartbeat_period=None):
     """The budget of one cycle: a SYNC, each drive's cyclic RPDOs and TPDOs, plus background.
 
     Parameters
@@ -77,6 +77,8 @@ def cycle_budget(rpdo_bytes, tpdo_bytes, drives, bitrate, heartbeat_period=None,
     bitrate : float [bit/s]
     heartbeat_period : float or None
         Producer heartbeat period of every drive [s].
+    master_heartbeat_period : float or None
+        The master's own heartbeat period [s] (one frame for the bus).
     periodic : sequence of (data bytes, period [s])
         Other frames each drive sends at a fixed period (event-timer PDOs).
     """
@@ -85,4 +87,6 @@ def cycle_budget(rpdo_bytes, tpdo_bytes, drives, bitrate, heartbeat_period=None,
     frames = (0,) + tuple(rpdo_bytes) * drives + tuple(tpdo_bytes) * drives
     background = drives * frame_bits(1) / heartbeat_period if heartbeat_period else 0.0
     background += drives * sum(frame_bits(n) / period for n, period in periodic)
+    if master_heartbeat_period:
+        background += frame_bits(1) / master_heartbeat_period
     return BusBudget(frames, float(bitrate), background)

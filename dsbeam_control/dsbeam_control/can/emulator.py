@@ -1,4 +1,4 @@
-"""Emulated CiA 402 rack drives on a python-can bus (the ``virtual`` interface here).
+"""Emulated CiA 402 rack drives on a python-can bus (``virtual`` in-process, or ``udp_multicast``).
 
 Each :class:`EmulatedDrive` is a CANopen slave: NMT, an expedited SDO server over its object
 dictionary, PDOs mapped by the master, heartbeat producer, EMCY producer, the CiA 402 power state
@@ -6,8 +6,9 @@ machine, and cyclic synchronous position (CSP), profile position (PP) and homing
 modes driving a motor model (velocity-limited first-order lag, quantised to counts). Fault
 injection: a drive fault with its EMCY code, a silent drive (no frames at all: a lost drive).
 
-:class:`DriveEmulation` runs the drives of one bus in a thread of the caller's process: python-can
-``virtual`` buses connect only inside a process.
+:class:`DriveEmulation` runs the drives of one bus in a thread of the caller's process: on
+python-can's ``virtual`` bus beside the master (unit tests, ``emulate:=true``), or on
+``udp_multicast`` in a process of their own (``can_drives``, ``drives.py``), as real devices.
 """
 
 import math
@@ -16,6 +17,7 @@ import time
 
 import can
 
+from ..controller.loop import checked_priority, set_realtime_priority
 from . import cia402 as p402
 from . import modes
 from . import protocol as co
@@ -558,13 +560,19 @@ class DriveEmulation:
         (the master in another process on this host; see ``can/drives.py``).
     bus_options : dict, optional
         Further python-can bus arguments (``port``, ``hop_limit`` of udp_multicast).
+    priority : int
+        SCHED_FIFO priority of the serving thread (0: normal scheduling); a device's firmware
+        is not held up by its host's other work. ``scheduling`` says what was granted.
     **drive_args
         Passed to every :class:`EmulatedDrive` (``max_velocity``, ``rpdos``, ``on_event`` ...).
     """
 
     def __init__(self, channel, node_ids, positions=None, interface='virtual', bus_options=None,
-                 **drive_args):
+                 priority=0, **drive_args):
         self.bus = can.Bus(interface=interface, channel=channel, **(bus_options or {}))
+        self._priority = checked_priority(priority)
+        self.scheduling = 'normal'
+        self._started = threading.Event()
         self._lock = threading.Lock()
         positions = positions if positions is not None else [0] * len(node_ids)
         self.drives = {nid: EmulatedDrive(nid, self._send, pos, **drive_args)
@@ -573,6 +581,7 @@ class DriveEmulation:
         self._thread = threading.Thread(target=self._serve, name='dsbeam-drive-emulation',
                                         daemon=True)
         self._thread.start()
+        self._started.wait(timeout=1.0)
 
     def _send(self, arbitration_id, data):
         try:
@@ -582,6 +591,10 @@ class DriveEmulation:
             pass    # a drive cannot do more than try: the master sees the missing frame
 
     def _serve(self):
+        refused = set_realtime_priority(self._priority)
+        if self._priority:
+            self.scheduling = refused or 'SCHED_FIFO %d' % self._priority
+        self._started.set()
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.005)

@@ -50,6 +50,7 @@ from .protocol import CAN_ERR_BUSOFF, CAN_ERR_TX_TIMEOUT
 # the driver than alone). 0.5 ms bounds that wait. The default of can_driver's
 # gil_switch_interval parameter; its node sets it for its process (nothing here sets it).
 GIL_SWITCH_INTERVAL = 5e-4
+BOOT_RESEND = 0.25      # [s] NMT reset communication repeated while boot-ups are missing
 _TPDO_MOTION = pdo_struct(TPDOS[0])
 _TPDO_STATUS = pdo_struct(TPDOS[1])
 
@@ -348,10 +349,15 @@ class CanMaster:
         """
         cfg = self.config
         self._booted.clear()
-        self._send(can.Message(arbitration_id=co.NMT_ID, data=co.nmt(
-            co.NMT_RESET_COMMUNICATION)[1], is_extended_id=False))
         deadline = self.clock() + cfg.boot_timeout
+        # Reset communication again while drives are missing: drives powered up after the
+        # first command (a device still booting) boot up on a later one.
+        resend = -np.inf
         while self._booted != set(self.node_ids) and self.clock() < deadline:
+            if self.clock() >= resend:
+                self._send(can.Message(arbitration_id=co.NMT_ID, data=co.nmt(
+                    co.NMT_RESET_COMMUNICATION)[1], is_extended_id=False))
+                resend = self.clock() + BOOT_RESEND
             time.sleep(0.002)   # start-up only: waiting for boot-up frames, bounded
         missing = sorted(set(self.node_ids) - self._booted)
         if missing:

@@ -18,6 +18,7 @@ from . import modes
 from . import protocol as co
 from .bus_budget import cycle_budget
 from .driver import CanDrive
+from .drives import DEFAULT_PORT, udp_bus_options
 from .emulator import DriveEmulation
 from .master import GIL_SWITCH_INTERVAL, CanMaster, CanStartupError, MasterConfig
 from .pdo import CYCLIC_TPDO_BYTES, RPDO_BYTES, TPDO_BYTES, TPDO_EVENT_TIMER
@@ -33,8 +34,13 @@ class SettingsError(ValueError):
 
 CAN_PARAMETERS = (
     Param('geometry_file', '', 'arm geometry YAML; empty: default arm'),
-    Param('interface', 'virtual', 'python-can interface: socketcan on hardware, virtual here'),
-    Param('channel', 'dsbeam_can0', 'CAN channel (can0 on hardware)'),
+    Param('interface', 'virtual', 'python-can interface: socketcan on hardware, virtual with '
+          'emulate:=true, udp_multicast to emulated drives in their own process (can_drives)',
+          choices=('socketcan', 'virtual', 'udp_multicast')),
+    Param('channel', 'dsbeam_can0', 'CAN channel (can0 on hardware; the multicast group of '
+          'udp_multicast)'),
+    Param('udp_port', DEFAULT_PORT, 'udp_multicast only: UDP port of the bus (one per arm)', 1,
+          65535),
     Param('bitrate', 1000000, 'CAN bitrate [bit/s] (for the bus budget; set on the interface '
           'itself)', 10000, 1000000),
     Param('node_ids', [1, 2, 3, 4, 5, 6], 'CANopen node ids of the drives of rack_p0 .. rack_c2'),
@@ -57,6 +63,16 @@ CAN_PARAMETERS = (
     Param('heartbeat_timeout', 0.2, 'a silent drive is lost after [s]', 0.01, 5.0),
     Param('feedback_timeout', 0.1, 'no TPDO feedback for [s]: fault', 0.005, 5.0),
     Param('sdo_timeout', 0.1, 'per SDO transfer [s]', 0.001, 5.0),
+    Param('boot_timeout', 5.0, 'start-up: every drive boots up within [s] (NMT reset '
+          'communication repeated meanwhile)', 0.1, 60.0),
+    Param('master_node_id', 127, "node id of the master's own heartbeat (no drive's)", 1, 127),
+    Param('master_heartbeat_period', 0.05, "the master's heartbeat period [s]", 0.005, 1.0),
+    Param('master_heartbeat_timeout', 0.25, 'consumer heartbeat time written to every drive '
+          '(0x1016): a drive that misses the master this long quick-stops [s]', 0.01, 65.0),
+    Param('vendor_id', 0, 'vendor id (0x1018:1) every drive must report; 0: any', 0,
+          2 ** 32 - 1),
+    Param('product_code', 0, 'product code (0x1018:2) every drive must report; 0: any', 0,
+          2 ** 32 - 1),
     Param('watchdog_timeout', 0.2, 'command timeout [s]', 0.01, 10.0, read_only=False),
     Param('bus_load_ceiling', 0.5, 'largest worst-case bus load [1]', 0.01, 1.0),
     Param('home_length', 0.2, 'homing: straight arm at this L [m]', 0.0, 10.0),
@@ -78,11 +94,12 @@ def default_limits(geometry):
     return geometry.rack_length_range()
 
 
-def driver_budget(bitrate, heartbeat_period):
+def driver_budget(bitrate, heartbeat_period, master_heartbeat_period=None):
     """The bus budget of the driver's PDO mapping (pdo.py) for six drives."""
     periodic = [(n, ms / 1000.0) for n, ms in zip(TPDO_BYTES, TPDO_EVENT_TIMER, strict=True)
                 if ms]
-    return cycle_budget(RPDO_BYTES, CYCLIC_TPDO_BYTES, 6, bitrate, heartbeat_period, periodic)
+    return cycle_budget(RPDO_BYTES, CYCLIC_TPDO_BYTES, 6, bitrate, heartbeat_period, periodic,
+                        master_heartbeat_period)
 
 
 @dataclasses.dataclass
@@ -97,6 +114,7 @@ class DriverSettings:
     rate: float
     mode_name: str
     emulate: bool
+    udp_port: int
     scaling: RackScaling
     limits: np.ndarray
     config: MasterConfig
@@ -114,16 +132,20 @@ class DriverSettings:
         def get(name):
             return node.get_parameter(name).value
         return cls.build(geometry, {name: get(name) for name in (
-            'interface', 'channel', 'bitrate', 'node_ids', 'rate', 'mode', 'emulate',
+            'interface', 'channel', 'udp_port', 'bitrate', 'node_ids', 'rate', 'mode', 'emulate',
             'pinion_radius', 'gear_ratio', 'encoder_resolution', 'rack_sign', 'rack_offset',
             'position_min', 'position_max', 'heartbeat_period', 'heartbeat_timeout',
             'feedback_timeout', 'sdo_timeout', 'watchdog_timeout', 'bus_load_ceiling',
+            'boot_timeout', 'master_node_id', 'master_heartbeat_period',
+            'master_heartbeat_timeout',
+            'vendor_id', 'product_code',
             'home_length', 'initial_length', 'resume_tolerance', 'max_command_jump',
             'max_inconsistency')})
 
     @classmethod
     def build(cls, geometry, p):
-        """Settings from a dict of parameter values (the node's, or a test's)."""
+        """Settings from a dict of parameter values (the node's or a test's; else defaults)."""
+        p = {**{row.name: row.default for row in CAN_PARAMETERS}, **p}
         if p['mode'] not in modes.commandable_names():
             raise SettingsError('mode must be one of %s, got %r' % (
                 ', '.join(modes.commandable_names()), p['mode']))
@@ -164,13 +186,19 @@ class DriverSettings:
                 max_velocity=int(1.2 * geometry.rack_max_velocity * cpm),
                 profile_velocity=int(geometry.rack_max_velocity * cpm),
                 profile_acceleration=int(geometry.rack_max_acceleration * cpm),
-                quick_stop_deceleration=int(geometry.rack_max_acceleration * cpm))
-            budget = driver_budget(p['bitrate'], p['heartbeat_period'])
+                quick_stop_deceleration=int(geometry.rack_max_acceleration * cpm),
+                boot_timeout=float(p['boot_timeout']), master_node_id=int(p['master_node_id']),
+                master_heartbeat_period=float(p['master_heartbeat_period']),
+                master_heartbeat_timeout=float(p['master_heartbeat_timeout']),
+                vendor_id=int(p['vendor_id']), product_code=int(p['product_code']))
+            budget = driver_budget(p['bitrate'], p['heartbeat_period'],
+                                   p['master_heartbeat_period'])
             budget.check_rate(p['rate'], p['bus_load_ceiling'])
         except ValueError as exc:
             raise SettingsError(str(exc)) from None
         return cls(geometry, p['interface'], p['channel'], int(p['bitrate']), node_ids,
-                   float(p['rate']), p['mode'], bool(p['emulate']), scaling, limits, config,
+                   float(p['rate']), p['mode'], bool(p['emulate']), int(p['udp_port']), scaling,
+                   limits, config,
                    budget, p['bus_load_ceiling'], p['watchdog_timeout'], p['home_length'],
                    p['initial_length'], (p.get('resume_tolerance', RESUME_TOLERANCE),
                                          p.get('max_command_jump', MAX_COMMAND_JUMP),
@@ -178,9 +206,12 @@ class DriverSettings:
 
     def open_bus(self):
         """A new python-can bus on the configured interface and channel."""
-        kwargs = {} if self.interface == 'virtual' else {'bitrate': self.bitrate}
         if self.interface == 'virtual':
-            kwargs['receive_own_messages'] = False
+            kwargs = {'receive_own_messages': False}
+        elif self.interface == 'udp_multicast':
+            kwargs = udp_bus_options(self.udp_port)      # loopback only: hop limit 0
+        else:
+            kwargs = {'bitrate': self.bitrate}
         return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
 
     def start(self):
