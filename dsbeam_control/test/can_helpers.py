@@ -21,7 +21,7 @@ class Rig:
     """Emulated drives, master and CanDrive on one virtual channel; cycles paced like a timer."""
 
     def __init__(self, geometry, mode=8, start_length=0.2, node_ids=NODE_IDS, drive_ids=None,
-                 **config):
+                 drive_args=None, **config):
         self.geometry = geometry
         self.channel = 'dsbeam_test_%d' % next(_channels)
         self.scaling = RackScaling(geometry.pinion_radius, 1.0, geometry.encoder_counts,
@@ -33,7 +33,8 @@ class Rig:
                                       for k in (0, 1))) for j in range(6)]
         ids = tuple(drive_ids or node_ids)
         self.emulation = DriveEmulation(self.channel, ids, self.scaling.to_counts(self.q_start)
-                                        [:len(ids)], max_velocity=int(0.06 * cpm))
+                                        [:len(ids)], max_velocity=int(0.06 * cpm),
+                                        **(drive_args or {}))
         defaults = dict(mode=mode, soft_limits=tuple(counts_limits),
                         max_velocity=int(0.06 * cpm), profile_velocity=int(0.05 * cpm),
                         profile_acceleration=int(0.5 * cpm), quick_stop_deceleration=int(0.5 * cpm))

@@ -87,6 +87,7 @@ class EmulatedDrive:
         self._next_event_check = 0.0
         self._tpdos = self._rpdos = None       # cached PDO layouts (None: rebuild)
         self._master_seen = None               # consumer heartbeat: last one from the master
+        self._last_step = time.monotonic()     # the motor model's time [s]
         self.od = {}
         self.reset_node()
 
@@ -320,9 +321,8 @@ class EmulatedDrive:
         self._pending_rpdo.clear()
         if controlword is not None:
             self._apply_controlword(controlword)
-        mantissa = self.od[p402.INTERPOLATION_PERIOD[:2]]
-        dt = mantissa * 10.0 ** self.od[p402.INTERPOLATION_EXPONENT[:2]] if mantissa else 0.004
-        self._step_motor(dt, now)
+        self._step_motor(self._period(), now)
+        self._last_step = now
         self._publish_statusword()
         self.send_tpdos(now, 'sync')
         self.send_tpdos(now, ON_CHANGE)
@@ -369,8 +369,23 @@ class EmulatedDrive:
                     continue
             self._emit(cob, data)
 
+    def _period(self):
+        """The interpolation period (0x60C2) [s]; 4 ms before the master set one."""
+        mantissa = self.od[p402.INTERPOLATION_PERIOD[:2]]
+        return mantissa * 10.0 ** self.od[p402.INTERPOLATION_EXPONENT[:2]] if mantissa else 0.004
+
     def event_due(self, now):
-        """Heartbeat, consumer heartbeat and on-change TPDOs whose time has come."""
+        """Heartbeat, consumer heartbeat, on-change TPDOs, and the motor without SYNCs.
+
+        A real motor does not wait for the bus: with no SYNC for two periods (a lost master)
+        it runs on in steps of the period, on the last set-point (CSV: at the last velocity).
+        """
+        period = self._period()
+        if now - self._last_step > 2 * period:
+            while now - self._last_step > period:
+                self._last_step += period
+                self._step_motor(period, self._last_step)
+            self._publish_statusword()
         self.heartbeat_due(now)
         self._consumer_due(now)
         if now >= self._next_event_check:
