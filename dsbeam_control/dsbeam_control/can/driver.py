@@ -345,10 +345,11 @@ class CanDrive:
                 self.scaling.velocity_to_metres(self.master.velocity))
 
     def rack_states(self):
-        """Per-rack DriveStatus state from the CiA 402 power states."""
+        """Per-rack DriveStatus state from the CiA 402 power states (a lost drive: FAULT)."""
         out = []
-        for ps in self.master.power_states():
-            if ps in _FAULT_STATES or ps is None:
+        lost = set(self.master.lost_drives())
+        for nid, ps in zip(self.master.node_ids, self.master.power_states(), strict=True):
+            if ps in _FAULT_STATES or ps is None or nid in lost:
                 out.append(int(DriveState.FAULT))
             elif ps == p402.PowerState.OPERATION_ENABLED:
                 out.append(int(DriveState.ENABLED if self.state.state == DriveState.ENABLED

@@ -74,6 +74,7 @@ class EmulatedDrive:
         self.nmt_state = None
         self.power = _PS.NOT_READY_TO_SWITCH_ON
         self._reported_power = None
+        self._standstill_reported = False
         self._pending_rpdo = {}
         self._last_controlword = 0
         # Mode state (modes.py reads and writes these): the set-point being moved to, whether a
@@ -482,20 +483,20 @@ class EmulatedDrive:
             self.velocity = max(-vmax, min(vmax, self._mode().motor_velocity(self, dt)))
         elif self.power in _BRAKING:
             decel = self._braking_deceleration() * dt
-            was_moving = self.velocity != 0.0
             self.velocity = math.copysign(max(0.0, abs(self.velocity) - decel), self.velocity) if (
                 decel) else 0.0
             if self.velocity == 0.0:
-                self._brake_done(was_moving, now)
+                self._brake_done(now)
         else:
             self.velocity = 0.0      # power stage off: the brake holds the motor
         self.position += self.velocity * dt
         self.od[p402.POSITION_ACTUAL[:2]] = int(round(self.position))
         self.od[p402.VELOCITY_ACTUAL[:2]] = int(round(self.velocity))
 
-    def _brake_done(self, was_moving, now):
+    def _brake_done(self, now):
         """Braked to a standstill: the fault reaction ends in FAULT, a quick stop by 0x605A."""
-        if was_moving:
+        if not self._standstill_reported:
+            self._standstill_reported = True
             self._event('standstill', now)
         if self.power == _PS.FAULT_REACTION_ACTIVE:
             self.power = _PS.FAULT
@@ -552,6 +553,7 @@ class EmulatedDrive:
     def _report_power(self, now=None):
         if self.power != self._reported_power:
             self._reported_power = self.power
+            self._standstill_reported = False       # a new braking reports its standstill
             self._event('power', now, self.power.name)
 
     def _event(self, name, now=None, detail=''):

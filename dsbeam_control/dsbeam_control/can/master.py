@@ -366,9 +366,9 @@ class CanMaster:
                                   % (missing, cfg.boot_timeout))
         for i, nid in enumerate(self.node_ids):
             self._configure(nid, i)
-        # The drives consume the master's heartbeat from its first frame on.
+        # The drives consume the master's heartbeat from its first frame on: the first cycle's
+        # (whatever time passes before the node's cycle starts is not a lost master).
         self._next_heartbeat = -np.inf
-        self._send_heartbeat(self.clock())
         self._send(can.Message(arbitration_id=co.NMT_ID, data=co.nmt(co.NMT_START)[1],
                                is_extended_id=False))
         # Supervision starts now: feedback comes with the first SYNC, heartbeats by period.
