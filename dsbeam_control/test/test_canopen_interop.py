@@ -35,7 +35,7 @@ def _eds(tmp_path, node_id=1, rpdos=4, tpdos=4):
 
 @pytest.fixture
 def canopen_master(tmp_path):
-    """canopen's Network and a BaseNode402 of drive 1, against two emulated drives."""
+    """The canopen Network and a BaseNode402 of drive 1, against two emulated drives."""
     channel = 'dsbeam_canopen_%d' % next(_channels)
     emulation = DriveEmulation(channel, (1, 2), [1000, 2000], max_velocity=50000)
     network = canopen.Network()
