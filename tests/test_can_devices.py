@@ -64,12 +64,12 @@ class Drives:
         return [e for e in self.events if e.get('event') == name]
 
 
-def _driver(child_process, port, mode='csp'):
+def _driver(child_process, port, mode='csp', extra=('heartbeat_timeout:=0.3',)):
     return child_process([os.path.join(LIB, 'can_driver'), '--ros-args', '--params-file', CONFIG,
                           '-p', 'interface:=udp_multicast', '-p', 'channel:=' + GROUP,
                           '-p', 'udp_port:=%d' % port, '-p', 'mode:=' + mode,
-                          '-p', 'watchdog_timeout:=0.5', '-p', 'heartbeat_timeout:=0.3',
-                          '-p', 'feedback_timeout:=0.5'])
+                          '-p', 'watchdog_timeout:=0.5', '-p', 'feedback_timeout:=0.5']
+                         + [a for p in extra for a in ('-p', p)])
 
 
 def _up(client, driver):
@@ -159,6 +159,35 @@ def test_kill_9_of_a_drives_process_is_a_power_loss_and_recover_takes_them_back(
         assert client.command('enable').success
         assert spin_until(client.executor, lambda: list(client.status[-1].rack_state) == [2] * 6,
                           3.0)
+    finally:
+        client.executor.shutdown()
+        client.node.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_master_not_scheduled_for_longer_than_its_heartbeat_timeout_does_not_trip(
+        ros_context, child_process):
+    # A loaded host: can_driver stopped (SIGSTOP) for 0.3 s, three times its heartbeat timeout
+    # of 0.1 s, while the drives beat on. It judges the heartbeats at what it has read, so it
+    # does not declare them lost; the drives' consumer time (0.6 s) is longer than the stop.
+    port = _port() + 2
+    drives = Drives(child_process, port)
+    driver = _driver(child_process, port, extra=('heartbeat_timeout:=0.1',
+                                                 'master_heartbeat_timeout:=0.6'))
+    client = DriveClient(ros_context)
+    try:
+        _up(client, driver)
+        assert client.command('enable').success
+        client.spin_for(0.5)
+        for _ in range(3):
+            os.kill(driver.proc.pid, signal.SIGSTOP)
+            time.sleep(0.3)
+            os.kill(driver.proc.pid, signal.SIGCONT)
+            client.spin_for(0.7)
+        assert all(s.state == 2 for s in client.status[-5:]), client.status[-1].message
+        assert not any('lost' in s.message for s in client.status), [
+            s.message for s in client.status if s.message]
+        assert not drives.of('master lost')
     finally:
         client.executor.shutdown()
         client.node.destroy_node()

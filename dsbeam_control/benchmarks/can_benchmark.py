@@ -16,10 +16,11 @@ CiA 402 drives on python-can's ``virtual`` bus, in one process as with ``emulate
   load the master counted, SYNC-to-feedback latency (SYNC sent to the sixth TPDO in), the time
   from a new command to the first feedback that moves with it, and CPU per cycle (the cycle
   thread alone, and the whole process with the receive and emulation threads).
-- **end to end**: the controller node streaming to the can_driver node (six emulated drives
-  in its process, ``emulate:=true``) at the 50 % bus ceiling, both as processes over DDS: the
-  driver's achieved cycle rate as a ratio of it, counted by a separate process, and the CPU of
-  each process.
+- **end to end**: the controller node streaming to the can_driver node at the 50 % bus ceiling,
+  with the six emulated drives as a device of their own (``can_drives`` on a loopback
+  udp_multicast bus, as ``bringup --can --emulate`` starts them), all as processes: the
+  driver's achieved cycle rate as a ratio of the ceiling, counted by a separate process over
+  DDS, and the CPU of each process.
 """
 
 import argparse
@@ -217,7 +218,7 @@ def check_side_by_side(geometry, rate=500.0):
 
 
 def stack_run(rate, seconds):
-    """The controller streaming to can_driver (six emulated drives), both as processes.
+    """The controller streaming to can_driver, the six emulated drives in their own process.
 
     Both at ``rate``; the controller moves between two goals all along. The driver's achieved
     cycle rate is its joint_states rate, counted by a separate process (loop_probe.py) over
@@ -231,9 +232,7 @@ def stack_run(rate, seconds):
                   driver_params=['rate:=%.1f' % rate])
     client = RosClient('can_benchmark')
     try:
-        # The emulated drives share can_driver's process: while it starts up (imports, the
-        # first solves) a heartbeat can come late and fault a drive. As a user would: recover,
-        # then enable again.
+        # As a user would if a drive faulted while the stack started: recover, enable again.
         for _ in range(3):
             response, error = client.call(Command, 'drive/enable', Command.Request(), 30.0)
             if response is not None and response.success:
@@ -281,7 +280,7 @@ def main(argv=None):
         return 0
     sys.setswitchinterval(GIL_SWITCH_INTERVAL)     # as can_driver does
     seconds = 1.0 if args.quick else 4.0
-    budget = driver_budget(BITRATE, 0.05)
+    budget = driver_budget(BITRATE, 0.05, 0.05)
     limit = budget.max_rate(1.0)
     achieved, state = closed_loop(geometry, seconds)
     rows = [paced(geometry, rate, seconds) for rate in (100.0, 250.0, 300.0)]
@@ -317,13 +316,15 @@ def main(argv=None):
     e2e = stack_run(float(ceiling), 10.0 if args.quick else 60.0)
     lines += [
         '', 'End to end at the 50 %% bus ceiling: the controller streaming at %d Hz to '
-        'can_driver (six emulated drives in its process) at %d Hz, both as processes, moving '
-        'between two goals for %s s: the driver achieved **%.1f cycles/s = %.3f of %d** '
-        '(joint_states counted by a separate process; interval p99 %.3g ms, max %.3g ms); CPU '
-        'of one core: can_driver %.0f %%, controller %.0f %%.' % (
+        'can_driver at %d Hz, the six emulated drives in a process of their own (can_drives, '
+        'udp_multicast on loopback), all as processes, moving between two goals for %s s: the '
+        'driver achieved **%.1f cycles/s = %.3f of %d** (joint_states counted by a separate '
+        'process; interval p99 %.3g ms, max %.3g ms); CPU of one core: can_driver %.0f %%, '
+        'controller %.0f %%, can_drives %.0f %%.' % (
             ceiling, ceiling, '10' if args.quick else '60', e2e['achieved_hz'], e2e['ratio'],
             ceiling, e2e['interval_p99_ms'], e2e['interval_max_ms'],
-            100 * e2e['cpu_can_driver'], 100 * e2e['cpu_controller'])]
+            100 * e2e['cpu_can_driver'], 100 * e2e['cpu_controller'],
+            100 * e2e['cpu_can_drives'])]
     text = '\n'.join(lines) + '\n'
     write_results(RESULTS, 'can_end_to_end', text, [e2e])
     write_results(RESULTS, 'can', text, rows + [{
