@@ -15,7 +15,9 @@ own (``can_drives`` on a loopback udp_multicast bus, SCHED_FIFO 30) where a proc
   to standstill on the quick-stop ramp.
 - **lost drive, detected by the master**: the drives process is killed with SIGKILL while the
   master (in this process) holds; the time from the kill to the master's safe stop naming the
-  lost drives, against ``heartbeat_timeout``.
+  lost drives: with the feedback timeout raised above the heartbeat timeout (the heartbeat
+  path, against ``heartbeat_timeout``), and with the defaults (the feedback supervision, 100 ms
+  of SYNCs, answers first).
 - **fault EMCY to safe stop**: a drive fault injected into emulated drives in this process
   (virtual bus); the time from the injection to the master's FAULT state and to every other
   drive reporting QUICK STOP ACTIVE.
@@ -54,9 +56,10 @@ CONFIG = os.path.join(REPO, 'dsbeam_control', 'config', 'can_driver.yaml')
 RATE = 250.0
 HEARTBEAT_TIMEOUT = 0.2            # the master's, for the drives' heartbeats (the default)
 CONSUMER_TIME = 0.25               # written to the drives (master_heartbeat_timeout default)
+FEEDBACK_TIMEOUT = 0.1             # the master's, for the drives' TPDOs (the default)
 
 
-def _rig(geometry, bus_factory, mode=p402.MODE_CSP):
+def _rig(geometry, bus_factory, mode=p402.MODE_CSP, feedback_timeout=FEEDBACK_TIMEOUT):
     scaling = RackScaling(geometry.pinion_radius, 1.0, geometry.encoder_counts, [1] * 6, [0] * 6)
     cpm = scaling.counts_per_metre
     limits = default_limits(geometry)
@@ -64,7 +67,7 @@ def _rig(geometry, bus_factory, mode=p402.MODE_CSP):
     config = MasterConfig(tuple(range(1, 7)), RATE, mode=mode, soft_limits=tuple(soft),
                           max_velocity=int(1.2 * geometry.rack_max_velocity * cpm),
                           quick_stop_deceleration=int(geometry.rack_max_acceleration * cpm),
-                          heartbeat_timeout=HEARTBEAT_TIMEOUT,
+                          heartbeat_timeout=HEARTBEAT_TIMEOUT, feedback_timeout=feedback_timeout,
                           master_heartbeat_timeout=CONSUMER_TIME, boot_timeout=10.0)
     master = CanMaster(bus_factory, config)
     master.start_up()
@@ -190,8 +193,12 @@ def lost_master_trials(trials, port):
     return out
 
 
-def lost_drive_trials(trials, port):
-    """Kill the drives process under a holding master; detection [s] of each trial."""
+def lost_drive_trials(trials, port, feedback_timeout):
+    """Kill the drives process under a holding master; detection [s] of each trial.
+
+    Whichever supervision trips first: the TPDO feedback (``feedback_timeout`` of SYNCs) or
+    the heartbeat (``heartbeat_timeout``); both mean the drive is gone.
+    """
     geometry = ArmGeometry.default()
     out = []
     for trial in range(trials):
@@ -199,7 +206,8 @@ def lost_drive_trials(trials, port):
         master = None
         try:
             master, drive, _ = _rig(geometry, lambda: can.Bus(
-                interface='udp_multicast', channel=DEFAULT_GROUP, **udp_bus_options(port)))
+                interface='udp_multicast', channel=DEFAULT_GROUP, **udp_bus_options(port)),
+                feedback_timeout=feedback_timeout)
             _pace(drive, 0.1)
             if not _finish(drive, drive.enable())[0]:
                 raise RuntimeError('enable failed: %s' % drive.state.message)
@@ -210,9 +218,12 @@ def lost_drive_trials(trials, port):
             while drive.state.state.name != 'FAULT' and time.monotonic() < end:
                 _pace(drive, 0.004)
             detection = time.monotonic() - killed
-            if 'lost' not in drive.state.message:
-                raise RuntimeError('not a lost drive: %s' % drive.state.message)
-            out.append({'detection_s': detection, 'message': drive.state.message})
+            message = drive.state.message
+            if 'lost' not in message and 'no PDO feedback' not in message:
+                raise RuntimeError('not a lost drive: %s' % message)
+            out.append({'detection_s': detection, 'feedback_timeout_s': feedback_timeout,
+                        'by': 'heartbeat' if 'lost' in message else 'feedback',
+                        'message': message})
             print('  lost drive %2d: %.1f ms' % (trial + 1, 1e3 * detection), flush=True)
         finally:
             if master is not None:
@@ -277,12 +288,16 @@ def main(argv=None):
     port = 30000 + os.getpid() % 20000
     print('lost master (%d trials)' % args.trials, flush=True)
     master_rows = lost_master_trials(args.trials, port)
-    print('lost drive (%d trials)' % args.trials, flush=True)
-    drive_rows = lost_drive_trials(args.trials, port + 1)
+    print('lost drive, heartbeat (%d trials)' % args.trials, flush=True)
+    heartbeat_rows = lost_drive_trials(args.trials, port + 1, 0.5)
+    print('lost drive, defaults (%d trials)' % args.trials, flush=True)
+    drive_rows = lost_drive_trials(args.trials, port + 1, FEEDBACK_TIMEOUT)
     print('fault EMCY (%d trials)' % args.trials, flush=True)
     emcy_rows = emcy_trials(args.trials)
     m = _stats([r['detection_s'] for r in master_rows])
+    h = _stats([r['detection_s'] for r in heartbeat_rows])
     d = _stats([r['detection_s'] for r in drive_rows])
+    by = sorted({r['by'] for r in drive_rows})
     f = _stats([r['to_fault_s'] for r in emcy_rows])
     q = _stats([r['to_quick_stop_s'] for r in emcy_rows])
     travel = max(r['travel_after_m'] for r in master_rows)
@@ -298,8 +313,12 @@ def main(argv=None):
         '| master killed (SIGKILL) while moving, CSP and CSV in turn | each drive (consumer '
         'heartbeat), the last of six | %.0f | %.1f | %.1f | %.1f |' % ((1e3 * CONSUMER_TIME,)
                                                                       + tuple(1e3 * x for x in m)),
-        '| drives process killed (SIGKILL) | the master (heartbeat at its read horizon) | %.0f '
-        '| %.1f | %.1f | %.1f |' % ((1e3 * HEARTBEAT_TIMEOUT,) + tuple(1e3 * x for x in d)),
+        '| drives process killed (SIGKILL), feedback timeout raised to 500 ms | the master: '
+        'heartbeat at its read horizon | %.0f | %.1f | %.1f | %.1f |' % (
+            (1e3 * HEARTBEAT_TIMEOUT,) + tuple(1e3 * x for x in h)),
+        '| drives process killed (SIGKILL), default timeouts | the master: %s | %.0f | %.1f | '
+        '%.1f | %.1f |' % ((' and '.join(by), 1e3 * FEEDBACK_TIMEOUT) + tuple(
+            1e3 * x for x in d)),
         '| drive fault: EMCY to the master\'s safe stop | the master | one cycle (%.0f) | %.1f '
         '| %.1f | %.1f |' % ((1e3 / RATE,) + tuple(1e3 * x for x in f)),
         '| drive fault: EMCY to every other drive in QUICK STOP ACTIVE | the drives | - | %.1f '
@@ -310,7 +329,8 @@ def main(argv=None):
             1e3 * travel, 1e3 * speed, 1e3 * speed ** 2 / (2 * ArmGeometry.default()
                                                          .rack_max_acceleration))]
     text = '\n'.join(lines) + '\n'
-    write_results(RESULTS, 'can_faults', text, master_rows + drive_rows + emcy_rows)
+    write_results(RESULTS, 'can_faults', text, master_rows + heartbeat_rows + drive_rows
+                  + emcy_rows)
     print(text)
     if args.trials >= 20:
         update_readme_section('can-faults', text)
