@@ -21,9 +21,16 @@ class Rig:
     """Emulated drives, master and CanDrive on one virtual channel; cycles paced like a timer."""
 
     def __init__(self, geometry, mode=8, start_length=0.2, node_ids=NODE_IDS, drive_ids=None,
-                 drive_args=None, **config):
+                 drive_args=None, udp_port=None, **config):
         self.geometry = geometry
         self.channel = 'dsbeam_test_%d' % next(_channels)
+        # udp_port: the drives and the master on a loopback udp_multicast bus instead.
+        self.bus_args = {'interface': 'virtual', 'channel': self.channel,
+                         'receive_own_messages': False}
+        if udp_port is not None:
+            from dsbeam_control.can.drives import DEFAULT_GROUP, udp_bus_options
+            self.bus_args = {'interface': 'udp_multicast', 'channel': DEFAULT_GROUP,
+                             **udp_bus_options(udp_port)}
         self.scaling = RackScaling(geometry.pinion_radius, 1.0, geometry.encoder_counts,
                                    [1, 1, -1, 1, 1, -1], [0, 0, 500, 0, 0, -300])
         self.q_start = rack_lengths_exact(geometry, [start_length, 0, 0, 0, 0])
@@ -32,9 +39,11 @@ class Rig:
         counts_limits = [tuple(sorted(self.scaling.to_counts(self.limits[:, k])[j]
                                       for k in (0, 1))) for j in range(6)]
         ids = tuple(drive_ids or node_ids)
-        self.emulation = DriveEmulation(self.channel, ids, self.scaling.to_counts(self.q_start)
-                                        [:len(ids)], max_velocity=int(0.06 * cpm),
-                                        **(drive_args or {}))
+        bus = dict(self.bus_args)
+        interface, channel = bus.pop('interface'), bus.pop('channel')
+        self.emulation = DriveEmulation(channel, ids, self.scaling.to_counts(self.q_start)
+                                        [:len(ids)], interface=interface, bus_options=bus,
+                                        max_velocity=int(0.06 * cpm), **(drive_args or {}))
         defaults = dict(mode=mode, soft_limits=tuple(counts_limits),
                         max_velocity=int(0.06 * cpm), profile_velocity=int(0.05 * cpm),
                         profile_acceleration=int(0.5 * cpm), quick_stop_deceleration=int(0.5 * cpm))
@@ -45,7 +54,7 @@ class Rig:
 
     def open_bus(self):
         """A new bus on the rig's channel (the master's factory)."""
-        return can.Bus(interface='virtual', channel=self.channel, receive_own_messages=False)
+        return can.Bus(**self.bus_args)
 
     def start(self):
         """Start the master up and build the drive; cycle briefly; return self."""

@@ -26,5 +26,14 @@ def can_switch_interval(request):
 
 
 @pytest.fixture
+def rig(geometry):
+    """Emulated drives, a started master and its CanDrive on a private virtual bus."""
+    from can_helpers import Rig
+    r = Rig(geometry).start()
+    yield r
+    r.close()
+
+
+@pytest.fixture
 def rng():
     return np.random.default_rng(20261213)

@@ -5,6 +5,7 @@ real python-can frames on a private virtual bus, the master and the drives as th
 them.
 """
 
+import os
 import time
 
 import can
@@ -19,13 +20,6 @@ from dsbeam_control.drive.state import DriveState
 from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 
 PS = p402.PowerState
-
-
-@pytest.fixture
-def rig(geometry):
-    r = Rig(geometry).start()
-    yield r
-    r.close()
 
 
 def abort_code(rig, call, *args):
@@ -159,6 +153,15 @@ def test_the_master_configures_the_safety_net_on_every_drive(rig):
     assert m.counters['heartbeats_sent'] >= 1
 
 
+def _start_up_refused(geometry, match, **rig_args):
+    rig = Rig(geometry, **rig_args)
+    try:
+        with pytest.raises(CanStartupError, match=match):
+            rig.master.start_up()
+    finally:
+        rig.close()
+
+
 def test_a_drive_with_two_rpdos_and_two_tpdos_is_mapped_and_one_with_one_tpdo_refused(geometry):
     rig = Rig(geometry, drive_args={'rpdos': 2, 'tpdos': 2}).start()
     try:
@@ -166,23 +169,15 @@ def test_a_drive_with_two_rpdos_and_two_tpdos_is_mapped_and_one_with_one_tpdo_re
         assert rig.finish(rig.drive.enable())[0]
     finally:
         rig.close()
-    rig = Rig(geometry, drive_args={'rpdos': 2, 'tpdos': 1})
-    try:
-        with pytest.raises(CanStartupError, match=r'drive 1 has 2 RPDO and 1 TPDO records .* '
-                                                  r'needs 1 and 2'):
-            rig.master.start_up()
-    finally:
-        rig.close()
+    _start_up_refused(geometry, r'drive 1 has 2 RPDO and 1 TPDO records .* needs 1 and 2',
+                      drive_args={'rpdos': 2, 'tpdos': 1})
 
 
 def test_a_drive_of_another_vendor_or_product_is_refused_by_name(geometry):
-    rig = Rig(geometry, vendor_id=0x0000009A)
-    try:
-        with pytest.raises(CanStartupError, match=r'node 1 reports vendor id 0x00000000 .*, '
-                                                  r'configured 0x0000009A'):
-            rig.master.start_up()
-    finally:
-        rig.close()
+    _start_up_refused(geometry, r'node 1 reports vendor id 0x00000000 .*, configured 0x0000009A',
+                      vendor_id=0x0000009A)
+    _start_up_refused(geometry, r'node 1 reports product code 0x00D5BEA3 .*, configured '
+                      r'0x00000001', product_code=1)
     rig = Rig(geometry, product_code=EMULATED_PRODUCT_CODE)
     try:
         rig.master.start_up()                     # the right product: accepted
@@ -257,3 +252,24 @@ def test_a_lost_master_quick_stops_every_drive_within_its_consumer_time(geometry
 def test_the_emulated_drive_dictionary_refuses_impossible_pdo_counts():
     with pytest.raises(ValueError, match='1 to 4 RPDOs and TPDOs'):
         drive_dictionary(1, rpdos=0)
+
+
+def test_a_datagram_that_is_no_frame_on_the_udp_bus_is_counted_and_ignored(geometry):
+    # udp_multicast carries msgpack-packed frames; anything else on its port is not a frame.
+    import socket
+
+    from dsbeam_control.can.drives import DEFAULT_GROUP
+    port = 39000 + os.getpid() % 1000
+    rig = Rig(geometry, udp_port=port).start()
+    try:
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sender.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        for _ in range(5):
+            sender.sendto(b'not a frame', (DEFAULT_GROUP, port))
+        sender.close()
+        rig.run(0.2)
+        assert rig.master.counters['receive_errors'] >= 5
+        assert rig.master.bus_error is None and rig.drive.state.state == DriveState.DISABLED
+        assert rig.finish(rig.drive.enable())[0]
+    finally:
+        rig.close()

@@ -16,13 +16,6 @@ from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 PS = p402.PowerState
 
 
-@pytest.fixture
-def rig(geometry):
-    r = Rig(geometry).start()
-    yield r
-    r.close()
-
-
 def enabled(rig):
     assert rig.finish(rig.drive.enable()) == (True, 0, 'enabled')
     return rig

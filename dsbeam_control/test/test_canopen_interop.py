@@ -72,6 +72,16 @@ def test_canopen_reads_our_eds_and_every_object_of_the_drive(canopen_master):
     assert info.value.code == co.ABORT_READ_ONLY
 
 
+def _map(pdo, indices, transmission, event_timer=None):
+    pdo.clear()
+    for index in indices:
+        pdo.add_variable(index)
+    pdo.trans_type = transmission
+    if event_timer is not None:
+        pdo.event_timer = event_timer
+    pdo.enabled = True
+
+
 def test_canopen_configures_pdos_and_walks_the_402_state_machine(canopen_master):
     network, node, emulation = canopen_master
     node.nmt.send_command(co.NMT_RESET_COMMUNICATION)
@@ -79,25 +89,10 @@ def test_canopen_configures_pdos_and_walks_the_402_state_machine(canopen_master)
     node.tpdo.read()
     node.rpdo.read()
     # The statusword and mode display on change; the controlword and mode on reception.
-    node.tpdo[1].clear()
-    node.tpdo[1].add_variable(0x6041)
-    node.tpdo[1].add_variable(0x6061)
-    node.tpdo[1].trans_type = 255
-    node.tpdo[1].event_timer = 50
-    node.tpdo[1].enabled = True
-    node.tpdo[2].clear()
-    node.tpdo[2].add_variable(0x6064)
-    node.tpdo[2].trans_type = 1
-    node.tpdo[2].enabled = True
-    node.rpdo[1].clear()
-    node.rpdo[1].add_variable(0x6040)
-    node.rpdo[1].add_variable(0x6060)
-    node.rpdo[1].trans_type = 255
-    node.rpdo[1].enabled = True
-    node.rpdo[2].clear()
-    node.rpdo[2].add_variable(0x607A)
-    node.rpdo[2].trans_type = 1
-    node.rpdo[2].enabled = True
+    _map(node.tpdo[1], (0x6041, 0x6061), 255, event_timer=50)
+    _map(node.tpdo[2], (0x6064,), 1)
+    _map(node.rpdo[1], (0x6040, 0x6060), 255)
+    _map(node.rpdo[2], (0x607A,), 1)
     node.tpdo.save()
     node.rpdo.save()
     # Over 64 bits: canopen's save meets the drive's refusal.

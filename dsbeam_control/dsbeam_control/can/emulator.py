@@ -612,11 +612,16 @@ class DriveEmulation:
         if self._priority:
             self.scheduling = refused or 'SCHED_FIFO %d' % self._priority
         self._started.set()
+        failures = 0
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.005)
+                failures = 0
             except can.CanError:
-                break
+                failures += 1            # a datagram that is no frame; a dead bus ends it
+                if failures >= 50:
+                    break
+                continue
             now = time.monotonic()
             with self._lock:
                 if msg is not None:

@@ -50,6 +50,7 @@ from .protocol import CAN_ERR_BUSOFF, CAN_ERR_TX_TIMEOUT
 # the driver than alone). 0.5 ms bounds that wait. The default of can_driver's
 # gil_switch_interval parameter; its node sets it for its process (nothing here sets it).
 GIL_SWITCH_INTERVAL = 5e-4
+RECEIVE_FAILURES = 50   # receive errors in a row that make a bus fault
 BOOT_RESEND = 0.25      # [s] NMT reset communication repeated while boot-ups are missing
 _TPDO_MOTION = pdo_struct(TPDOS[0])
 _TPDO_STATUS = pdo_struct(TPDOS[1])
@@ -210,13 +211,21 @@ class CanMaster:
     # ------------------------------------------------------------------------------ receive
     def _receive(self, bus):
         """Receive thread: every frame to its decoder; the horizon up to which the bus is read."""
+        failures = 0
         while self._receiving.is_set():
             try:
                 msg = bus.recv(timeout=0.01)
             except (can.CanError, OSError, ValueError) as exc:
+                # One bad datagram (udp_multicast: not a frame) is counted; a bus that keeps
+                # failing is a bus fault.
+                failures += 1
+                self.counters['receive_errors'] += 1
+                if failures < RECEIVE_FAILURES or not self._receiving.is_set():
+                    continue
                 if self._receiving.is_set():
                     self._note_bus_error('receive failed: %s' % exc)
                 return
+            failures = 0
             now = self.clock()
             if msg is None:
                 self.horizon = now           # the bus was empty: read up to now
