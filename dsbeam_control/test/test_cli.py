@@ -126,3 +126,17 @@ def test_statics_operation():
 def test_bringup_refuses_unclear_stacks(flags, match):
     proc = subprocess.run([DSBEAM, 'bringup', *flags], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 2 and match in proc.stderr
+
+
+def test_each_stack_gets_its_own_emulated_can_bus(monkeypatch):
+    # bringup --can --emulate: one udp_multicast port per ROS domain and namespace, so two arms
+    # (or two runs in two domains) never share the drives' bus.
+    from dsbeam_control.bringup import drives_port
+    ports = set()
+    for domain in ('0', '17', '101', '232'):
+        monkeypatch.setenv('ROS_DOMAIN_ID', domain)
+        for namespace in ('/', '/left', '/right', '/arm_3'):
+            port = drives_port(namespace)
+            assert 1024 < port < 65536
+            ports.add(port)
+    assert len(ports) == 16
