@@ -167,9 +167,11 @@ def test_controller_and_can_driver_reach_a_goal(ros_context):
     from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
 
     from dsbeam_msgs.srv import MoveTo
+    # Supervision timeouts above what a loaded 2-core machine delays a cycle by (the drives'
+    # consumer time included): this test is about the controller and the driver together.
     stack = Stack(sim=False, can=True, emulate=True, quiet=True, params=LOADED_MACHINE,
                   driver_params=['heartbeat_timeout:=1.0', 'feedback_timeout:=0.5',
-                                 'watchdog_timeout:=1.0'])
+                                 'watchdog_timeout:=1.0', 'master_heartbeat_timeout:=1.0'])
     client = DriveClient(ros_context)
     try:
         assert spin_until(client.executor, lambda: client.joints, 20.0)

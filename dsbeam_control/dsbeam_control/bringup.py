@@ -86,8 +86,11 @@ class Stack:
                 port = drives_port(namespace)
                 bus = ['interface:=udp_multicast', 'channel:=%s' % DEFAULT_GROUP,
                        'udp_port:=%d' % port]
+                # The drives stand for devices of their own: SCHED_FIFO, so this host's other
+                # work does not make them late (where the system refuses it, they say so).
                 self._start('dsbeam_control', 'can_drives', [
-                    '--channel', DEFAULT_GROUP, '--port', str(port), '--params-file',
+                    '--channel', DEFAULT_GROUP, '--port', str(port), '--priority', '30',
+                    '--params-file',
                     share('dsbeam_control', 'config', 'can_driver.yaml')] + [
                     a for p in driver_params for a in ('-p', p)], ros=False)
                 extra = bus
