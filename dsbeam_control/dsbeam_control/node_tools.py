@@ -8,7 +8,7 @@ import signal
 import threading
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import (
     InvalidNamespaceException,
     InvalidParameterTypeException,
@@ -45,6 +45,18 @@ class StartupError(SystemExit):
     """A start-up value the node cannot run with: one line naming it and what is allowed."""
 
 
+SIM_TIME_REASON = ('the dsbeam stack runs on the steady clock (its timers, supervision and '
+                   'trajectories); simulated time (/clock) is not supported')
+
+
+def _refuse_sim_time(parameters):
+    for p in parameters:
+        if p.name == 'use_sim_time' and p.value is not False:
+            return SetParametersResult(successful=False, reason='use_sim_time %r refused: %s'
+                                       % (p.value, SIM_TIME_REASON))
+    return SetParametersResult(successful=True)
+
+
 class GuardedNode(Node):
     """A Node whose callbacks never end the process, and whose parameters fail in one line.
 
@@ -61,6 +73,12 @@ class GuardedNode(Node):
         super().__init__(name, **kwargs)
         self.callback_errors = 0
         self._callback_lock = None
+        # The stack runs on the steady clock (timers, supervision, trajectories): with
+        # use_sim_time and no /clock every node would freeze, so it is refused, not half-honoured.
+        if self.get_parameter('use_sim_time').value is True:
+            raise StartupError('%s: use_sim_time true refused: %s' % (self.get_name(),
+                                                                     SIM_TIME_REASON))
+        self.add_on_set_parameters_callback(_refuse_sim_time)
 
     # ------------------------------------------------------------------------ serialization
     def serialize_callbacks(self, lock):

@@ -39,7 +39,12 @@ def read_text(path, what='file', max_bytes=MAX_FILE_BYTES):
     if not isinstance(path, str) or not path or '\0' in path:
         raise InputError('%s path must be a non-empty string, got %r' % (what, path))
     try:
-        with open(path, 'rb') as stream:
+        # The type is checked before the file is opened (opening a FIFO waits for a writer),
+        # and the open itself never waits (O_NONBLOCK), should the path change in between.
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise InputError('cannot read %s %s: not a regular file' % (what, path))
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, 'O_CLOEXEC', 0))
+        with open(fd, 'rb') as stream:
             info = os.fstat(stream.fileno())
             if not stat.S_ISREG(info.st_mode):
                 raise InputError('cannot read %s %s: not a regular file' % (what, path))

@@ -210,6 +210,30 @@ def test_files_that_are_not_small_regular_utf8_text(tmp_path):
         read_text('')
 
 
+def test_a_fifo_is_refused_without_waiting_for_a_writer(tmp_path):
+    # Opening a FIFO blocks until a writer comes: the type is checked first. Run in a thread so
+    # a regression ends the test instead of hanging it.
+    import threading
+    fifo = str(tmp_path / 'trajectory.yaml')
+    os.mkfifo(fifo)
+    link = tmp_path / 'link.yaml'
+    link.symlink_to(fifo)
+    for path in (fifo, str(link)):
+        box = []
+        worker = threading.Thread(target=lambda p=path, b=box: b.append(_refusal(p)), daemon=True)
+        worker.start()
+        worker.join(5.0)
+        assert box and 'not a regular file' in box[0], box
+
+
+def _refusal(path):
+    try:
+        read_text(path)
+    except InputError as exc:
+        return str(exc)
+    return 'read'
+
+
 @FUZZ
 @given(text=st.text(alphabet=st.characters(codec='utf-8'), max_size=300) | st.sampled_from([
     '{a: [', '&a [*a]', '- !!binary x', '? [1]\n: 2', 'a: !!float nan', '[' * 200]))

@@ -9,9 +9,12 @@ Same interfaces as the CAN driver, so the controller cannot tell them apart:
 
 The simulator adds its ground truth: ``~/arm_state`` (dsbeam_msgs/ArmState, loads included),
 ``~/backbone`` (nav_msgs/Path), ``~/markers`` (visualization_msgs/MarkerArray) in dsbeam_base,
-and ``~/load_scene`` (dsbeam_msgs/LoadScene).
+and ``~/load_scene`` (dsbeam_msgs/LoadScene), served by a companion node on its own thread
+(``SceneServices``): files are never read on the thread of the servo loop.
 """
 
+import collections
+import threading
 import time
 
 import numpy as np
@@ -111,7 +114,7 @@ class SimNode(GuardedNode):
         self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
         for name in ('enable', 'disable', 'stop', 'recover'):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))
-        self.create_service(LoadScene, '~/load_scene', self._on_load_scene)
+        self._calls = collections.deque()     # work handed to this thread (SceneServices)
 
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
@@ -159,6 +162,7 @@ class SimNode(GuardedNode):
                                       throttle_duration_sec=1.0)
 
     def _step(self):
+        self._run_calls()
         msg, self._pending_command = self._pending_command, None
         if msg is not None:
             self._apply_command(msg)
@@ -218,35 +222,95 @@ class SimNode(GuardedNode):
             return response
         return handle
 
+    def on_servo_thread(self, fn, timeout=5.0):
+        """Run ``fn()`` on the thread of the servo loop, at its next step; its result.
+
+        For the companion's threads: the model changes only where the servos step. Raises
+        TimeoutError when the loop did not take it within ``timeout`` seconds.
+        """
+        call = _Call(fn)
+        self._calls.append(call)
+        if not call.done.wait(timeout):
+            raise TimeoutError('the servo loop did not take the request within %.3g s' % timeout)
+        if call.error is not None:
+            raise call.error
+        return call.result
+
+    def _run_calls(self):
+        while self._calls:
+            self._calls.popleft().run()
+
+    def apply_scene(self, scene):
+        """Make ``scene`` the running one (servo thread); (success, code, message)."""
+        previous = self.model.scene
+        self.model.set_scene(scene)
+        try:
+            self.snapshot = self.model.evaluate(self.servos.rack)
+        except KinematicsError as exc:
+            self.model.set_scene(previous)
+            return False, ErrorCode.INVALID_SCENE, (
+                'scene cannot be simulated here: %s; the running scene "%s" stays'
+                % (exc, previous.name))
+        return True, ErrorCode.SUCCESS, 'scene "%s" loaded' % scene.name
+
+    def scene_report(self):
+        """(running scene name, physics, physics reason, ignored keys) (servo thread)."""
+        m = self.model
+        return m.scene.name, m.physics, m.physics_reason, list(m.ignored)
+
+
+class _Call:
+    """A function handed to the servo thread, with its result or error."""
+
+    def __init__(self, fn):
+        self.fn, self.done, self.result, self.error = fn, threading.Event(), None, None
+
+    def run(self):
+        try:
+            self.result = self.fn()
+        except Exception as exc:   # noqa: BLE001 - handed back to the caller's thread
+            self.error = exc
+        self.done.set()
+
+
+class SceneServices(GuardedNode):
+    """sim_node's ``~/load_scene`` on a node and thread of its own.
+
+    A scene file is read and parsed here, never on the thread that runs the servo loop (a slow
+    or odd file must not stop the servos, the watchdog or ``joint_states``); only the parsed
+    scene is handed to that thread.
+    """
+
+    def __init__(self, sim):
+        super().__init__(sim.get_name() + '_scenes')
+        self.sim = sim
+        self.create_service(LoadScene, sim.get_name() + '/load_scene', self._on_load_scene)
+
     def _on_load_scene(self, request, response):
         try:
             if bool(request.scene_yaml) == bool(request.scene_file):
                 raise SceneError('give exactly one of scene_yaml and scene_file')
             scene = (parse_scene(request.scene_yaml) if request.scene_yaml
                      else load_scene_file(request.scene_file))
-            previous = self.model.scene
-            self.model.set_scene(scene)
-            try:
-                self.snapshot = self.model.evaluate(self.servos.rack)
-            except KinematicsError as exc:
-                self.model.set_scene(previous)
-                raise SceneError('scene cannot be simulated here: %s' % exc) from None
+            ok, code, message = self.sim.on_servo_thread(lambda: self.sim.apply_scene(scene))
         except SceneError as exc:
-            response.success, response.error_code = False, ErrorCode.INVALID_SCENE
-            response.message = '%s; the running scene "%s" stays' % (exc, self.model.scene.name)
-            response.tier, response.tier_reason = self.model.physics, self.model.physics_reason
-            response.ignored = list(self.model.ignored)
-            return response
-        response.success, response.error_code = True, ErrorCode.SUCCESS
-        response.message = 'scene "%s" loaded' % scene.name
-        response.tier, response.tier_reason = self.model.physics, self.model.physics_reason
-        response.ignored = list(self.model.ignored)
+            ok, code, message = False, ErrorCode.INVALID_SCENE, str(exc)
+        except TimeoutError as exc:
+            ok, code, message = False, ErrorCode.TIMEOUT, str(exc)
+        try:
+            name, tier, reason, ignored = self.sim.on_servo_thread(self.sim.scene_report)
+        except TimeoutError as exc:
+            name, tier, reason, ignored = '?', '', str(exc), []
+        if not ok and 'stays' not in message:
+            message = '%s; the running scene "%s" stays' % (message, name)
+        response.success, response.error_code, response.message = ok, code, message
+        response.tier, response.tier_reason, response.ignored = tier, reason, ignored
         return response
 
 
 def main(args=None):
     """Run the simulator node (``ros2 run dsbeam_sim_node sim_node``)."""
-    run_node(SimNode, args)
+    run_node(SimNode, args, companion=SceneServices)
 
 
 if __name__ == '__main__':
