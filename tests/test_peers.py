@@ -13,6 +13,7 @@ import os
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from ros_helpers import HERE, DriveClient, run_cli, spin_until
 
@@ -106,3 +107,34 @@ def test_use_sim_time_is_refused_at_run_time_and_the_node_runs_on(ros_context, c
     finally:
         client.executor.shutdown()
         client.node.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_second_disabled_simulator_in_the_namespace_does_not_move_the_arm(ros_context,
+                                                                           child_process):
+    # Issue 22, safety 1: the arm holds at L = 0.21 m; a second, disabled sim_node in the same
+    # namespace publishes joint_states (its racks at L = 0.20 m) and drive_status. Whatever the
+    # controller then commands, the enabled arm never follows a step its rack limits do not
+    # allow: it does not move towards the second simulator's racks.
+    from test_controller import Stack
+    s = Stack(ros_context)
+    try:
+        s.enable()
+        response = s.move(config=[0.21, 0.0, 0.0, 0.0, 0.0])
+        assert response.success, response.message
+        assert spin_until(s.executor, lambda: s.truth and abs(
+            s.truth[-1].configuration.length - 0.21) < 2e-4, 15.0)
+        s.spin_for(1.0)
+        held = s.racks()
+        second = child_process([SIM, '--ros-args', '-r', '__node:=sim_second', '-p',
+                                'initial_length:=0.2'])
+        lengths = []
+        s.node.create_subscription(s.truth[-1].__class__, 'sim_node/arm_state',
+                                   lambda m: lengths.append(m.configuration.length), 100)
+        s.spin_for(4.0)
+        assert second.proc.poll() is None
+        moved = np.max(np.abs(s.racks() - held))
+        assert moved < 5e-4, moved                      # it moved 10 mm before the guard
+        assert min(lengths) > 0.21 - 5e-4, min(lengths)
+    finally:
+        s.close()

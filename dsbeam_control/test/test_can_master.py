@@ -187,7 +187,7 @@ def test_drive_fault_with_emcy_stops_all_racks_and_recover_brings_them_back(rig,
     assert rig.master.error_code[2] == 0
     assert all(s == PS.SWITCH_ON_DISABLED for s in rig.master.power_states())
     enabled(rig)
-    stream(rig, ramp(held, goal, 100))
+    stream(rig, ramp(held, goal, 250))          # within the rack speed limit (step guard)
     rig.run(0.3)
     np.testing.assert_allclose(rig.positions(), goal, atol=rig.scaling.metres_per_count)
     assert rig.master.counters['emcy'] == 2          # the fault and its reset
@@ -350,7 +350,7 @@ def test_a_flood_of_random_frames_changes_nothing(rig):
 def test_watchdog_holds_when_commands_stop(rig, geometry):
     enabled(rig)
     goal = rack_lengths_exact(geometry, [0.21, 0.0, 0.0, 0.0, 0.0])
-    stream(rig, ramp(rig.q_start, goal, 50))
+    stream(rig, ramp(rig.q_start, goal, 100))   # within the rack speed limit (step guard)
     rig.run(0.3)
     d = rig.drive
     assert d.state.state == DriveState.HOLDING and d.state.watchdog_tripped

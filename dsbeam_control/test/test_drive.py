@@ -8,6 +8,7 @@ from dsbeam_control.drive.commands import (
     validate_rack_command,
 )
 from dsbeam_control.drive.state import DriveState, DriveStateMachine
+from dsbeam_control.error_codes import ErrorCode
 from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 from dsbeam_control.kinematics.estimation import consistency_direction
 from dsbeam_control.kinematics.racks import rack_jacobian
@@ -182,3 +183,30 @@ def test_the_stream_check_keeps_each_name_order_apart(geometry):
     for bad in ([['rack_p0'], *names[1:]], [*names[:5], 7], names[:5]):
         with pytest.raises(CommandError, match='names must be'):
             validate(bad, q[:len(bad)])
+
+
+def test_the_step_guard_refuses_what_the_rack_limits_do_not_allow():
+    from dsbeam_control.drive.state import STEP_FLOOR, STEP_SLACK, StepGuard
+    sm = DriveStateMachine(watchdog_timeout=1.0, step_guard=StepGuard(0.05, 0.5))
+    q = np.full(6, 0.2)
+    assert sm.enable()[0]
+    assert sm.accept_command(0.0, 0.0, q, None, 10.0)[0]            # resumes: no guard
+    # 4 ms later: at most 0.05 m/s for 4 ms (with slack and a count's floor); 10 mm is not.
+    step = 0.05 * 0.004 * (1 + STEP_SLACK) + STEP_FLOOR
+    assert sm.accept_command(0.004, 0.0, q + 0.99 * step, None, 10.004)[0]
+    ok, code, reason = sm.accept_command(0.008, 0.0, q - 0.01, None, 10.008)
+    assert not ok and code == ErrorCode.OUT_OF_LIMITS and 'step' in reason, reason
+    assert sm.step_guard.refused == 1
+    # With the sender's velocity, acceleration bounds the step too: from rest, 0.5 m/s^2.
+    q1 = q + 0.99 * step
+    assert sm.accept_command(0.012, 0.0, q1, np.zeros(6), 10.012)[0]
+    ok, _, reason = sm.accept_command(0.016, 0.0, q1 + 1e-4, np.zeros(6), 10.016)
+    assert not ok and 'allow' in reason
+    # Stamps: a burst of queued commands keeps its own time steps; a stamp that goes back is
+    # another source.
+    assert sm.accept_command(0.0161, 0.0, q1 + 1e-6, np.zeros(6), 10.020)[0]
+    ok, _, reason = sm.accept_command(0.02, 0.0, q1, np.zeros(6), 10.018)
+    assert not ok and 'not after the previous' in reason
+    # A holding drive resumes under the resume tolerance only: the guard starts again.
+    assert sm.stop()[0]
+    assert sm.accept_command(5.0, 0.0, q1 + 5e-4, None, 20.0)[0]

@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 from dsbeam_control.drive.commands import CommandError, RackCommandValidator
-from dsbeam_control.drive.state import DriveStateMachine
+from dsbeam_control.drive.state import DriveStateMachine, StepGuard
 from dsbeam_control.kinematics import (
     RACK_NAMES,
     ArmGeometry,
@@ -98,8 +98,8 @@ class SimNode(GuardedNode):
             backlash=values['servo_backlash'],
             noise=values['servo_noise'],
             seed=values['servo_seed']), start)
-        self.drive = DriveStateMachine(values['watchdog_timeout'], resume,
-                                       jump)
+        self.drive = DriveStateMachine(values['watchdog_timeout'], resume, jump, StepGuard(
+            self.geometry.rack_max_velocity, self.geometry.rack_max_acceleration))
         self.validate = RackCommandValidator(self.geometry, inconsistency)
         self._pending_command = None
         self.refused_commands = 0
@@ -152,7 +152,10 @@ class SimNode(GuardedNode):
                                       throttle_duration_sec=1.0)
             return
         offset = float(np.max(np.abs(positions - self.servos.rack)))
-        ok, code, reason = self.drive.accept_command(self._now(), offset)
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        # The step guard uses the sender's velocities only when it sent them.
+        ok, code, reason = self.drive.accept_command(
+            self._now(), offset, positions, velocities if len(msg.velocity) else None, stamp)
         if ok:
             self.servos.command(positions, velocities)
         elif code == ErrorCode.OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored

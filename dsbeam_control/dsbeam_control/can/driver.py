@@ -14,7 +14,13 @@ a timeout; the cycle never waits on a service.
 import numpy as np
 
 from ..drive.commands import MAX_INCONSISTENCY, CommandError, RackCommandValidator
-from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE, DriveState, DriveStateMachine
+from ..drive.state import (
+    MAX_COMMAND_JUMP,
+    RESUME_TOLERANCE,
+    DriveState,
+    DriveStateMachine,
+    StepGuard,
+)
 from ..error_codes import ErrorCode
 from ..kinematics import RACK_NAMES, KinematicsError, rack_lengths_exact
 from . import cia402 as p402
@@ -81,7 +87,9 @@ class CanDrive:
                  max_inconsistency=MAX_INCONSISTENCY):
         self.master, self.geometry, self.scaling = master, geometry, scaling
         self.limits = np.asarray(limits, dtype=float)
-        self.state = DriveStateMachine(watchdog_timeout, resume_tolerance, max_command_jump)
+        self.state = DriveStateMachine(watchdog_timeout, resume_tolerance, max_command_jump,
+                                       StepGuard(geometry.rack_max_velocity,
+                                                 geometry.rack_max_acceleration))
         self.validate = RackCommandValidator(geometry, max_inconsistency)
         self.operation = None        # the Operation in progress, if any
         self.now = 0.0               # time of the current cycle [s]
@@ -158,11 +166,11 @@ class CanDrive:
         self._powered = False
 
     # ---------------------------------------------------------------------------- commands
-    def command(self, now, names, position, velocity=(), acceleration=()):
+    def command(self, now, names, position, velocity=(), acceleration=(), stamp=0.0):
         """Validate and apply a rack command; (accepted, error_code, reason).
 
-        Raises CommandError for a command outside the arm or the software limits: nothing
-        changes then.
+        ``stamp`` [s]: the sender's time of the command (0: none), for the step guard. Raises
+        CommandError for a command outside the arm or the software limits: nothing changes then.
         """
         try:
             q, v = self.validate(names, position, velocity, acceleration)
@@ -173,7 +181,9 @@ class CanDrive:
             self.refused_commands += 1
             raise CommandError(str(exc)) from None
         offset = float(np.max(np.abs(q - self.scaling.to_metres(self.master.position))))
-        ok, code, reason = self.state.accept_command(now, offset)
+        # The step guard uses the sender's velocities only when it sent them.
+        ok, code, reason = self.state.accept_command(now, offset, q, v if len(velocity) else None,
+                                                     stamp)
         if ok:
             self.commanded[:] = counts
             self.commanded_velocity[:] = counts_per_second

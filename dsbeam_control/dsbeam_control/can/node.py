@@ -101,8 +101,9 @@ class CanDriverNode(GuardedNode):
 
     def _apply_command(self, msg):
         try:
-            ok, code, reason = self.drive.command(time.monotonic(), msg.name, msg.position,
-                                                  msg.velocity, msg.acceleration)
+            ok, code, reason = self.drive.command(
+                time.monotonic(), msg.name, msg.position, msg.velocity, msg.acceleration,
+                msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
         except CommandError as exc:
             ok, code, reason = False, ErrorCode.OUT_OF_LIMITS, str(exc)
         if not ok and code == ErrorCode.OUT_OF_LIMITS:

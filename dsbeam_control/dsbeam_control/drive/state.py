@@ -7,6 +7,8 @@ Each transition returns (success, error_code, message) for the service response.
 
 import enum
 
+import numpy as np
+
 from ..error_codes import ErrorCode
 
 # [m] Defaults of the two jump guards (parameters resume_tolerance and max_command_jump of the
@@ -15,6 +17,14 @@ from ..error_codes import ErrorCode
 # further from its racks than any tracking lag (a second or broken command source).
 RESUME_TOLERANCE = 1e-3
 MAX_COMMAND_JUMP = 0.02
+# The step guard: a following drive takes a command only as far from its previous one as its
+# speed and acceleration limits allow in the time between them, with this much slack (the
+# limits are the arm's; the drives themselves allow 20 % more) and a floor of about one encoder
+# count. Time between commands is the stamps' difference (the stream's own time steps: a burst
+# of queued commands is not a jump) but never more than their arrival's plus STAMP_SLACK.
+STEP_SLACK = 0.25
+STEP_FLOOR = 1e-5          # [m]
+STAMP_SLACK = 0.25         # [s]
 
 
 class DriveState(enum.IntEnum):
@@ -26,17 +36,70 @@ class DriveState(enum.IntEnum):
     FAULT = 3
 
 
+class StepGuard:
+    """Refuse a command step the drive could not have moved since its previous command.
+
+    Parameters
+    ----------
+    max_speed : float
+        Rack speed limit [m/s].
+    max_acceleration : float
+        Rack acceleration limit [m/s^2].
+    """
+
+    def __init__(self, max_speed, max_acceleration):
+        self.max_speed, self.max_acceleration = float(max_speed), float(max_acceleration)
+        self.previous = None        # (positions, velocities or None, stamp, arrival)
+        self.refused = 0
+
+    def reset(self):
+        """Forget the previous command (the drive holds: the next one resumes)."""
+        self.previous = None
+
+    def refusal(self, positions, velocities, stamp, now):
+        """'' if the step from the previous command is possible, else why not (and counted)."""
+        if self.previous is None:
+            return ''
+        q0, v0, stamp0, arrival0 = self.previous
+        dt = now - arrival0
+        if stamp and stamp0:
+            if stamp <= stamp0:
+                self.refused += 1
+                return ('command stamped %.6f s, not after the previous one (%.6f s): a second '
+                        'source or a replayed command' % (stamp, stamp0))
+            dt = min(stamp - stamp0, dt + STAMP_SLACK)
+        dt = max(dt, 0.0)
+        speed = np.abs(v0) if v0 is not None else self.max_speed
+        reach = np.minimum(self.max_speed * dt, speed * dt + 0.5 * self.max_acceleration * dt ** 2)
+        step = np.abs(np.asarray(positions, dtype=float) - q0)
+        allowed = np.broadcast_to(reach * (1 + STEP_SLACK) + STEP_FLOOR, step.shape)
+        over = np.flatnonzero(step > allowed)
+        if over.size == 0:
+            return ''
+        i = int(over[np.argmax(step[over] - allowed[over])])
+        self.refused += 1
+        return ('command step %.4g m on rack %d refused: its limits allow %.4g m in the %.4g s '
+                'since the previous command' % (step[i], i, allowed[i], dt))
+
+    def accepted(self, positions, velocities, stamp, now):
+        """Remember the command just accepted."""
+        v = np.asarray(velocities, dtype=float) if velocities is not None and len(
+            velocities) else None
+        self.previous = (np.asarray(positions, dtype=float).copy(), v, stamp, now)
+
+
 class DriveStateMachine:
-    """Enable, disable, stop, recover, faults and the command watchdog."""
+    """Enable, disable, stop, recover, faults, the command watchdog and the step guard."""
 
     def __init__(self, watchdog_timeout, resume_tolerance=RESUME_TOLERANCE,
-                 max_command_jump=MAX_COMMAND_JUMP):
+                 max_command_jump=MAX_COMMAND_JUMP, step_guard=None):
         self.state = DriveState.DISABLED
         self.message = 'disabled: call enable'
         self.watchdog_timeout = watchdog_timeout
         self.resume_tolerance = resume_tolerance
         self.max_command_jump = max_command_jump
         self.refused_jumps = 0
+        self.step_guard = step_guard       # a StepGuard, or None: no step guard
         self.watchdog_tripped = False
         self.last_command_time = None
 
@@ -78,10 +141,12 @@ class DriveStateMachine:
         """Enter FAULT: the caller holds every rack."""
         self._set(DriveState.FAULT, reason)
 
-    def accept_command(self, now, offset=0.0):
+    def accept_command(self, now, offset=0.0, positions=None, velocities=None, stamp=0.0):
         """Whether a valid command may move the racks now; (ok, error_code, reason).
 
         ``offset`` [m] is the command's largest distance from the racks' present positions.
+        With ``positions`` (6,) [m] (and ``velocities`` [m/s], the sender's ``stamp`` [s]),
+        a following drive also refuses a step its limits do not allow (the step guard).
         """
         if self.state == DriveState.FAULT:
             return False, ErrorCode.FAULT, 'in fault: command ignored'
@@ -95,6 +160,14 @@ class DriveStateMachine:
             return False, ErrorCode.OUT_OF_LIMITS, (
                 'command %.4g m from the racks refused: to %s, a command must lie within %.4g m '
                 'of them (re-anchor at joint_states)' % (offset, what, limit))
+        guard = self.step_guard if positions is not None else None
+        if guard is not None:
+            if self.state == DriveState.HOLDING:
+                guard.reset()               # resuming: the resume tolerance applies
+            reason = guard.refusal(positions, velocities, stamp, now)
+            if reason:
+                return False, ErrorCode.OUT_OF_LIMITS, reason
+            guard.accepted(positions, velocities, stamp, now)
         self.last_command_time = now
         if self.state == DriveState.HOLDING:
             self.watchdog_tripped = False
