@@ -119,3 +119,16 @@ def test_the_shipped_parameter_files_apply_in_any_namespace(package, node, value
         n.destroy_node()
     finally:
         context.try_shutdown()
+
+
+@pytest.mark.parametrize('command', [['state'], ['bringup', '--sim']])
+def test_a_namespace_too_long_for_the_names_the_stack_forms_is_refused(command):
+    # 240 characters pass as a namespace, but the names the nodes form under it do not (a full
+    # name has at most 247): refused before any node starts, with the room there is.
+    proc, out, _ = run_cli(*command, '--namespace', 'a' * 240, timeout=30)
+    assert proc.returncode == 2 and out is None, proc.stdout
+    assert 'too long' in proc.stderr and 'at most 198 characters' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    # One that leaves room for every name is taken (here: nothing runs there, state times out).
+    proc, out, _ = run_cli('state', '--namespace', 'a' * 190, '--timeout', '1', timeout=30)
+    assert proc.returncode == 1 and 'arm_state' in out['message'], out

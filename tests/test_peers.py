@@ -131,10 +131,154 @@ def test_a_second_disabled_simulator_in_the_namespace_does_not_move_the_arm(ros_
         lengths = []
         s.node.create_subscription(s.truth[-1].__class__, 'sim_node/arm_state',
                                    lambda m: lengths.append(m.configuration.length), 100)
+        diagnostics = _diagnostics(s)
         s.spin_for(4.0)
         assert second.proc.poll() is None
         moved = np.max(np.abs(s.racks() - held))
         assert moved < 5e-4, moved                      # it moved 10 mm before the guard
         assert min(lengths) > 0.21 - 5e-4, min(lengths)
+        # The controller knows: it holds, says so naming both publishers, and refuses goals.
+        conflict = [d for d in diagnostics if _mode(d) == 'SOURCE_CONFLICT']
+        assert conflict, [_mode(d) for d in diagnostics[-3:]]
+        text = conflict[-1].status[0].message
+        assert '/sim_node' in text and '/sim_second' in text, text
+        response = s.move(config=[0.22, 0.0, 0.0, 0.0, 0.0])
+        assert not response.success and 'two sources publish on' in response.message, (
+            response.message)
+        # The second one gone: the controller trusts the one left and takes goals again.
+        second.stop()
+        assert s.controller_mode('HOLDING', 10.0)
+        response = s.move(config=[0.215, 0.0, 0.0, 0.0, 0.0])
+        assert response.success, response.message
+    finally:
+        s.close()
+
+
+def _diagnostics(stack):
+    from diagnostic_msgs.msg import DiagnosticArray
+    seen = []
+    stack.node.create_subscription(DiagnosticArray, 'diagnostics', seen.append, 50)
+    return seen
+
+
+def _mode(diagnostic):
+    values = {kv.key: kv.value for kv in diagnostic.status[0].values}
+    return values.get('mode')
+
+
+@pytest.mark.ros
+def test_two_controllers_in_one_namespace_neither_moves_the_arm(ros_context, child_process):
+    # Issue 22, safety 1: a second controller in the namespace streams rack_command beside the
+    # first. The drives follow neither while both are live, and each controller refuses goals
+    # naming the other; once it is gone, the first takes goals again.
+    from test_controller import LOADED_MACHINE, Stack
+
+    from dsbeam_msgs.msg import DriveStatus
+    from dsbeam_msgs.srv import MoveTo
+    s = Stack(ros_context)
+    try:
+        s.enable()
+        held = s.racks()
+        other = child_process([os.path.join(LIB, 'controller'), '--ros-args', '-r',
+                               '__node:=controller_b', '--params-file', os.path.join(
+                                   INSTALL, 'dsbeam_control', 'share', 'dsbeam_control',
+                                   'config', 'controller.yaml')]
+                              + [a for p in LOADED_MACHINE for a in ('-p', p)])
+        status = []
+        s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
+        assert spin_until(s.executor, lambda: status and 'two command sources' in status[-1]
+                          .message, 30.0), other.stop()
+        for name in ('controller/move_to', 'controller_b/move_to'):
+            request = MoveTo.Request()
+            request.goal.type = 0
+            request.goal.configuration.length = 0.24
+            request.goal.configuration.a = [0.0, 0.0]
+            request.goal.configuration.b = [0.0, 0.0]
+            response = s.call(MoveTo, name, request)
+            assert not response.success and 'another node publishes on' in response.message, (
+                name, response.message)
+        s.spin_for(1.0)
+        assert np.max(np.abs(s.racks() - held)) < 5e-4
+        other.stop()
+        assert s.controller_mode('HOLDING', 15.0)
+        response = s.move(config=[0.21, 0.0, 0.0, 0.0, 0.0])
+        assert response.success, response.message
+    finally:
+        s.close()
+
+
+# ------------------------------------------------------------------- the command line (22)
+def _dsbeam():
+    import shutil
+    return shutil.which('dsbeam')
+
+
+def test_kin_with_standard_input_closed_answers_in_one_line():
+    done = subprocess.run(['bash', '-c', '"$0" kin racks <&-', _dsbeam()], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 2 and 'standard input is closed' in done.stderr, done.stderr
+    assert 'Traceback' not in done.stderr
+
+
+def test_a_reader_that_goes_away_ends_the_command_quietly():
+    import json
+    proc = subprocess.Popen([_dsbeam(), 'kin', 'racks'], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()                                  # as `| head -c1` does, at once
+    line = json.dumps({'length': 0.2, 'a': [1.0, 0.0], 'b': [0.0, 0.0]}) + '\n'
+    try:
+        proc.stdin.write(line * 20000)
+        proc.stdin.close()
+    except BrokenPipeError:
+        pass                                             # it ended first: that is the point
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1 and 'Traceback' not in err, err
+
+
+def _interrupt_after(argv, seconds, until=None):
+    """Run dsbeam ARGV, SIGINT it after ``seconds`` (or once ``until()`` holds, 60 s at most)."""
+    import json
+    import signal
+    proc = subprocess.Popen([_dsbeam(), *argv], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    if until is None:
+        time.sleep(seconds)
+    else:
+        end = time.monotonic() + 60.0
+        while not until() and time.monotonic() < end and proc.poll() is None:
+            pass
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert 'Traceback' not in err, err
+    return proc.returncode, json.loads(out.strip().splitlines()[-1]) if out.strip() else None
+
+
+@pytest.mark.ros
+def test_ctrl_c_on_a_waiting_command_answers_in_one_json_line():
+    code, out = _interrupt_after(['state', '--timeout', '30'], 3.0)
+    assert code == 130 and out['error_code'] == -8 and 'interrupted' in out['message'], out
+
+
+@pytest.mark.ros
+def test_ctrl_c_on_move_stops_the_motion_it_started(ros_context):
+    from test_controller import Stack
+    s = Stack(ros_context)
+    try:
+        s.enable()
+        start = s.racks()
+
+        def moving():
+            s.spin_for(0.05)
+            return s.truth and np.max(np.abs(np.array(s.truth[-1].rack_position) - start)) > 2e-3
+        code, out = _interrupt_after(['move', '--length', '0.28', '--a', '0', '0', '--b', '0',
+                                      '0', '--speed', '0.3', '--timeout', '60'], 0.0, moving)
+        assert code == 130 and 'the motion was stopped' in out['message'], out
+        assert s.controller_mode('HOLDING', 10.0)
+        s.spin_for(1.0)
+        held = s.racks()
+        s.spin_for(1.0)
+        assert np.max(np.abs(s.racks() - held)) < 2e-5      # holding, not going on
+        assert np.max(np.abs(held - start)) > 1e-3          # it had moved, and stopped short
+        assert held[0] < 0.27
     finally:
         s.close()

@@ -272,6 +272,9 @@ def test_hostile_rack_commands_from_a_second_publisher(ros_context):
         s.spin_for(0.5)
         assert np.max(np.abs(s.racks() - start)) <= 2 * STEP
         assert s.children.alive()
+        # While the flood interleaved with its stream, the controller held and refused goals
+        # (two command sources); once it ends, it is in command again.
+        assert s.controller_mode('HOLDING', 10.0)
         assert _move(s, _goal(config=[0.22, 0, 1.0, 0, 0])).success   # still in command
     finally:
         s.close()

@@ -13,12 +13,15 @@ from rclpy.exceptions import (
     InvalidNamespaceException,
     InvalidParameterTypeException,
     InvalidParameterValueException,
+    InvalidServiceNameException,
+    InvalidTopicNameException,
     ParameterException,
 )
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_namespace import validate_namespace
 
 from .drive.commands import MAX_INCONSISTENCY
@@ -259,14 +262,22 @@ def declare_drive_guards(node):
     return tuple(values[row.name] for row in DRIVE_GUARDS)
 
 
-def command_sources_warning(node, topic):
+TWO_COMMAND_SOURCES = ('two command sources publish on rack_command at once (a second '
+                       'controller?): not following until one stops')
+
+
+def command_sources_warning(node, topic, live=False):
     """'' or a warning for the drive status when more than one node publishes ``topic``.
 
     Two controllers (or a controller and a test tool) streaming at once fight over the racks;
-    the drives cannot tell whose command is right, so they say so on every status. ``topic`` is
-    the name the node subscribed with: relative names are expanded and remapped as for it.
+    the drives cannot tell whose command is right, so they say so on every status, and while
+    both are ``live`` (their commands interleave: drive/sources.py) they follow neither.
+    ``topic`` is the name the node subscribed with: relative names are expanded and remapped
+    as for it.
     """
     name = node.resolve_topic_name(topic)
+    if live:
+        return ' [refusing: %s]' % TWO_COMMAND_SOURCES
     count = node.count_publishers(name)
     if count <= 1:
         return ''
@@ -277,6 +288,14 @@ def _type_name(kind):
     return {Parameter.Type.DOUBLE: 'a double', Parameter.Type.INTEGER: 'an integer',
             Parameter.Type.STRING: 'a string', Parameter.Type.BOOL: 'a bool'}.get(
                 kind, kind.name.lower() if hasattr(kind, 'name') else str(kind))
+
+
+# The longest relative names any node of the stack forms (action and parameter services), and
+# the longest full name ROS allows (rcl: 255 - 8 for the middleware's prefix and suffix).
+LONGEST_NAMES = ('controller/follow_trajectory/_action/cancel_goal',
+                 'can_driver_services/describe_parameters',
+                 'can_driver_services/get_parameter_types')
+MAX_FULL_NAME = 247
 
 
 def arm_namespace(text):
@@ -294,6 +313,17 @@ def arm_namespace(text):
     except InvalidNamespaceException as exc:
         raise ValueError('namespace %r is not a ROS namespace: %s' % (
             text, str(exc).splitlines()[0].rstrip(':'))) from None
+    # The names the nodes form under it must be valid too (a full name has at most 247
+    # characters), not only the prefix: check the longest ones.
+    for name in LONGEST_NAMES:
+        full = namespace.rstrip('/') + '/' + name
+        try:
+            validate_full_topic_name(full, is_service=True)
+        except (InvalidServiceNameException, InvalidTopicNameException):
+            room = MAX_FULL_NAME - len(name) - 1
+            raise ValueError('namespace of %d characters is too long: the stack forms names '
+                             'like %s/%s; a namespace may have at most %d characters' % (
+                                 len(namespace), namespace[:20] + '...', name, room)) from None
     return namespace
 
 
@@ -323,15 +353,16 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     def request_stop(signum, frame):
         stop.set()
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = side = None
+    node = side = side_executor = side_thread = None
     try:
         node = factory()
         if companion is not None:
             side = companion(node)
             side_executor = SingleThreadedExecutor()
             side_executor.add_node(side)
-            threading.Thread(target=_spin_quietly, args=(side_executor,), name='companion',
-                             daemon=True).start()
+            side_thread = threading.Thread(target=_spin_quietly, args=(side_executor,),
+                                           name='companion', daemon=True)
+            side_thread.start()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         # Everything built so far (modules, the node, its entities) lives as long as the
@@ -346,6 +377,11 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if side_executor is not None:
+            # The companion's spin ends before its node goes: a thread still waiting inside
+            # rclpy at exit aborts the process ("terminate called without an active exception").
+            side_executor.shutdown(timeout_sec=2.0)
+            side_thread.join(timeout=2.0)
         for n in (side, node):
             if n is not None:
                 n.destroy_node()

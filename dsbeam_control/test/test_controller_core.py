@@ -310,3 +310,26 @@ def test_every_command_step_is_within_the_velocity_limit_of_its_own_time(seed):
             assert c.move_to_configuration([0.15, 0.0, 5.0, 0.0, 0.0], now=t).success
     assert c.mode == Mode.HOLDING
     assert worst <= 1.001, worst
+
+
+def test_two_sources_stop_the_motion_hold_the_command_and_refuse_goals():
+    c = core(DRIVE_HOLDING)
+    assert c.move_to_configuration([0.25, 0, 0, 0, 0], now=0.0).success
+    t, _ = run(c, 0.5)
+    assert c.mode == Mode.MOVING
+    c.source_conflict = 'two sources publish on /joint_states (/a, /b)'
+    commanded = c.step(t + c.dt)[0].copy()
+    assert c.mode == Mode.SOURCE_CONFLICT and c.goal is None and 'motion aborted' in (
+        c.abort_reason)
+    for k in range(2, 30):                          # held, whatever the feedback says
+        c.on_feedback(START, t + k * c.dt)
+        q, v, a = c.step(t + k * c.dt)
+        np.testing.assert_array_equal(q, commanded)
+        assert not np.any(v) and not np.any(a)
+    outcome = c.move_to_configuration([0.22, 0, 0, 0, 0], now=t + 1.0)
+    assert not outcome.success and '/a, /b' in outcome.message
+    c.source_conflict = None                         # one source again: start from it
+    c.step(t + 1.0)
+    c.on_feedback(commanded, t + 1.01)
+    assert c.mode == Mode.HOLDING
+    assert c.move_to_configuration([0.22, 0, 0, 0, 0], now=t + 1.02).success

@@ -210,3 +210,19 @@ def test_the_step_guard_refuses_what_the_rack_limits_do_not_allow():
     # A holding drive resumes under the resume tolerance only: the guard starts again.
     assert sm.stop()[0]
     assert sm.accept_command(5.0, 0.0, q1 + 5e-4, None, 20.0)[0]
+
+
+def test_the_source_monitor_tells_one_writer_from_two():
+    from dsbeam_control.drive.sources import SourceMonitor, sequence_of
+    m = SourceMonitor(window=0.5)
+    for k in range(1, 50):                        # one writer, gaps allowed (lost messages)
+        assert not m.observe(2 * k, 0.01 * k)
+    assert not m.live(1.0) and m.conflicts == 0
+    assert m.observe(3, 1.0) and m.live(1.2)     # another writer's number interleaves
+    assert not m.observe(4, 1.01) and m.live(1.5)
+    assert not m.live(1.51)                       # quiet for the window: one source again
+    assert sequence_of({'publication_sequence_number': 7}) == 7
+    assert sequence_of({'publication_sequence_number': 0}) is None   # unknown: ignored
+    assert not m.observe(None, 2.0)
+    with pytest.raises(ValueError, match='window'):
+        SourceMonitor(window=0.0)

@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 from dsbeam_control.drive.commands import CommandError, RackCommandValidator
+from dsbeam_control.drive.sources import SourceMonitor, sequence_of
 from dsbeam_control.drive.state import DriveStateMachine, StepGuard
 from dsbeam_control.kinematics import (
     RACK_NAMES,
@@ -29,6 +30,7 @@ from dsbeam_control.kinematics import (
 )
 from dsbeam_control.node_tools import (
     STREAM_DEPTH,
+    TWO_COMMAND_SOURCES,
     GuardedNode,
     command_sources_warning,
     declare_drive_guards,
@@ -115,6 +117,7 @@ class SimNode(GuardedNode):
         for name in ('enable', 'disable', 'stop', 'recover'):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))
         self._calls = collections.deque()     # work handed to this thread (SceneServices)
+        self.command_sources = SourceMonitor()
 
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
@@ -136,12 +139,19 @@ class SimNode(GuardedNode):
     def _now(self):
         return time.monotonic()
 
-    def _on_command(self, msg):
+    def _on_command(self, msg, info):
         # The newest command wins: the servos take one set-point per step, so commands faster
         # than the servo rate are checked (and counted) only when a step uses them.
+        self.command_sources.observe(sequence_of(info), self._now())
         self._pending_command = msg
 
     def _apply_command(self, msg):
+        if self.command_sources.live(self._now()):
+            self.refused_commands += 1
+            self.get_logger().warning('rack command refused (%d so far): %s'
+                                      % (self.refused_commands, TWO_COMMAND_SOURCES),
+                                      throttle_duration_sec=1.0)
+            return
         try:
             positions, velocities = self.validate(msg.name, msg.position, msg.velocity,
                                                   msg.acceleration)
@@ -213,7 +223,8 @@ class SimNode(GuardedNode):
         msg.rack_error_code = [0] * 6
         msg.watchdog_tripped = self.drive.watchdog_tripped
         msg.bus_load = 0.0
-        msg.message = self.drive.message + command_sources_warning(self, 'rack_command')
+        msg.message = self.drive.message + command_sources_warning(
+            self, 'rack_command', self.command_sources.live(self._now()))
         self.status_pub.publish(msg)
         self._last_status = (self.drive.state, self.drive.watchdog_tripped)
 

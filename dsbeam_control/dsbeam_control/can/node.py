@@ -23,9 +23,11 @@ from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
 from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
+from ..drive.sources import SourceMonitor, sequence_of
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
 from ..node_tools import (
     STREAM_DEPTH,
+    TWO_COMMAND_SOURCES,
     GuardedNode,
     command_sources_warning,
     run_node,
@@ -60,6 +62,7 @@ class CanDriverNode(GuardedNode):
         # command itself; the services live on DriveServices, spun by a second thread, and
         # wait for the cycle.
         self._pending_command = None
+        self.command_sources = SourceMonitor()
         self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
         self._joint_msg = JointState(name=list(RACK_NAMES))
         self._last_status = None
@@ -96,10 +99,17 @@ class CanDriverNode(GuardedNode):
         if (self.drive.state.state, self.drive.state.watchdog_tripped) != self._last_status:
             self._publish_status()
 
-    def _on_command(self, msg):
+    def _on_command(self, msg, info):
+        self.command_sources.observe(sequence_of(info), time.monotonic())
         self._pending_command = msg    # the cycle applies the newest one (a reference swap)
 
     def _apply_command(self, msg):
+        if self.command_sources.live(time.monotonic()):
+            self.drive.refused_commands += 1
+            self.get_logger().warning('rack command refused (%d so far): %s'
+                                      % (self.drive.refused_commands, TWO_COMMAND_SOURCES),
+                                      throttle_duration_sec=1.0)
+            return
         try:
             ok, code, reason = self.drive.command(
                 time.monotonic(), msg.name, msg.position, msg.velocity, msg.acceleration,
@@ -130,7 +140,8 @@ class CanDriverNode(GuardedNode):
         msg.rack_error_code = [int(c) for c in self.master.error_code]
         msg.watchdog_tripped = state.watchdog_tripped
         msg.bus_load = float(self.bus_load)
-        msg.message = state.message + command_sources_warning(self, 'rack_command')
+        msg.message = state.message + command_sources_warning(
+            self, 'rack_command', self.command_sources.live(now))
         self.status_pub.publish(msg)
         self._last_status = (state.state, state.watchdog_tripped)
 

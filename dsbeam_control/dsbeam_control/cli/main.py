@@ -1,6 +1,7 @@
 """``dsbeam``: the command line of the stack (kinematics on JSON lines, reports)."""
 
 import argparse
+import os
 import sys
 
 from ..kinematics import ArmGeometry, KinematicsError, describe_tiers, make_tier
@@ -117,7 +118,42 @@ def _checked_namespace(text):
 
 
 def main(argv=None):
-    """Entry point of the ``dsbeam`` console script."""
+    """Entry point of the ``dsbeam`` console script.
+
+    Ctrl-C ends any command with one line and exit status 130 (a command that started a motion
+    stops it first, see ros_commands.run); a reader that goes away (``dsbeam state | head -c1``)
+    ends it quietly.
+    """
+    try:
+        return _main(argv)
+    except BrokenPipeError:
+        # Nobody reads any more: send the rest nowhere, so that closing stdout cannot fail too.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    except KeyboardInterrupt:
+        print('dsbeam: interrupted (Ctrl-C)', file=sys.stderr)
+        return 130
+
+
+def _kin(args, geometry):
+    """``dsbeam kin``: JSON lines on stdin, answers on stdout."""
+    if args.list_tiers:
+        for name, description in describe_tiers():
+            print('%-12s %s' % (name, description))
+        return 0
+    if args.operation is None:
+        print('dsbeam kin: give an operation (%s) or --list-tiers' % ', '.join(kin.OPERATIONS),
+              file=sys.stderr)
+        return 2
+    if sys.stdin is None:
+        print('dsbeam kin: standard input is closed: give one JSON object per line on it',
+              file=sys.stderr)
+        return 2
+    kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier))
+    return 0
+
+
+def _main(argv):
     args = _parser().parse_args(argv)
     try:
         path = getattr(args, 'geometry', None)
@@ -126,16 +162,7 @@ def main(argv=None):
         print('dsbeam: %s' % exc, file=sys.stderr)
         return 2
     if args.command == 'kin':
-        if args.list_tiers:
-            for name, description in describe_tiers():
-                print('%-12s %s' % (name, description))
-            return 0
-        if args.operation is None:
-            print('dsbeam kin: give an operation (%s) or --list-tiers' % ', '.join(kin.OPERATIONS),
-                  file=sys.stderr)
-            return 2
-        kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier))
-        return 0
+        return _kin(args, geometry)
     if args.namespace is not None:          # every command that talks to a running stack
         problem, args.namespace = _checked_namespace(args.namespace)
         if problem:

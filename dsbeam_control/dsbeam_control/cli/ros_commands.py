@@ -30,8 +30,11 @@ class RosClient:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
         self.context = Context()
-        rclpy.init(context=self.context)
+        # Python's own Ctrl-C handling, not rclpy's: rclpy's would shut the context down before
+        # the command could stop the motion it started (run() below).
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, namespace=namespace, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -312,8 +315,29 @@ def run(command, args):
     """Run one ROS command of the CLI; print its JSON; return the exit code."""
     client = RosClient(namespace=args.namespace)
     try:
-        out = command(args, client)
+        try:
+            out = command(args, client)
+        except KeyboardInterrupt:
+            out = _interrupted(args, client)
     finally:
         client.close()
     print(json.dumps(out))
-    return 0 if out.get('success') else 1
+    return 130 if out.get('error_code') == ErrorCode.CANCELED else (0 if out.get('success')
+                                                                   else 1)
+
+
+# The commands that start a motion: Ctrl-C on them stops it, as cancelling a goal does.
+MOTION_COMMANDS = ('move', 'follow', 'home')
+
+
+def _interrupted(args, client):
+    """The answer to Ctrl-C: a command that started a motion stops it first."""
+    if args.command not in MOTION_COMMANDS:
+        return _fail('interrupted (Ctrl-C)', ErrorCode.CANCELED)
+    from dsbeam_msgs.srv import Command
+    response, error = client.call(Command, 'controller/stop', Command.Request(), 5.0)
+    if response is not None and response.success:
+        return _fail('interrupted (Ctrl-C): the motion was stopped (%s)' % response.message,
+                     ErrorCode.CANCELED)
+    return _fail('interrupted (Ctrl-C); stopping the motion failed: %s: run dsbeam stop' % (
+        error or response.message), ErrorCode.CANCELED)

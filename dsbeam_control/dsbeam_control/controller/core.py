@@ -69,6 +69,7 @@ class Mode(enum.Enum):
     STOPPING = 'stopping'
     FEEDBACK_LOST = 'feedback lost: holding'
     DRIVES_OFF = 'drives not ready: following the measured racks'
+    SOURCE_CONFLICT = 'two sources on one topic: holding the last command'
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,13 +147,16 @@ class ControllerCore:
         self._tracking_since = None
         self._tracked_time = None     # receive time of the measurement last judged
         self._last_cycle = None
+        # Why a topic of this controller has two live sources (its feedback or its command
+        # stream), or None: set by the node from drive/sources.py.
+        self.source_conflict = None
 
     # --------------------------------------------------------------------------------- feedback
     def on_feedback(self, racks, now):
         """Take a joint_states measurement (six rack positions [m]) at time ``now`` [s]."""
         self.measured = np.asarray(racks, dtype=float)
         self._measured_time = now
-        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST) and self.source_conflict is None:
             # Start (or resume) from the measurement, at rest.
             self._set_state(self.measured, np.zeros(6), np.zeros(6))
             self.mode, self.message = Mode.HOLDING, 'holding at the measured racks'
@@ -208,7 +212,10 @@ class ControllerCore:
     # ------------------------------------------------------------------------------------ goals
     def refusal(self, now):
         """Why no goal can start now (an Outcome), or None: feedback first, then the drives."""
-        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
+        if self.source_conflict is not None:
+            return Outcome(False, ErrorCode.FEEDBACK_LOST, 'goal refused: %s'
+                           % self.source_conflict)
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST, Mode.SOURCE_CONFLICT):
             return Outcome(False, ErrorCode.FEEDBACK_LOST, 'no rack feedback (%s): not moving'
                            % self.message)
         problem = self.drive_problem(now)
@@ -393,8 +400,9 @@ class ControllerCore:
 
     def stop(self):
         """Brake to rest within the jerk limit, then hold."""
-        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST):
-            return Outcome(False, ErrorCode.FEEDBACK_LOST, 'no rack feedback: already holding')
+        if self.mode in (Mode.WAITING, Mode.FEEDBACK_LOST, Mode.SOURCE_CONFLICT):
+            return Outcome(False, ErrorCode.FEEDBACK_LOST, 'no trusted rack feedback (%s): '
+                           'already holding' % self.message)
         if self.mode == Mode.DRIVES_OFF:
             return Outcome(True, ErrorCode.SUCCESS,
                            'the drives are not ready: holding at the measured racks')
@@ -443,6 +451,12 @@ class ControllerCore:
         """One control cycle: the rack command (q, v, a) to send, or None when waiting."""
         if self.mode == Mode.WAITING:
             return None
+        if self.source_conflict is not None:
+            return self._hold_in_conflict()
+        if self.mode == Mode.SOURCE_CONFLICT:
+            # One source again: start over from its next measurement, as after lost feedback.
+            self.mode, self.message = Mode.FEEDBACK_LOST, (
+                'the second source is gone: resuming at the next joint_states')
         # A cycle that comes late (this process was not running, on a loaded machine) judges
         # no timeout: the feedback and drive status that came meanwhile are still queued and
         # are taken after it; the next cycle judges them.
@@ -493,6 +507,16 @@ class ControllerCore:
             self.goal = None
             self.command_velocity = np.zeros(6)
             self.command_acceleration = np.zeros(6)
+        return self.command_position, self.command_velocity, self.command_acceleration
+
+    def _hold_in_conflict(self):
+        """Two live sources: abort any goal, hold the last command (trust no feedback)."""
+        if self.mode in (Mode.MOVING, Mode.STOPPING):
+            self.abort_reason = 'motion aborted: %s' % self.source_conflict
+        self.goal = None
+        self.mode, self.message = Mode.SOURCE_CONFLICT, self.source_conflict
+        self.command_velocity = np.zeros(6)
+        self.command_acceleration = np.zeros(6)
         return self.command_position, self.command_velocity, self.command_acceleration
 
     def _reanchor(self):

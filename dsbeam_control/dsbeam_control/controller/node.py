@@ -29,6 +29,7 @@ from dsbeam_msgs.action import FollowTaskTrajectory
 from dsbeam_msgs.msg import ArmState, DriveStatus, ErrorCode, RackCommand, TaskGoal
 from dsbeam_msgs.srv import Command, ForwardKinematics, InverseKinematics, MoveTo
 
+from ..drive.sources import SourceMonitor, sequence_of
 from ..kinematics import (
     RACK_NAMES,
     ArmGeometry,
@@ -100,7 +101,8 @@ def controller_parameters(geometry):
               read_only=False),
         Param('target_timeout', 0.5, 'drop a streamed target older than this [s]', 0.01, 10.0,
               read_only=False),
-        Param('home_length', 0.2, 'home: straight at [m]', 0.0, 10.0, read_only=False),
+        Param('home_length', 0.2, 'home: straight at [m]', geometry.length_min,
+              geometry.length_max, read_only=False),
         Param('ik_tier', 'exact_3d', 'model tier for inverse kinematics', choices=TIER_NAMES,
               read_only=False),
         Param('interpolation', 'task', 'task (consistent rack sets every cycle) or rack '
@@ -120,6 +122,9 @@ _CORE_ATTRIBUTES = {'ik_tier': 'ik_tier', 'interpolation': 'strategy',
                     'tracking_tolerance': 'tracking_tolerance',
                     'feedback_timeout': 'feedback_timeout',
                     'drive_status_timeout': 'drive_status_timeout'}
+
+
+SOURCE_TOPICS = ('joint_states', 'drive_status', 'rack_command')
 
 
 def _dropped():
@@ -181,6 +186,13 @@ class ControllerNode(GuardedNode):
             depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10)
+        # The one feedback source and the one command source this controller trusts: two
+        # writers on joint_states, drive_status or rack_command (its own stream, read back raw,
+        # undecoded) are told apart by their sequence numbers (drive/sources.py).
+        self._sources = {topic: SourceMonitor() for topic in SOURCE_TOPICS}
+        self._source_conflicts = {}
+        self.create_subscription(RackCommand, 'rack_command', self._on_own_topic, STREAM_DEPTH,
+                                 raw=True)
         # The callbacks that await the solver process share a reentrant group: in the default
         # (mutually exclusive) group an awaiting callback would hold the control timer off.
         solving = ReentrantCallbackGroup()
@@ -234,6 +246,8 @@ class ControllerNode(GuardedNode):
             core.limits = Limits(**limits)
         elif name == 'target_timeout':
             self._target_timeout = value
+        elif name == 'home_length':
+            pass      # read by every home request
         elif name == 'ik_tier':
             core.ik_tier = value
             self._offload.prepare(prepare_tip_goals, self.geometry, value)
@@ -241,7 +255,41 @@ class ControllerNode(GuardedNode):
             setattr(core, _CORE_ATTRIBUTES[name], value)
 
     # -------------------------------------------------------------------------------- callbacks
-    def _on_joint_states(self, msg):
+    def _seen(self, topic, info):
+        """Note a message of ``topic``; whether its topic has two live sources now."""
+        now = time.monotonic()
+        if self._sources[topic].observe(sequence_of(info), now) and (
+                topic not in self._source_conflicts):
+            self._source_conflicts[topic] = self._conflict_reason(topic)
+        return self._sources[topic].live(now)
+
+    def _conflict_reason(self, topic):
+        name = self.resolve_topic_name(topic)
+        me = self.get_fully_qualified_name()
+        names = sorted({('%s/%s' % (i.node_namespace, i.node_name)).replace('//', '/')
+                        for i in self.get_publishers_info_by_topic(name)} - {me})
+        who = ', '.join(names) or 'a publisher that left the graph'
+        if topic == 'rack_command':
+            return ('another node publishes on %s besides this controller (%s): holding, goals '
+                    'refused until it stops' % (name, who))
+        return ('two sources publish on %s (%s): holding the last command, goals refused until '
+                'one stops' % (name, who))
+
+    def _on_own_topic(self, raw, info):
+        self._seen('rack_command', info)
+
+    def _update_source_conflict(self, now):
+        """The core's source_conflict from the monitors (the loop's cycle, under its lock)."""
+        live = [t for t in SOURCE_TOPICS if self._sources[t].live(now)]
+        for topic in list(self._source_conflicts):
+            if topic not in live:
+                del self._source_conflicts[topic]
+        self.core.source_conflict = '; '.join(self._source_conflicts.get(t, t) for t in live
+                                              ) or None
+
+    def _on_joint_states(self, msg, info):
+        if self._seen('joint_states', info):
+            return          # whose racks these are cannot be told: not used
         try:
             order = [list(msg.name).index(n) for n in RACK_NAMES]
             racks = np.array(msg.position, dtype=float)[order]
@@ -252,7 +300,9 @@ class ControllerNode(GuardedNode):
         if np.all(np.isfinite(racks)):
             self.core.on_feedback(racks, time.monotonic())
 
-    def _on_drive_status(self, msg):
+    def _on_drive_status(self, msg, info):
+        if self._seen('drive_status', info):
+            return
         self.core.on_drive_status(msg.state, msg.watchdog_tripped, msg.message, time.monotonic())
 
     def _cycle(self):
@@ -262,6 +312,7 @@ class ControllerNode(GuardedNode):
             self._streamed = None
             if self.core.mode == Mode.MOVING:
                 self.core.stop()
+        self._update_source_conflict(now)
         command = self.core.step(now)
         if self.core.mode != self._diagnosed_mode:
             self._publish_diagnostics()   # every mode change at once, not only at 1 Hz
@@ -519,7 +570,7 @@ class ControllerNode(GuardedNode):
         status = DiagnosticStatus(name=diagnostic_name(self.get_fully_qualified_name()),
                                   hardware_id='dsbeam', message=message)
         status.level = DiagnosticStatus.OK if mode not in (
-            Mode.FEEDBACK_LOST, Mode.DRIVES_OFF) else DiagnosticStatus.WARN
+            Mode.FEEDBACK_LOST, Mode.DRIVES_OFF, Mode.SOURCE_CONFLICT) else DiagnosticStatus.WARN
         status.values = [KeyValue(key=k, value='%.6g' % v) for k, v in summary.items()]
         status.values.append(KeyValue(key='mode', value=mode.name))
         status.values.append(KeyValue(key='loop', value='timer' if self._loop is None else
