@@ -215,7 +215,8 @@ def test_controller_refuses_goals_in_fault_and_resumes_without_a_jump(ros_contex
     # heartbeats by (0.4 s seen): this test is about the controller, not supervision timing.
     stack = Stack(sim=False, can=True, emulate='in_process', quiet=True, params=LOADED_MACHINE,
                   driver_params=['heartbeat_timeout:=%s' % ('0.6' if undo else '1.0'),
-                                 'feedback_timeout:=0.5', 'watchdog_timeout:=1.0'])
+                                 'feedback_timeout:=0.5', 'watchdog_timeout:=1.0',
+                                 'master_heartbeat_timeout:=1.0'])
     client = DriveClient(ros_context)
     step = ArmGeometry.default().encoder_step
     try:

@@ -273,3 +273,28 @@ def test_a_datagram_that_is_no_frame_on_the_udp_bus_is_counted_and_ignored(geome
         assert rig.finish(rig.drive.enable())[0]
     finally:
         rig.close()
+
+
+def test_emulated_drives_frozen_with_their_process_do_not_see_the_master_lost(geometry):
+    # In-process emulation on a loaded host: when the drives' serving thread is not scheduled
+    # for longer than the consumer time, the master's heartbeats still came (they wait on the
+    # bus); a device frozen with its process sees no time pass and does not trip.
+    import threading
+    events = []
+    rig = Rig(geometry, drive_args={'on_event': lambda d, name, now, detail: events.append(
+        name)}).start()
+    try:
+        assert rig.finish(rig.drive.enable())[0]
+        frozen = threading.Thread(target=lambda: (rig.emulation._lock.acquire(),
+                                                  time.sleep(0.4),
+                                                  rig.emulation._lock.release()))
+        frozen.start()
+        rig.run(0.6)
+        frozen.join()
+        rig.run(0.2)
+        assert 'master lost' not in events
+        # Still operational (a heartbeat event would have sent them pre-operational); the
+        # master, not frozen, saw them silent and stopped them, as it must.
+        assert all(d.nmt_state == co.OPERATIONAL for d in rig.emulation.drives.values())
+    finally:
+        rig.close()

@@ -329,6 +329,7 @@ def test_two_sources_stop_the_motion_hold_the_command_and_refuse_goals():
     outcome = c.move_to_configuration([0.22, 0, 0, 0, 0], now=t + 1.0)
     assert not outcome.success and '/a, /b' in outcome.message
     c.source_conflict = None                         # one source again: start from it
+    c.on_drive_status(DRIVE_HOLDING, False, 'status', t + 1.0)
     c.step(t + 1.0)
     c.on_feedback(commanded, t + 1.01)
     assert c.mode == Mode.HOLDING

@@ -28,6 +28,7 @@ _NO_MODE = modes.DriveMode()     # no mode of operation set yet: the motor is he
 _PS = p402.PowerState
 _BRAKING = (_PS.QUICK_STOP_ACTIVE, _PS.FAULT_REACTION_ACTIVE)
 _MAX_PDO_BITS = 64
+FROZEN_GAP = 0.05       # [s] a serving loop this late was not scheduled (its poll is 5 ms)
 _SYNCHRONOUS_TYPES = range(0, 241)       # 0: acyclic synchronous, 1..240: every n-th SYNC
 _TRANSMISSION_TYPES = set(_SYNCHRONOUS_TYPES) | set(co.EVENT_DRIVEN_TYPES)
 
@@ -393,6 +394,11 @@ class EmulatedDrive:
             self._next_event_check = now + 0.01
             self.send_tpdos(now, ON_CHANGE)
 
+    def thaw(self, frozen):
+        """The emulation was frozen for ``frozen`` seconds: the consumer did not see them."""
+        if self._master_seen is not None:
+            self._master_seen += frozen
+
     # ----------------------------------------------------------------- heartbeat consumer
     def on_heartbeat(self, node_id, state, now):
         """A heartbeat of another node: the monitored master's (0x1016) rearms the monitor."""
@@ -613,6 +619,7 @@ class DriveEmulation:
             self.scheduling = refused or 'SCHED_FIFO %d' % self._priority
         self._started.set()
         failures = 0
+        last = time.monotonic()
         while not self._stop.is_set():
             try:
                 msg = self.bus.recv(timeout=0.005)
@@ -624,6 +631,12 @@ class DriveEmulation:
                 continue
             now = time.monotonic()
             with self._lock:
+                if now - last > FROZEN_GAP:
+                    # This process was not scheduled: an emulated device is frozen with it and
+                    # sees no time pass (a real one would have seen the master's heartbeats).
+                    for drive in self.drives.values():
+                        drive.thaw(now - last)
+                last = now
                 if msg is not None:
                     self._dispatch(msg, now)
                 for drive in self.drives.values():
