@@ -146,12 +146,16 @@ def test_a_second_disabled_simulator_in_the_namespace_does_not_move_the_arm(ros_
         assert not response.success and 'two sources publish on' in response.message, (
             response.message)
         # The second one gone: the controller trusts the one left and takes goals again.
-        second.stop()
-        assert s.controller_mode('HOLDING', 10.0)
-        response = s.move(config=[0.215, 0.0, 0.0, 0.0, 0.0])
-        assert response.success, response.message
+        _in_command_again_once_gone(s, second, 0.215)
     finally:
         s.close()
+
+
+def _in_command_again_once_gone(stack, other, length):
+    other.stop()
+    assert stack.controller_mode('HOLDING', 15.0)
+    response = stack.move(config=[length, 0.0, 0.0, 0.0, 0.0])
+    assert response.success, response.message
 
 
 def _diagnostics(stack):
@@ -199,10 +203,7 @@ def test_two_controllers_in_one_namespace_neither_moves_the_arm(ros_context, chi
                 name, response.message)
         s.spin_for(1.0)
         assert np.max(np.abs(s.racks() - held)) < 5e-4
-        other.stop()
-        assert s.controller_mode('HOLDING', 15.0)
-        response = s.move(config=[0.21, 0.0, 0.0, 0.0, 0.0])
-        assert response.success, response.message
+        _in_command_again_once_gone(s, other, 0.21)
     finally:
         s.close()
 

@@ -285,9 +285,7 @@ def test_emulated_drives_frozen_with_their_process_do_not_see_the_master_lost(ge
         name)}).start()
     try:
         assert rig.finish(rig.drive.enable())[0]
-        frozen = threading.Thread(target=lambda: (rig.emulation._lock.acquire(),
-                                                  time.sleep(0.4),
-                                                  rig.emulation._lock.release()))
+        frozen = threading.Thread(target=rig.emulation.stall, args=(0.4,))
         frozen.start()
         rig.run(0.6)
         frozen.join()

@@ -654,6 +654,11 @@ class DriveEmulation:
         with self._lock:
             self.drives[node_id].inject_fault(error_code)
 
+    def stall(self, seconds):
+        """Hold the serving thread for ``seconds`` (its process not scheduled); blocks."""
+        with self._lock:
+            time.sleep(seconds)
+
     def set_silent(self, node_id, silent=True):
         """Make a drive lose (or regain) its bus connection (thread-safe)."""
         with self._lock:
