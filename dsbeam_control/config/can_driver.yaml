@@ -3,7 +3,7 @@
 /**/can_driver:   # any namespace (bringup --namespace)
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm
-    interface: virtual         # python-can interface: socketcan | virtual | udp_multicast
+    interface: virtual         # python-can interface: socketcan | virtual | udp_multicast | any other
     channel: dsbeam_can0       # udp_multicast: the multicast group (bringup picks one)
     udp_port: 43113            # udp_multicast only: one port per arm (bringup picks one)
     bitrate: 1000000           # [bit/s], for the bus budget

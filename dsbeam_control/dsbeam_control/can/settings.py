@@ -34,9 +34,9 @@ class SettingsError(ValueError):
 
 CAN_PARAMETERS = (
     Param('geometry_file', '', 'arm geometry YAML; empty: default arm'),
-    Param('interface', 'virtual', 'python-can interface: socketcan on hardware, virtual with '
-          'emulate:=true, udp_multicast to emulated drives in their own process (can_drives)',
-          choices=('socketcan', 'virtual', 'udp_multicast')),
+    Param('interface', 'virtual', 'python-can interface: socketcan (or another python-can '
+          'interface) on hardware, virtual with emulate:=true, udp_multicast to emulated drives '
+          'in their own process (can_drives)'),
     Param('channel', 'dsbeam_can0', 'CAN channel (can0 on hardware; the multicast group of '
           'udp_multicast)'),
     Param('udp_port', DEFAULT_PORT, 'udp_multicast only: UDP port of the bus (one per arm)', 1,
