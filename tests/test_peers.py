@@ -132,7 +132,16 @@ def test_a_second_disabled_simulator_in_the_namespace_does_not_move_the_arm(ros_
         s.node.create_subscription(s.truth[-1].__class__, 'sim_node/arm_state',
                                    lambda m: lengths.append(m.configuration.length), 100)
         diagnostics = _diagnostics(s)
-        s.spin_for(4.0)
+        second_up = []
+        s.node.create_subscription(s.truth[-1].__class__, 'sim_second/arm_state',
+                                   second_up.append, 10)
+        # Wait for the second simulator to run (a loaded machine starts it slowly), then for
+        # the controller to see two sources; both publish meanwhile and after.
+        assert spin_until(s.executor, lambda: second_up, 30.0), second.stop()
+        assert spin_until(s.executor, lambda: any(
+            _mode(d) == 'SOURCE_CONFLICT' for d in diagnostics), 10.0), [
+                _mode(d) for d in diagnostics[-3:]]
+        s.spin_for(2.0)
         assert second.proc.poll() is None
         moved = np.max(np.abs(s.racks() - held))
         assert moved < 5e-4, moved                      # it moved 10 mm before the guard
