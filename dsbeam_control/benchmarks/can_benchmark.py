@@ -263,7 +263,7 @@ def stack_run(rate, seconds):
 
 def main(argv=None):
     """Run the benchmark, print and save the table."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
     parser.add_argument('--quick', action='store_true')
     parser.add_argument('--check-only', action='store_true',
                         help='only the command checks side by side (results/command_check.*)')

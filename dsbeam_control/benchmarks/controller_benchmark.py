@@ -354,7 +354,7 @@ def _dynamic_error(commands, truth):
 
 def main(argv=None):
     """Run the benchmark, print and save the tables."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
     parser.add_argument('--quick', action='store_true')
     parser.add_argument('--ceiling-only', action='store_true',
                         help='only the ceiling comparison (results/controller_ceiling.*)')

@@ -68,7 +68,7 @@ def count_joint_states(node, executor, seconds):
 
 def main(argv=None):
     """Measure and report."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--rate', type=float, default=5000.0)
     parser.add_argument('--seconds', type=float, default=5.0)
     parser.add_argument('--node', choices=['sim_node', 'can_driver'], default='sim_node')

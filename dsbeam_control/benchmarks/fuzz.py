@@ -33,7 +33,7 @@ PROPERTIES = {
 
 def main(argv=None):
     """Run the properties with the chosen example count; exit with pytest's status."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--examples', type=int, default=2000)
     args = parser.parse_args(argv)
     env = dict(os.environ, DSBEAM_FUZZ_EXAMPLES=str(args.examples))

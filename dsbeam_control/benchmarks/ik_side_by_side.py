@@ -59,7 +59,7 @@ def timed(module, geometry, tier, targets, seeds, repeats):
 
 def main(argv=None):
     """Run both solvers on the same targets and print the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--base', default='13361ff', help='the earlier revision')
     args = parser.parse_args(argv)
     base = load_base(args.base)

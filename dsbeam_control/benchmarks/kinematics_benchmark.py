@@ -398,7 +398,7 @@ def plot(rows):
 
 def main(argv=None):
     """Run the benchmark, print the table and save the figures."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
     parser.add_argument('--quick', action='store_true', help='fewer configurations and repeats')
     args = parser.parse_args(argv)
     geometry = ArmGeometry.default()

@@ -183,7 +183,7 @@ def report(lossless, killed):
 
 def main(argv=None):
     """Run both recordings and write the results."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--minutes', type=float, default=10.0)
     parser.add_argument('--kill-seconds', type=float, default=60.0)
     parser.add_argument('--rate', type=float, default=1000.0)

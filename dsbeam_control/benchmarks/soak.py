@@ -249,7 +249,7 @@ def report(summary, rows):
 
 def main(argv=None):
     """Run the soak and write its results."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--minutes', type=float, default=30.0)
     parser.add_argument('--rate', type=float, default=500.0)
     parser.add_argument('--seed', type=int, default=0)

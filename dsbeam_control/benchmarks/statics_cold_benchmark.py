@@ -179,7 +179,7 @@ def summarize(rows, models, count, header):
 
 def main(argv=None):
     """Run the benchmark, print and save the table."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--quick', action='store_true', help='30 cases instead of 210')
     args = parser.parse_args(argv)
     geometry = ArmGeometry.default()

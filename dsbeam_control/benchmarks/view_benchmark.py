@@ -56,7 +56,7 @@ def receive(url, seconds, counts):
 
 def main(argv=None):
     """Measure and write the results."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False)
     parser.add_argument('--seconds', type=float, default=30.0)
     parser.add_argument('--out', default=RESULTS)
     args = parser.parse_args(argv)

@@ -140,3 +140,10 @@ def test_each_stack_gets_its_own_emulated_can_bus(monkeypatch):
             assert 1024 < port < 65536
             ports.add(port)
     assert len(ports) == 16
+
+
+def test_no_option_is_reached_by_an_abbreviation():
+    proc = subprocess.run([DSBEAM, 'move', '--tolerance', '1e-3', '--length', '0.2'],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and 'unrecognized arguments: --tolerance' in proc.stderr, (
+        proc.stderr)

@@ -162,7 +162,7 @@ def accuracy(geometry, scene_text, tiers, samples):
 
 def main(argv=None):
     """Run the benchmark, print and save the table."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, allow_abbrev=False)
     parser.add_argument('--quick', action='store_true')
     args = parser.parse_args(argv)
     g = ArmGeometry.default()

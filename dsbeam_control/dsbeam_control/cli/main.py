@@ -9,10 +9,18 @@ from ..kinematics.tiers import DEFAULT_TIER, TIER_NAMES
 from . import kin
 
 
+class _Parser(argparse.ArgumentParser):
+    """No option is reached by an abbreviation (``--tol`` is not ``--tolerance-counts``)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs['allow_abbrev'] = False
+        super().__init__(*args, **kwargs)
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog='dsbeam', description=__doc__)
+    parser = _Parser(prog='dsbeam', description=__doc__)
     parser.set_defaults(namespace=None)      # the commands with --namespace set it
-    sub = parser.add_subparsers(dest='command', required=True)
+    sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
     k = sub.add_parser('kin', help='kinematics on JSON lines (stdin -> stdout)',
                        description=kin.__doc__, formatter_class=argparse.RawTextHelpFormatter)
     k.add_argument('operation', nargs='?', choices=kin.OPERATIONS)

@@ -190,6 +190,7 @@ class ControllerNode(GuardedNode):
         # writers on joint_states, drive_status or rack_command (its own stream, read back raw,
         # undecoded) are told apart by their sequence numbers (drive/sources.py).
         self._sources = {topic: SourceMonitor() for topic in SOURCE_TOPICS}
+        self._monitors = tuple(self._sources.values())
         self._source_conflicts = {}
         self.create_subscription(RackCommand, 'rack_command', self._on_own_topic, STREAM_DEPTH,
                                  raw=True)
@@ -280,6 +281,14 @@ class ControllerNode(GuardedNode):
 
     def _update_source_conflict(self, now):
         """The core's source_conflict from the monitors (the loop's cycle, under its lock)."""
+        for monitor in self._monitors:          # the cycle's path: nothing allocated
+            if monitor.live(now):
+                break
+        else:
+            if self._source_conflicts:
+                self._source_conflicts.clear()
+            self.core.source_conflict = None
+            return
         live = [t for t in SOURCE_TOPICS if self._sources[t].live(now)]
         for topic in list(self._source_conflicts):
             if topic not in live:
