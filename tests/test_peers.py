@@ -292,3 +292,88 @@ def test_ctrl_c_on_move_stops_the_motion_it_started(ros_context):
         assert held[0] < 0.27
     finally:
         s.close()
+
+
+@pytest.mark.ros
+def test_a_parameter_request_with_an_invalid_type_id_is_answered_with_the_reason(
+        ros_context, child_process):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+    proc = child_process([SIM, '--ros-args', '-p', 'watchdog_timeout:=3.0'])
+    client = DriveClient(ros_context)
+
+    def parameter(type_id, value=2.5):
+        return Parameter(name='watchdog_timeout',
+                         value=ParameterValue(type=type_id, double_value=value))
+    try:
+        assert spin_until(client.executor, lambda: client.joints, 20.0), proc.stop()
+        setter = client.node.create_client(SetParameters, 'sim_node/set_parameters')
+        atomic = client.node.create_client(SetParametersAtomically,
+                                           'sim_node/set_parameters_atomically')
+        getter = client.node.create_client(GetParameters, 'sim_node/get_parameters')
+        # One result per parameter: the good one set, the bad type id and NOT_SET refused.
+        response = client.call(setter, SetParameters.Request(parameters=[
+            parameter(ParameterType.PARAMETER_DOUBLE), parameter(42),
+            parameter(ParameterType.PARAMETER_NOT_SET)]))
+        good, bad, unset = response.results
+        assert good.successful, good.reason
+        assert not bad.successful and 'type id 42' in bad.reason and '3 (double)' in bad.reason
+        assert not unset.successful and unset.reason
+        # All or nothing: a bad type id refuses the whole atomic request.
+        response = client.call(atomic, SetParametersAtomically.Request(parameters=[
+            parameter(ParameterType.PARAMETER_DOUBLE, 4.0), parameter(200)]))
+        assert not response.result.successful and 'type id 200' in response.result.reason
+        values = client.call(getter, GetParameters.Request(names=['watchdog_timeout'])).values
+        assert values[0].double_value == 2.5
+        client.joints.clear()
+        client.spin_for(0.5)
+        assert len(client.joints) > 50 and proc.proc.poll() is None     # running on
+    finally:
+        client.executor.shutdown()
+        client.node.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_burst_of_200_move_to_requests_at_once_is_answered_in_full(ros_context,
+                                                                    child_process):
+    # On a machine loaded by two busy loops, as the issue saw it: with rclpy's default service
+    # history of 10, requests the executor had not taken yet were overwritten unanswered.
+    import sys
+
+    from dsbeam_control.node_tools import SERVICE_DEPTH
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from test_controller import Stack
+
+    from dsbeam_msgs.msg import ErrorCode
+    from dsbeam_msgs.srv import MoveTo
+    for _ in range(2):
+        child_process([sys.executable, '-c', 'while True: pass'])
+    s = Stack(ros_context)
+    try:
+        s.enable()
+        # The client keeps every answer too: its own history must hold the whole burst.
+        client = s.node.create_client(MoveTo, 'controller/move_to', qos_profile=QoSProfile(
+            depth=SERVICE_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
+        assert client.wait_for_service(timeout_sec=10.0)
+        futures, lengths = [], [0.2 + 0.0002 * (i % 50) for i in range(200)]
+        for length in lengths:
+            request = MoveTo.Request()
+            request.goal.type = 0
+            request.goal.configuration.length = length
+            request.goal.configuration.a = [0.0, 0.0]
+            request.goal.configuration.b = [0.0, 0.0]
+            request.goal.speed_scaling = 1.0
+            futures.append(client.call_async(request))   # all at once: the worst burst
+        assert spin_until(s.executor, lambda: all(f.done() for f in futures), 60.0), (
+            '%d of 200 requests got no answer' % sum(not f.done() for f in futures))
+        answers = [f.result() for f in futures]
+        refused = {ErrorCode.BUSY, ErrorCode.PREEMPTED}
+        for answer in answers:
+            assert answer.success or (answer.error_code in refused and answer.message), answer
+        accepted = [length for length, a in zip(lengths, answers, strict=True) if a.success]
+        s.spin_for(3.0)
+        if accepted:      # the arm went where the newest accepted goal said, nowhere else
+            final = s.truth[-1].configuration.length
+            assert abs(final - accepted[-1]) < 1e-3, (final, accepted[-1])
+    finally:
+        s.close()

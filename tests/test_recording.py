@@ -88,6 +88,7 @@ def test_record_keeps_every_message_the_qos_and_the_type_hashes(ros_context, tmp
         for name in ('joint_states', 'rack_command'):
             assert topics[NAMESPACE + '/' + name]['count'] == sent, (name, topics)
         assert topics[NAMESPACE + '/description']['count'] == 1       # latched: got it late
+        assert info['complete'] is True and info['losses'] == {}, info
         assert len(info['files']) >= 3                                 # 1 s files over 3 s
         assert not {'/rosout', '/parameter_events'} & set(topics)
         for name in ('joint_states', 'rack_command', 'description'):
@@ -133,6 +134,8 @@ def test_a_killed_recorder_is_repaired_and_every_reader_opens_the_bag(ros_contex
         assert out['recovered_files'] and not open_parts(bag)
         proc, info, _ = run_cli('bag', 'info', str(bag))
         assert proc.returncode == 0 and 'unfinished' not in info
+        # The killed file's open chunk is gone: the bag says it is not complete, and why.
+        assert info['complete'] is False and 'last complete chunk' in info['repaired'], info
         counts = [info['topics'][NAMESPACE + '/' + t]['count']
                   for t in ('joint_states', 'rack_command')]
         # Lost: what sat in the open MCAP chunk (1 MiB, about 1.5 s of both streams here).
@@ -164,3 +167,109 @@ def test_record_refuses_bad_arguments_with_the_reason(tmp_path):
         assert 'Traceback' not in proc.stderr
     proc, out, _ = run_cli('bag', 'info', str(tmp_path / 'full'))
     assert proc.returncode == 1 and 'no metadata.yaml' in out['message']
+
+
+@pytest.mark.ros
+def test_a_recorder_stopped_for_3_s_counts_what_its_bag_lacks(ros_context, tmp_path,
+                                                              child_process):
+    # The stack's streams keep a short history (STREAM_DEPTH): a recorder that is not
+    # scheduled for longer misses what it overwrote. The bag must say so, exactly.
+    from dsbeam_control.node_tools import STREAM_DEPTH
+    from dsbeam_control.recording.info import bag_info
+    from sensor_msgs.msg import JointState
+    node, executor, _ = _source(ros_context)
+    stream = node.create_publisher(JointState, 'joint_states_short', STREAM_DEPTH)
+    bag = tmp_path / 'stopped'
+    recorder = _recorder(child_process, bag, '--topics', 'joint_states_short')
+    # 1.6 kB messages: 3 s of them at 250 Hz (1.2 MB) are more than the publisher's history
+    # and the transport's buffers hold, so the stop costs messages whatever the buffer sizes.
+    message = JointState(name=['x'] * 200, position=[0.0] * 200)
+
+    def publish(count):
+        for _ in range(count):
+            message.header.stamp = node.get_clock().now().to_msg()
+            stream.publish(message)
+            executor.spin_once(timeout_sec=0.004)
+        return count
+    try:
+        assert spin_until(executor, lambda: stream.get_subscription_count() >= 1, 60.0)
+        sent = publish(250)
+        before_stop = time.time_ns()              # every later message is sent in the stop
+        executor.spin_once(timeout_sec=0.5)
+        os.killpg(recorder.proc.pid, signal.SIGSTOP)
+        try:
+            sent += publish(750)
+        finally:
+            os.killpg(recorder.proc.pid, signal.SIGCONT)
+        resumed_at = time.time_ns()
+        sent += publish(250)
+        executor.spin_once(timeout_sec=1.0)
+        os.killpg(recorder.proc.pid, signal.SIGINT)
+        recorder.proc.wait(timeout=30)
+        assert recorder.proc.returncode == 0, recorder.stop()
+        info = bag_info(bag)
+        topic = NAMESPACE + '/joint_states_short'
+        recorded = info['topics'][topic]['count']
+        loss = info['losses'][topic]
+        assert info['complete'] is False and loss['lost'] > 0, info
+        # Every message is in the bag or counted as lost: nothing is unaccounted for, and the
+        # middleware's count and the sequence numbers agree.
+        assert recorded + loss['lost'] == sent, (recorded, loss, sent)
+        assert loss['sequence_gaps'] == loss['lost'] == sum(h['missing'] for h in loss['holes'])
+        widest = max(loss['holes'], key=lambda h: h['missing'])
+        # The hole lies in the stop: between the times the messages around it were sent.
+        assert before_stop - 0.1e9 <= widest['after_ns'] < widest['before_ns'], widest
+        assert widest['before_ns'] <= resumed_at + 0.5e9, (widest, resumed_at)
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.ros
+def test_a_file_size_limit_stops_the_recording_in_one_line_and_keeps_what_closed(
+        ros_context, tmp_path, child_process):
+    # A disk that fills up, played by the file size limit of the recorder's process: small
+    # files close first, then one grows past the limit.
+    import sys
+
+    import numpy as np
+    from dsbeam_control.recording.bag import closed_parts, open_parts
+    from dsbeam_control.recording.info import bag_info
+    from mcap.reader import make_reader
+    from sensor_msgs.msg import JointState
+    node, executor, publishers = _source(ros_context)
+    limit = 200_000
+    bag = tmp_path / 'full'
+    argv = [sys.executable, '-c', 'import os, resource, sys; resource.setrlimit('
+            'resource.RLIMIT_FSIZE, (%d, %d)); os.execv(sys.argv[1], sys.argv[1:])'
+            % (limit, limit), shutil.which('dsbeam'), 'record', str(bag), '--namespace',
+            NAMESPACE, '--topics', 'joint_states', '--split-seconds', '1']
+    recorder = child_process(argv)
+    try:
+        assert _wait_subscribed(node, executor, ['joint_states'])
+        _publish_counted(node, executor, publishers, 600, rate=200.0)     # 3 small files
+        rng = np.random.default_rng(22)
+        big = JointState(name=['x'] * 200)
+        deadline = time.monotonic() + 30.0
+        while recorder.proc.poll() is None and time.monotonic() < deadline:
+            big.position = rng.random(200).tolist()       # 1.6 kB that do not compress
+            publishers['joint_states'].publish(big)
+            executor.spin_once(timeout_sec=0.002)
+        assert recorder.proc.poll() is not None, 'the recorder went on past the limit'
+        out = recorder.stop()
+        assert recorder.proc.returncode == 1, out
+        assert 'Traceback' not in out, out
+        stopped = [line for line in out.splitlines() if line.startswith('recorder: stopped')]
+        assert len(stopped) == 1 and 'File too large' in stopped[0], out
+        assert not open_parts(bag), 'an unfinished part was left behind'
+        assert not [p for p in bag.iterdir() if p.is_dir()], list(bag.iterdir())
+        closed = closed_parts(bag)
+        assert len(closed) >= 2, closed
+        for _, file in closed:                           # every closed file reads whole
+            with open(file, 'rb') as f:
+                assert make_reader(f).get_summary().statistics.message_count > 0
+        info = bag_info(bag)
+        assert info['complete'] is False and 'File too large' in info['stopped'], info
+        assert info['files'] == [f.name for _, f in closed]
+    finally:
+        node.destroy_node()
+

@@ -20,6 +20,7 @@ from rclpy.exceptions import (
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_namespace import validate_namespace
@@ -27,6 +28,7 @@ from rclpy.validate_namespace import validate_namespace
 from .drive.commands import MAX_INCONSISTENCY
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from .error_codes import ErrorCode
+from .parameter_service import CheckedParameterService
 from .parameters import Param, declare_table
 
 # History depth of the high-rate streams (joint_states, rack_command). A reliable KEEP_LAST
@@ -35,6 +37,14 @@ from .parameters import Param, declare_table
 # memory.
 STREAM_DEPTH = 100
 
+# Request and response history of every service of the stack. rclpy's default (KEEP_LAST 10)
+# overwrites the oldest requests of a burst the executor has not taken yet, and the oldest
+# responses a client has not acknowledged yet: those requests are never answered. A burst of up
+# to this many requests at once is answered in full (tests/test_peers.py sends 200 in a second
+# on a loaded machine); a request is small, so the history costs little.
+SERVICE_DEPTH = 1000
+SERVICE_QOS = QoSProfile(depth=SERVICE_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 
 
 def float_range(low, high, description, read_only=False):
@@ -72,10 +82,13 @@ class GuardedNode(Node):
       coroutine only between its awaits), for a node that also works on a thread of its own.
     """
 
-    def __init__(self, name, **kwargs):
-        super().__init__(name, **kwargs)
+    def __init__(self, name, start_parameter_services=True, **kwargs):
+        super().__init__(name, start_parameter_services=False, **kwargs)
         self.callback_errors = 0
         self._callback_lock = None
+        if start_parameter_services:
+            # rclpy's own leaves a reply without results for a bad type id (parameter_service).
+            self._parameter_service = CheckedParameterService(self)
         # The stack runs on the steady clock (timers, supervision, trajectories): with
         # use_sim_time and no /clock every node would freeze, so it is refused, not half-honoured.
         if self.get_parameter('use_sim_time').value is True:
@@ -141,12 +154,12 @@ class GuardedNode(Node):
             raise StartupError('%s: parameter %s: %s' % (self.get_name(), name, exc)) from None
 
     # ------------------------------------------------------------------------------- callbacks
-    def create_service(self, srv_type, srv_name, callback, **kwargs):
-        """Create a service whose callback answers INTERNAL instead of raising."""
+    def create_service(self, srv_type, srv_name, callback, qos_profile=SERVICE_QOS, **kwargs):
+        """Create a service whose callback answers INTERNAL instead of raising (SERVICE_QOS)."""
         return super().create_service(srv_type, srv_name,
                                       self._guard(self.serialized(callback),
                                                   'service ' + srv_name, True),
-                                      **kwargs)
+                                      qos_profile=qos_profile, **kwargs)
 
     def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
         """Create a subscription whose callback drops a message instead of raising."""

@@ -166,3 +166,55 @@ def test_bad_input_is_refused_with_the_reason(tmp_path):
         bag_info(tmp_path / 'full')
     with pytest.raises(BagError, match='not a bag folder'):
         repair(tmp_path / 'file')
+
+
+LIMITED_WRITER = textwrap.dedent('''
+    import os, resource, sys
+    sys.path.insert(0, {here!r})
+    from test_bag import joint_state
+    from dsbeam_control.recording.bag import SplitBagWriter
+    limit = int(sys.argv[3])
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    writer = SplitBagWriter(sys.argv[1], split_seconds=1.0)
+    writer.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    writer.add_topic('/noise', 'std_msgs/msg/String')
+    for i in range(int(sys.argv[2])):
+        if not writer.write('/joint_states', 10**18 + i * 10**6, joint_state(i)):
+            break
+    # The next file gets messages that do not compress, until the limit stops it.
+    for i in range(100000):
+        if not writer.write('/noise', 10**18 + 2 * 10**9 + i, os.urandom(3000)):
+            break
+    written = writer.message_count
+    writer.close()                       # after the failure: nothing more, no exception
+    writer.write('/joint_states', 10**18 + 3 * 10**9, joint_state(0))
+    print(written, writer.not_written, writer.failure, sep='\\n', flush=True)
+''')
+
+
+@pytest.mark.parametrize('limit', [200_000, 3_000_000])
+def test_a_file_size_limit_stops_the_bag_keeping_every_closed_file(tmp_path, limit):
+    # 200 kB: the failing file has no complete chunk and goes; 3 MB: it keeps two chunks,
+    # left for repair, which recovers them.
+    script = tmp_path / 'writer.py'
+    script.write_text(LIMITED_WRITER.format(here=os.path.dirname(os.path.abspath(__file__))))
+    bag = tmp_path / 'limited'
+    proc = subprocess.run([sys.executable, str(script), str(bag), '1000', str(limit)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    written, not_written, failure = proc.stdout.strip().splitlines()
+    assert 'File too large' in failure and int(not_written) == 2, proc.stdout
+    assert [p.name for _, p in closed_parts(bag)] == ['limited_0.mcap']
+    assert len(read_all(bag)) == 1000                 # the closed file, whole
+    info = bag_info(bag)
+    assert info['complete'] is False and 'File too large' in info['stopped'], info
+    if limit < CHUNK:
+        assert not open_parts(bag) and sorted(os.listdir(bag)) == ['limited_0.mcap',
+                                                                   'metadata.yaml']
+        assert 'repair' not in failure
+        return
+    assert [i for i, _ in open_parts(bag)] == [1] and 'dsbeam bag repair' in failure
+    report = repair(bag)
+    assert report['recovered_files'][0]['messages'] > 0
+    assert 1000 < report['message_count'] < int(written)
+    assert report['message_count'] == len(read_all(bag))

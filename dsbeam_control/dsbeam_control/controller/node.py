@@ -40,7 +40,7 @@ from ..kinematics import (
 )
 from ..kinematics.snapshot import ArmSnapshot
 from ..kinematics.tiers import TIER_NAMES
-from ..node_tools import STREAM_DEPTH, GuardedNode, run_node
+from ..node_tools import SERVICE_QOS, STREAM_DEPTH, GuardedNode, run_node
 from ..parameters import Param, declare_table
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
 from .core import (
@@ -209,7 +209,9 @@ class ControllerNode(GuardedNode):
                             callback_group=solving)
         ActionServer(self, FollowTaskTrajectory, '~/follow_trajectory',
                      self.serialized(self._execute_follow), goal_callback=self._accept_follow,
-                     cancel_callback=lambda _: CancelResponse.ACCEPT)
+                     cancel_callback=lambda _: CancelResponse.ACCEPT,
+                     goal_service_qos_profile=SERVICE_QOS, result_service_qos_profile=SERVICE_QOS,
+                     cancel_service_qos_profile=SERVICE_QOS)
         # These two take the callback lock themselves, only to read the core.
         self.create_timer(0.02, self._publish_state, serialize=False)
         self.create_timer(1.0, self._publish_diagnostics, serialize=False)

@@ -76,8 +76,11 @@ class SplitBagWriter:
             raise BagError('%s exists and is not an empty folder: a bag is written to a new '
                            'one' % path)
         path.mkdir(parents=True, exist_ok=True)
+        self.custom_data = {}         # more of metadata.yaml's custom_data (the recorder's)
         write_metadata(path)          # an empty bag until the first file closes
         self.path = path
+        self.failure = None           # why the bag could not be written on, once it could not
+        self.not_written = 0          # messages handed in after that
         self.split_ns = int(split_seconds * 1e9)
         self.message_count = 0
         self._topics = {}             # topic -> (message type, [Qos])
@@ -102,15 +105,31 @@ class SplitBagWriter:
         return {t: m for t, (m, _) in self._topics.items()}
 
     def write(self, topic, timestamp, data):
-        """Append the serialized ``data`` of ``topic`` received at ``timestamp`` [ns]."""
-        if self._writer is None or timestamp - self._part_start >= self.split_ns:
-            self._start_part(timestamp)
-        self._writer.write(self._connections[topic], timestamp, data)
-        self.message_count += 1
+        """Append the serialized ``data`` of ``topic`` received at ``timestamp`` [ns].
+
+        Returns whether it was written: once a file could not be written (``failure`` says
+        why), nothing more is, and the messages handed in are counted in ``not_written``.
+        """
+        if self.failure is None:
+            try:
+                if self._writer is None or timestamp - self._part_start >= self.split_ns:
+                    self._start_part(timestamp)
+                self._writer.write(self._connections[topic], timestamp, data)
+                self.message_count += 1
+                return True
+            except OSError as exc:
+                self._fail(exc)
+        self.not_written += 1
+        return False
 
     def close(self):
         """Close the open file and write the final ``metadata.yaml``."""
-        self._close_part()
+        if self.failure is not None:
+            return
+        try:
+            self._close_part()
+        except OSError as exc:
+            self._fail(exc)
 
     def _start_part(self, timestamp):
         self._close_part()
@@ -118,10 +137,35 @@ class SplitBagWriter:
         self._next_index += 1
         writer = Writer(self.path / name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer = writer          # from here on, a failure has this file to clean up
         writer.open()
-        self._writer, self._connections, self._part_start = writer, {}, timestamp
+        self._connections, self._part_start = {}, timestamp
         for topic in self._topics:
             self._connect(topic)
+
+    def _fail(self, exc):
+        """Stop writing after ``exc``: keep the closed files, the open one only if it holds data.
+
+        The open file cannot get its summary (no space, or past the file size limit): what it
+        holds up to its last complete chunk stays in its ``NAME_N/`` folder for ``repair``,
+        and a file without one complete message is removed, folder and all.
+        """
+        writer, self._writer = self._writer, None
+        where = '' if writer is None else ' %s' % writer.path.name
+        self.failure = 'writing the bag%s failed (%s); the closed files are kept' % (
+            where, exc.strerror or exc)
+        if writer is not None:
+            _abandon(writer)
+            if not part_has_messages(writer.path):
+                shutil.rmtree(writer.path, ignore_errors=True)
+            else:
+                self.failure += '; the unfinished one holds complete chunks: dsbeam bag repair'
+        self.custom_data['dsbeam.complete'] = 'false'
+        self.custom_data['dsbeam.stopped'] = self.failure
+        try:
+            write_metadata(self.path, self.custom_data)
+        except OSError:
+            pass   # no room even for metadata.yaml: the previous one still lists every file
 
     def _connect(self, topic):
         msgtype, qos = self._topics[topic]
@@ -132,10 +176,33 @@ class SplitBagWriter:
     def _close_part(self):
         if self._writer is None:
             return
-        writer, self._writer = self._writer, None
-        writer.close()
+        writer = self._writer
+        writer.close()        # on OSError: still this part's writer, for _fail to clean up
+        self._writer = None
         finish_part(writer.path)
-        write_metadata(self.path)
+        write_metadata(self.path, self.custom_data)
+
+
+def _abandon(writer):
+    """Close a rosbags Writer's file without its summary (which cannot be written)."""
+    storage = getattr(writer, 'storage', None)
+    bio = getattr(storage, 'bio', None)
+    if bio is None:
+        return
+    try:
+        bio.close()      # flushes what fits; the descriptor is closed even when that fails
+    except OSError:
+        pass
+
+
+def part_has_messages(folder):
+    """Whether the open part in ``folder`` (``NAME_N/``) holds at least one complete message."""
+    from .repair import read_complete_records  # repair builds on this module
+    file = Path(folder) / (Path(folder).name + '.mcap')
+    try:
+        return file.is_file() and bool(read_complete_records(file)[2])
+    except OSError:
+        return False
 
 
 def finish_part(folder):
@@ -173,8 +240,22 @@ def file_summary(path):
             'end': stats.message_end_time, 'count': stats.message_count, 'topics': topics}
 
 
-def write_metadata(path):
-    """Write ``metadata.yaml`` of the bag folder from its closed files; return the dict."""
+def read_custom_data(path):
+    """The ``custom_data`` of the bag folder's ``metadata.yaml`` ({} when it has none)."""
+    try:
+        with open(Path(path) / 'metadata.yaml', encoding='utf-8') as f:
+            meta = YAML(typ='safe').load(f)['rosbag2_bagfile_information']
+    except (OSError, KeyError, TypeError, ValueError):
+        return {}
+    custom = meta.get('custom_data') or {}
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
+def write_metadata(path, custom_data=None):
+    """Write ``metadata.yaml`` of the bag folder from its closed files; return the dict.
+
+    ``custom_data`` ({str: str}) goes into rosbag2's ``custom_data`` beside ``recorded_by``.
+    """
     path = Path(path)
     files = [file_summary(p) for _, p in closed_parts(path)]
     files = [f for f in files if f['count'] > 0]
@@ -205,13 +286,17 @@ def write_metadata(path):
                    'starting_time': {'nanoseconds_since_epoch': f['start']},
                    'duration': {'nanoseconds': f['end'] - f['start']},
                    'message_count': f['count']} for f in files],
-        'custom_data': {'recorded_by': 'dsbeam record'},
+        'custom_data': {'recorded_by': 'dsbeam record', **(custom_data or {})},
         'ros_distro': 'jazzy',
     }
     yaml = YAML(typ='safe')
     yaml.default_flow_style = False
     tmp = path / 'metadata.yaml.tmp'
-    with open(tmp, 'w', encoding='utf-8') as f:
-        yaml.dump({'rosbag2_bagfile_information': info}, f)
+    try:
+        with open(tmp, 'w', encoding='utf-8') as f:
+            yaml.dump({'rosbag2_bagfile_information': info}, f)
+    except OSError:
+        tmp.unlink(missing_ok=True)    # the previous metadata.yaml stays whole
+        raise
     os.replace(tmp, path / 'metadata.yaml')
     return info

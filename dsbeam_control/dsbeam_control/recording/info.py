@@ -1,11 +1,12 @@
 """``dsbeam bag info DIR``: what a bag holds, read the way rosbag2 reads it (rosbags)."""
 
+import json
 from pathlib import Path
 
 from rosbags.rosbag2 import Reader, ReaderError
 from ruamel.yaml import YAML
 
-from .bag import BagError, open_parts
+from .bag import BagError, open_parts, read_custom_data
 
 
 def _files(path):
@@ -36,7 +37,20 @@ def bag_info(path):
                     'message_count': reader.message_count, 'topics': topics}
     except ReaderError as exc:
         raise BagError('%s: %s (dsbeam bag repair %s)' % (path, exc, path)) from None
+    custom = read_custom_data(path)
+    # A bag says what it lacks: dsbeam's recorder writes its losses into custom_data; a bag
+    # recorded by something else says nothing of them ('complete' is then unknown: None).
+    complete = custom.get('dsbeam.complete')
+    info['complete'] = None if complete is None else complete == 'true'
+    try:
+        info['losses'] = json.loads(custom.get('dsbeam.losses', '{}'))
+    except ValueError:
+        info['losses'] = {'unreadable': custom.get('dsbeam.losses')}
+    for key in ('dsbeam.stopped', 'dsbeam.repaired'):
+        if key in custom:
+            info[key.split('.', 1)[1]] = custom[key]
     unfinished = [str(p) for _, p in open_parts(path)]
     if unfinished:
         info['unfinished'] = unfinished    # a killed recorder's open file: repair adds it
+        info['complete'] = False
     return info

@@ -12,9 +12,16 @@
   messages per topic while the callback catches up.
 - The CDR bytes go to :class:`~dsbeam_control.recording.bag.SplitBagWriter` stamped with the
   receive time (the node's clock), a new MCAP file every ``split_seconds``.
+- What it could not prevent losing is counted per topic (recording/losses.py: the
+  middleware's message-lost events and gaps in the publication sequence numbers, with the time
+  range of each hole) and written into the bag's metadata (``custom_data``): a bag that lost
+  messages says ``dsbeam.complete: 'false'`` and what it lacks; ``dsbeam bag info`` shows it.
 - On SIGINT or SIGTERM it takes what its subscriptions still hold, then closes the open file
   and writes ``metadata.yaml``; after a SIGKILL,
   ``dsbeam bag repair DIR`` recovers the open file's complete chunks.
+- A file that cannot be written (disk full, file size limit) ends the recording at once with
+  one line: every closed file stays listed and readable, the open one is kept only if it holds
+  complete chunks (``dsbeam bag repair`` recovers them), no empty part is left behind.
 """
 
 import importlib
@@ -23,6 +30,7 @@ import sys
 import time
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import (
     Qos,
@@ -35,6 +43,7 @@ from rosbags.interfaces import (
 
 from ..node_tools import GuardedNode, float_range, run_node
 from .bag import DEFAULT_SPLIT_SECONDS, MIN_SPLIT_SECONDS, BagError, SplitBagWriter
+from .losses import TopicLosses, losses_report
 from .types import UnknownTypeError
 
 NOT_RECORDED = ('/rosout', '/parameter_events')   # ROS infrastructure, as ros2 bag -a skips
@@ -100,6 +109,7 @@ class RecorderNode(GuardedNode):
         self.wanted = {self.resolve_topic_name(t) for t in wanted} or None
         self.prefix = self.get_namespace().rstrip('/') + '/'
         self.counts = {}
+        self.losses = {}
         self.skipped = {}
         self.started = time.monotonic()
         self.cpu_started = time.process_time()
@@ -108,8 +118,9 @@ class RecorderNode(GuardedNode):
         self._discover()
 
     def finished(self):
-        """Whether the recording's ``duration`` has passed (never when it is 0)."""
-        return 0 < self.duration <= time.monotonic() - self.started
+        """Whether the recording's ``duration`` has passed (never when it is 0) or it failed."""
+        return (self.bag.failure is not None
+                or 0 < self.duration <= time.monotonic() - self.started)
 
     def _records(self, topic):
         if self.wanted is not None:
@@ -120,6 +131,8 @@ class RecorderNode(GuardedNode):
         return topic.startswith(self.prefix) and topic not in NOT_RECORDED and not hidden
 
     def _discover(self):
+        # The losses so far go with the next file's close (a killed recorder's bag has them).
+        self.update_bag_losses()
         for topic, types in self.get_topic_names_and_types():
             if topic in self.counts or topic in self.skipped or not self._records(topic):
                 continue
@@ -135,16 +148,32 @@ class RecorderNode(GuardedNode):
                 self.get_logger().warning('not recording %s: %s' % (topic, exc))
                 continue
             self.counts[topic] = 0
-            self.create_subscription(cls, topic, self._writer_for(topic),
-                                     subscription_qos(infos), raw=True)
+            losses = self.losses[topic] = TopicLosses(
+                lambda topic=topic: self.count_publishers(topic) <= 1)
+            self.create_subscription(
+                cls, topic, self._writer_for(topic, losses), subscription_qos(infos), raw=True,
+                event_callbacks=SubscriptionEventCallbacks(
+                    message_lost=lambda event, losses=losses: losses.on_lost_event(
+                        event.total_count)))
 
-    def _writer_for(self, topic):
+    def _writer_for(self, topic, losses):
         clock, write, counts = self.get_clock(), self.bag.write, self.counts
 
-        def on_message(data):
-            write(topic, clock.now().nanoseconds, data)
-            counts[topic] += 1
+        def on_message(data, info):
+            stamp = clock.now().nanoseconds
+            losses.on_message(info.get('publication_sequence_number'),
+                              info.get('source_timestamp') or stamp)
+            if write(topic, stamp, data):
+                counts[topic] += 1
         return on_message
+
+    def update_bag_losses(self):
+        """Hand the losses so far to the bag's metadata (written at every file's close)."""
+        lost = losses_report(self.losses)
+        self.bag.custom_data['dsbeam.losses'] = json.dumps(lost, sort_keys=True)
+        complete = not lost and self.bag.failure is None and not self.bag.not_written
+        self.bag.custom_data['dsbeam.complete'] = 'true' if complete else 'false'
+        return lost
 
     def drain(self, executor, quiet=0.3, limit=10.0):
         """Spin until no message came for ``quiet`` s (at most ``limit`` s).
@@ -159,26 +188,43 @@ class RecorderNode(GuardedNode):
             if total != last:
                 last, since = total, time.monotonic()
 
-    def summary(self):
-        """What was recorded: counts per topic, totals, wall and CPU time."""
+    def summary(self, lost):
+        """What was recorded: counts per topic, losses, totals, wall and CPU time."""
         wall = time.monotonic() - self.started
-        return {'bag': str(self.bag.path), 'message_count': sum(self.counts.values()),
-                'topics': dict(sorted(self.counts.items())), 'skipped': self.skipped,
-                'seconds': round(wall, 3),
-                'cpu_fraction': round((time.process_time() - self.cpu_started) / max(wall, 1e-9),
-                                      4)}
+        out = {'bag': str(self.bag.path), 'message_count': sum(self.counts.values()),
+               'topics': dict(sorted(self.counts.items())), 'skipped': self.skipped,
+               'complete': self.bag.custom_data['dsbeam.complete'] == 'true',
+               'lost': {t: r['lost'] for t, r in lost.items()},
+               'seconds': round(wall, 3),
+               'cpu_fraction': round((time.process_time() - self.cpu_started) / max(wall, 1e-9),
+                                     4)}
+        if self.bag.failure is not None:
+            out.update(error=self.bag.failure, not_written=self.bag.not_written)
+        return out
 
     def destroy_node(self):
         """Close the bag (its last file and metadata.yaml) before the node goes."""
+        lost = self.update_bag_losses()
         self.bag.close()
-        print(json.dumps(self.summary()), file=sys.stderr, flush=True)
+        self.final_summary = self.summary(lost)
+        print(json.dumps(self.final_summary), file=sys.stderr, flush=True)
         return super().destroy_node()
 
 
 def record(args=None, **options):
-    """Run a recorder node with ``options`` (RecorderNode's) until it is finished or stopped."""
-    run_node(lambda: RecorderNode(**options), args=args, until=lambda node: node.finished(),
+    """Run a recorder node with ``options`` (RecorderNode's) until it is finished or stopped.
+
+    Raises ``SystemExit`` with one line when the bag could not be written to the end.
+    """
+    nodes = []
+
+    def build():
+        nodes.append(RecorderNode(**options))
+        return nodes[-1]
+    run_node(build, args=args, until=lambda node: node.finished(),
              on_stop=lambda node, executor: node.drain(executor))
+    if nodes and nodes[0].bag.failure is not None:
+        raise SystemExit('recorder: stopped: %s' % nodes[0].bag.failure)
 
 
 def main(args=None):

@@ -27,6 +27,7 @@ from .bag import (
     file_summary,
     finish_part,
     open_parts,
+    read_custom_data,
     write_metadata,
 )
 from .types import UnknownTypeError, definition
@@ -121,7 +122,15 @@ def repair(path):
         report['recovered_files'].append({'file': finished.name, 'messages': kept,
                                           'truncated': not clean})
         report['recovered_messages'] += kept
-    info = write_metadata(path)
+    custom = read_custom_data(path)
+    custom.pop('recorded_by', None)
+    truncated = [f['file'] for f in report['recovered_files'] if f['truncated']]
+    if truncated:
+        # A killed file loses what it had not written out yet (its last, open chunk).
+        custom['dsbeam.complete'] = 'false'
+        custom['dsbeam.repaired'] = 'recovered up to the last complete chunk: %s' % ', '.join(
+            truncated)
+    info = write_metadata(path, custom)
     report.update(files=info['relative_file_paths'], message_count=info['message_count'],
                   duration=info['duration']['nanoseconds'] * 1e-9)
     return report
