@@ -460,17 +460,7 @@ def test_bad_parameter_values_are_refused_with_a_reason(stack):
     assert not refused.successful
     accepted = set_param('controller', 'interpolation', 'rack')
     assert accepted.successful
-    # home_length is writable: set, it is where home goes (it once raised a KeyError); a length
-    # outside the arm is refused with the range.
-    refused = set_param('controller', 'home_length', 0.9)
-    assert not refused.successful and refused.reason
-    accepted = set_param('controller', 'home_length', 0.23)
-    assert accepted.successful, accepted.reason
-    response = stack.command('controller/home')
-    assert response.success, response.message
-    assert spin_until(stack.executor, lambda: stack.truth and abs(
-        stack.truth[-1].configuration.length - 0.23) < 5e-4, 20.0)
-    assert set_param('controller', 'home_length', 0.2).successful
+    # (Each writable parameter's effect: tests/test_runtime_parameters.py.)
     # The controller still moves with the new setting.
     response = stack.move(config=[0.22, 0, 1.0, 0, 0])
     assert response.success, response.message
