@@ -380,6 +380,49 @@ def test_cli_move_state_stop(stack):
 
 
 @pytest.mark.ros
+def test_a_move_slowed_by_a_starved_loop_says_why(stack):
+    # The controller gets 20 ms of every 100 (SIGSTOP for the rest): its late cycles advance
+    # the motion by 3 periods at most, so the move falls behind its plan; the answer must say
+    # that, with the loop's rate, and diagnostics must warn meanwhile.
+    import signal
+    import threading
+
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from ros_helpers import controller_diagnostic_name
+    name, warnings = controller_diagnostic_name(stack.node), []
+    stack.node.create_subscription(DiagnosticArray, 'diagnostics', lambda msg: warnings.extend(
+        s.message for s in msg.status
+        if s.name == name and s.level == DiagnosticStatus.WARN), 50)
+    pid = stack.children.children[stack.children.names.index('controller')].pid
+    done = threading.Event()
+
+    def starve():
+        while not done.is_set():
+            os.kill(pid, signal.SIGSTOP)
+            done.wait(0.08)
+            os.kill(pid, signal.SIGCONT)
+            done.wait(0.02)
+    thread = threading.Thread(target=starve, daemon=True)
+    thread.start()
+    try:
+        proc = subprocess.Popen([shutil.which('dsbeam'), 'move', '--length', '0.3', '--a', '0',
+                                 '0', '--b', '0', '0', '--timeout', '2'],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert spin_until(stack.executor, lambda: proc.poll() is not None, 60.0)
+    finally:
+        done.set()
+        thread.join(timeout=5.0)
+        os.kill(pid, signal.SIGCONT)
+    out = json.loads(proc.stdout.read().strip().splitlines()[-1])
+    assert proc.returncode == 1 and not out['success'] and out['error_code'] == -6, out
+    assert 'the control loop ran at' in out['message'] and 'slowed' in out['message'], out
+    loop = out['loop']
+    assert loop['recent_rate_hz'] < 0.8 * loop['configured_rate_hz'], loop
+    assert loop['motion_time_lost_s'] > 0.5, loop       # of about 3 s at 68 % lost
+    assert any('control loop runs at' in w for w in warnings), warnings
+
+
+@pytest.mark.ros
 def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
     from dsbeam_msgs.msg import TaskGoal
     s = Stack(ros_context, controller_params=['target_timeout:=0.5'])

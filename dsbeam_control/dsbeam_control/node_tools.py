@@ -26,6 +26,7 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 from rclpy.validate_namespace import validate_namespace
 
 from .drive.commands import MAX_INCONSISTENCY
+from .drive.sources import TWO_COMMAND_SOURCES
 from .drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from .error_codes import ErrorCode
 from .parameter_service import CheckedParameterService
@@ -273,10 +274,6 @@ def declare_drive_guards(node):
     """Declare DRIVE_GUARDS on ``node`` (read-only); return their values in that order."""
     values = declare_table(node, DRIVE_GUARDS)
     return tuple(values[row.name] for row in DRIVE_GUARDS)
-
-
-TWO_COMMAND_SOURCES = ('two command sources publish on rack_command at once (a second '
-                       'controller?): not following until one stops')
 
 
 def command_sources_warning(node, topic, live=False):

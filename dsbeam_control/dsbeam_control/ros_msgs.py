@@ -9,6 +9,7 @@ from dsbeam_msgs.msg import ArmConfiguration, ArmState
 
 from .kinematics import RACK_NAMES
 from .kinematics.so3 import quaternion_from_matrix
+from .safe_input import MAX_ROS_SECONDS
 
 FRAME = 'dsbeam_base'
 
@@ -79,6 +80,15 @@ def seconds(duration):
 
 
 def duration_msg(value):
-    """builtin_interfaces/Duration of ``value`` seconds."""
-    sec = int(np.floor(value))
-    return Duration(sec=sec, nanosec=int(round((value - sec) * 1e9)))
+    """builtin_interfaces/Duration of ``value`` seconds (finite, in [0, 2**31 - 1]).
+
+    Raises ``ValueError`` naming the value otherwise (callers check their input before).
+    """
+    if not (np.isfinite(value) and 0 <= value <= MAX_ROS_SECONDS):
+        raise ValueError('%r s does not fit a ROS duration: it must be in [0, %d] s'
+                         % (value, MAX_ROS_SECONDS))
+    # Whole nanoseconds first: 0.9999999999 s is 1 s, not 0 s and 1e9 ns (an invalid Duration).
+    sec, nanosec = divmod(int(round(float(value) * 1e9)), 1_000_000_000)
+    if sec > MAX_ROS_SECONDS:
+        sec, nanosec = MAX_ROS_SECONDS, 0
+    return Duration(sec=sec, nanosec=nanosec)

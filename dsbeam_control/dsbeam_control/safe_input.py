@@ -122,6 +122,23 @@ def finite_number(value, what):
     return number
 
 
+# builtin_interfaces/Duration and Time hold whole seconds in an int32.
+MAX_ROS_SECONDS = 2 ** 31 - 1
+
+
+def ros_duration(value, what):
+    """Return ``value`` as seconds [s] that fit a ROS Duration (0 to 2**31 - 1), or raise.
+
+    Checked before any message is built: rclpy raises inside its own conversion otherwise
+    (``SystemError`` from ``Duration.nanosec`` for 1e300 s).
+    """
+    number = finite_number(value, what)
+    if not 0.0 <= number <= MAX_ROS_SECONDS:
+        raise InputError('%s = %r s does not fit a ROS duration: it must be in [0, %d] s'
+                         % (what, value, MAX_ROS_SECONDS))
+    return number
+
+
 def number_list(value, count, what):
     """Return exactly ``count`` finite numbers as floats, or raise InputError."""
     if not isinstance(value, list) or len(value) != count:

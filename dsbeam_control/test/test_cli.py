@@ -143,7 +143,30 @@ def test_each_stack_gets_its_own_emulated_can_bus(monkeypatch):
 
 
 def test_no_option_is_reached_by_an_abbreviation():
-    proc = subprocess.run([DSBEAM, 'move', '--tolerance', '1e-3', '--length', '0.2'],
+    proc = subprocess.run([DSBEAM, 'move', '--tolerance-c', '3', '--length', '0.2'],
                           capture_output=True, text=True, timeout=30)
-    assert proc.returncode == 2 and 'unrecognized arguments: --tolerance' in proc.stderr, (
+    assert proc.returncode == 2 and 'unrecognized arguments: --tolerance-c' in proc.stderr, (
         proc.stderr)
+
+
+@pytest.mark.parametrize('argv', [['--tolerance', '1e-3'], ['--tolerance=1e-3'],
+                                  ['--tolerance']])
+def test_a_removed_option_is_refused_with_its_replacement_and_unit(argv):
+    # An earlier release's --tolerance (metres) was silently taken as --tolerance-counts.
+    proc = subprocess.run([DSBEAM, 'move', '--length', '0.2', *argv],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 2 and proc.stdout == '', proc.stdout
+    message = proc.stderr.strip().splitlines()[-1]
+    assert '--tolerance was removed' in message and '--tolerance-counts' in message, message
+    assert 'metres' in message and 'encoder counts' in message, message
+
+
+def test_follow_with_a_time_beyond_ros_time_answers_in_one_json_line(tmp_path):
+    import json
+    path = tmp_path / 'far.yaml'
+    path.write_text('waypoints: [{time: 1.0e+300, length: 0.2, a: [0, 0], b: [0, 0]}]\n')
+    proc = subprocess.run([DSBEAM, 'follow', str(path), '--timeout', '5'],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and 'Traceback' not in proc.stderr, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert not out['success'] and 'does not fit a ROS duration' in out['message'], out

@@ -334,3 +334,47 @@ def test_two_sources_stop_the_motion_hold_the_command_and_refuse_goals():
     c.on_feedback(commanded, t + 1.01)
     assert c.mode == Mode.HOLDING
     assert c.move_to_configuration([0.22, 0, 0, 0, 0], now=t + 1.02).success
+
+
+def test_late_cycles_slow_a_motion_by_the_time_they_lose_and_it_is_counted():
+    from dsbeam_control.controller.core import MAX_ADVANCE_PERIODS
+    on_time, late = core(DRIVE_ENABLED), core(DRIVE_ENABLED)
+    for c in (on_time, late):
+        assert c.move_to_configuration([0.3, 0, 0, 0, 0], now=0.0).success
+    _, stream = run(on_time, 1.0)
+    # The late loop runs one cycle in every ten periods: each advances by 3 periods at most.
+    t, every = 0.0, 10 * late.dt
+    while t < 1.0:
+        t += every
+        late.on_drive_status(*late.drive_status[:3], t)
+        command = late.step(t)
+        late.on_feedback(command[0], t)
+    assert on_time.motion_time_lost == 0.0
+    cycles = round(1.0 / every)
+    lost = cycles * (every - MAX_ADVANCE_PERIODS * late.dt)
+    assert abs(late.motion_time_lost - lost) < 1e-9 + every, (late.motion_time_lost, lost)
+    # It got as far as 0.3 s of the plan takes, not 1 s: slowed, not jumped.
+    advanced = late.command_position[0] - START[0]
+    assert advanced < stream[-1, 0] - START[0]
+    assert late.mode == Mode.MOVING
+    assert late.move_to_configuration([0.2, 0, 0, 0, 0], now=t).success
+    assert late.motion_time_lost == 0.0                  # counted per motion
+
+
+def test_the_recent_loop_rate_and_its_warning():
+    from dsbeam_control.controller.timing import CycleStats, slow_loop_warning
+    stats = CycleStats(0.004, capacity=1000)
+    t = 0.0
+    for _ in range(2000):                  # 8 s on time, the ring wrapped twice
+        t += 0.004
+        stats.tick(t)
+    assert abs(stats.recent_rate() - 250.0) < 1e-6
+    for _ in range(100):                   # then 1 s at half the rate
+        t += 0.008
+        stats.tick(t)
+    assert abs(stats.recent_rate(seconds=0.4) - 125.0) < 1e-6
+    assert slow_loop_warning(250.0, 250.0) == '' == slow_loop_warning(201.0, 250.0)
+    assert slow_loop_warning(0.0, 250.0) == ''           # no cycles yet: nothing to say
+    warning = slow_loop_warning(125.0, 250.0)
+    assert '125 Hz of its 250 Hz (50 %)' in warning and 'slow' in warning
+    assert CycleStats(0.004).recent_rate() == 0.0

@@ -169,7 +169,13 @@ def _write(tmp_path, text, name='f.yaml', mode='w'):
     ('- 1\n- 2\n', 'must be a mapping'),
     ('waypoints: []\n', 'non-empty list'),
     ('waypoints: [{time: .inf, length: 0.2, a: [0, 0], b: [0, 0]}]\n', 'finite'),
-    ('waypoints: [{time: 1e300, length: 0.2, a: [0, 0], b: [0, 0]}]\n', None),
+    # 1e300 s once ended in a SystemError inside rclpy's Duration: refused before any message.
+    ('waypoints: [{time: 1e300, length: 0.2, a: [0, 0], b: [0, 0]}]\n',
+     'does not fit a ROS duration'),
+    ('waypoints: [{time: 2147483648, length: 0.2, a: [0, 0], b: [0, 0]}]\n',
+     r'in \[0, 2147483647\] s'),
+    ('waypoints: [{time: -1, length: 0.2, a: [0, 0], b: [0, 0]}]\n',
+     'does not fit a ROS duration'),
     ('waypoints: [{time: "1", length: 0.2, a: [0, 0], b: [0, 0]}]\n', 'must be a number'),
     ('waypoints: [{time: 1, length: 0.2, a: [0, 0, 5], b: [0, 0]}]\n', 'list of 2 finite numbers'),
     ('waypoints: [{time: 1, length: 0.2, a: [0, 0], b: [0, 0], extra: 1}]\n', 'needs exactly'),
@@ -188,11 +194,21 @@ def _write(tmp_path, text, name='f.yaml', mode='w'):
 ])
 def test_trajectory_files_are_read_strictly(tmp_path, text, reason):
     path = _write(tmp_path, text)
-    if reason is None:     # readable: the controller bounds the time (max_duration)
-        assert read_trajectory(path)['waypoints'][0]['time'] == 1e300
-        return
     with pytest.raises(InputError, match=reason):
         read_trajectory(path)
+
+
+def test_a_duration_message_is_whole_nanoseconds_or_refused():
+    from dsbeam_control.ros_msgs import duration_msg, seconds
+    # Rounding carries into the seconds (nanosec stays below 1e9, as a Duration must).
+    for value, sec, nanosec in ((0.9999999999, 1, 0), (1.5, 1, 500_000_000), (0.0, 0, 0),
+                                (2 ** 31 - 1, 2 ** 31 - 1, 0)):
+        d = duration_msg(value)
+        assert (d.sec, d.nanosec) == (sec, nanosec), value
+        assert abs(seconds(d) - value) <= 1e-9 * max(1.0, value)
+    for value in (1e300, -0.5, float('nan'), float('inf'), 2.0 ** 31):
+        with pytest.raises(ValueError, match='does not fit a ROS duration'):
+            duration_msg(value)
 
 
 def test_files_that_are_not_small_regular_utf8_text(tmp_path):

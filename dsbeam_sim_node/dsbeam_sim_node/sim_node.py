@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 from dsbeam_control.drive.commands import CommandError, RackCommandValidator
-from dsbeam_control.drive.sources import SourceMonitor, sequence_of
+from dsbeam_control.drive.sources import CommandInbox, stamp_seconds
 from dsbeam_control.drive.state import DriveStateMachine, StepGuard
 from dsbeam_control.kinematics import (
     RACK_NAMES,
@@ -30,7 +30,6 @@ from dsbeam_control.kinematics import (
 )
 from dsbeam_control.node_tools import (
     STREAM_DEPTH,
-    TWO_COMMAND_SOURCES,
     GuardedNode,
     command_sources_warning,
     declare_drive_guards,
@@ -103,7 +102,6 @@ class SimNode(GuardedNode):
         self.drive = DriveStateMachine(values['watchdog_timeout'], resume, jump, StepGuard(
             self.geometry.rack_max_velocity, self.geometry.rack_max_acceleration))
         self.validate = RackCommandValidator(self.geometry, inconsistency)
-        self._pending_command = None
         self.refused_commands = 0
         self.snapshot = self.model.evaluate(start)
         self._last_status = None
@@ -117,7 +115,7 @@ class SimNode(GuardedNode):
         for name in ('enable', 'disable', 'stop', 'recover'):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))
         self._calls = collections.deque()     # work handed to this thread (SceneServices)
-        self.command_sources = SourceMonitor()
+        self.inbox = CommandInbox(self._now)
 
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
@@ -142,42 +140,35 @@ class SimNode(GuardedNode):
     def _on_command(self, msg, info):
         # The newest command wins: the servos take one set-point per step, so commands faster
         # than the servo rate are checked (and counted) only when a step uses them.
-        self.command_sources.observe(sequence_of(info), self._now())
-        self._pending_command = msg
+        self.inbox.put(msg, info)
 
     def _apply_command(self, msg):
-        if self.command_sources.live(self._now()):
-            self.refused_commands += 1
-            self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.refused_commands, TWO_COMMAND_SOURCES),
-                                      throttle_duration_sec=1.0)
-            return
         try:
             positions, velocities = self.validate(msg.name, msg.position, msg.velocity,
                                                   msg.acceleration)
         except CommandError as exc:
-            self.refused_commands += 1
-            self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.refused_commands, exc),
-                                      throttle_duration_sec=1.0)
-            return
+            return self._refuse(exc)
         offset = float(np.max(np.abs(positions - self.servos.rack)))
-        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
         # The step guard uses the sender's velocities only when it sent them.
         ok, code, reason = self.drive.accept_command(
-            self._now(), offset, positions, velocities if len(msg.velocity) else None, stamp)
+            self._now(), offset, positions, velocities if len(msg.velocity) else None,
+            stamp_seconds(msg.header))
         if ok:
             self.servos.command(positions, velocities)
         elif code == ErrorCode.OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored
-            self.refused_commands += 1
-            self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.refused_commands, reason),
-                                      throttle_duration_sec=1.0)
+            self._refuse(reason)
+
+    def _refuse(self, reason):
+        self.refused_commands += 1
+        self.get_logger().warning('rack command refused (%d so far): %s'
+                                  % (self.refused_commands, reason), throttle_duration_sec=1.0)
 
     def _step(self):
         self._run_calls()
-        msg, self._pending_command = self._pending_command, None
-        if msg is not None:
+        msg, refused = self.inbox.take()
+        if refused is not None:
+            self._refuse(refused)
+        elif msg is not None:
             self._apply_command(msg)
         now = self._now()
         # The drives run in real time: the steps a late tick missed are taken one tick later,
@@ -224,7 +215,7 @@ class SimNode(GuardedNode):
         msg.watchdog_tripped = self.drive.watchdog_tripped
         msg.bus_load = 0.0
         msg.message = self.drive.message + command_sources_warning(
-            self, 'rack_command', self.command_sources.live(self._now()))
+            self, 'rack_command', self.inbox.sources.live(self._now()))
         self.status_pub.publish(msg)
         self._last_status = (self.drive.state, self.drive.watchdog_tripped)
 

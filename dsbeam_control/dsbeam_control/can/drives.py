@@ -24,6 +24,8 @@ import threading
 
 import yaml
 
+from ..drive.commands import MAX_INCONSISTENCY
+from ..drive.state import MAX_COMMAND_JUMP, RESUME_TOLERANCE
 from ..kinematics import ArmGeometry, GeometryError, rack_lengths_exact
 from .dictionary import drive_dictionary, eds_text
 from .emulator import DriveEmulation
@@ -41,8 +43,10 @@ def read_driver_parameters(path, overrides):
     """can_driver's parameters from a ROS parameter file and ``name:=value`` overrides."""
     from .settings import CAN_PARAMETERS
     values = {row.name: row.default for row in CAN_PARAMETERS}
-    values.update({'resume_tolerance': 0.001, 'max_command_jump': 0.02,
-                   'max_inconsistency': 0.001})
+    # The drive guards' defaults (node_tools.DRIVE_GUARDS declares them from these; no rclpy
+    # import in the drives' process).
+    values.update({'resume_tolerance': RESUME_TOLERANCE, 'max_command_jump': MAX_COMMAND_JUMP,
+                   'max_inconsistency': MAX_INCONSISTENCY})
     if path:
         with open(path) as f:
             document = yaml.safe_load(f) or {}

@@ -23,11 +23,10 @@ from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
 from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
-from ..drive.sources import SourceMonitor, sequence_of
+from ..drive.sources import CommandInbox, stamp_seconds
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
 from ..node_tools import (
     STREAM_DEPTH,
-    TWO_COMMAND_SOURCES,
     GuardedNode,
     command_sources_warning,
     run_node,
@@ -61,8 +60,7 @@ class CanDriverNode(GuardedNode):
         # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle applies the newest
         # command itself; the services live on DriveServices, spun by a second thread, and
         # wait for the cycle.
-        self._pending_command = None
-        self.command_sources = SourceMonitor()
+        self.inbox = CommandInbox(time.monotonic)
         self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
         self._joint_msg = JointState(name=list(RACK_NAMES))
         self._last_status = None
@@ -84,8 +82,11 @@ class CanDriverNode(GuardedNode):
 
     # ------------------------------------------------------------------------------ the cycle
     def _cycle(self):
-        msg, self._pending_command = self._pending_command, None
-        if msg is not None:
+        msg, refused = self.inbox.take()
+        if refused is not None:
+            self.drive.refused_commands += 1
+            self._log_refusal(refused)
+        elif msg is not None:
             self._apply_command(msg)
         self.drive.tick(time.monotonic())
         if not self.master.has_feedback():
@@ -100,26 +101,22 @@ class CanDriverNode(GuardedNode):
             self._publish_status()
 
     def _on_command(self, msg, info):
-        self.command_sources.observe(sequence_of(info), time.monotonic())
-        self._pending_command = msg    # the cycle applies the newest one (a reference swap)
+        self.inbox.put(msg, info)      # the cycle applies the newest one (a reference swap)
 
     def _apply_command(self, msg):
-        if self.command_sources.live(time.monotonic()):
-            self.drive.refused_commands += 1
-            self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.drive.refused_commands, TWO_COMMAND_SOURCES),
-                                      throttle_duration_sec=1.0)
-            return
         try:
             ok, code, reason = self.drive.command(
                 time.monotonic(), msg.name, msg.position, msg.velocity, msg.acceleration,
-                msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                stamp_seconds(msg.header))
         except CommandError as exc:
             ok, code, reason = False, ErrorCode.OUT_OF_LIMITS, str(exc)
         if not ok and code == ErrorCode.OUT_OF_LIMITS:
-            self.get_logger().warning('rack command refused (%d so far): %s'
-                                      % (self.drive.refused_commands, reason),
-                                      throttle_duration_sec=1.0)
+            self._log_refusal(reason)
+
+    def _log_refusal(self, reason):
+        self.get_logger().warning('rack command refused (%d so far): %s'
+                                  % (self.drive.refused_commands, reason),
+                                  throttle_duration_sec=1.0)
 
     def _publish_status(self):
         now = time.monotonic()
@@ -141,7 +138,7 @@ class CanDriverNode(GuardedNode):
         msg.watchdog_tripped = state.watchdog_tripped
         msg.bus_load = float(self.bus_load)
         msg.message = state.message + command_sources_warning(
-            self, 'rack_command', self.command_sources.live(now))
+            self, 'rack_command', self.inbox.sources.live(now))
         self.status_pub.publish(msg)
         self._last_status = (state.state, state.watchdog_tripped)
 

@@ -8,7 +8,14 @@ Format::
       - {time: 2.0, length: L, a: [ax, ay], b: [bx, by]}
 """
 
-from ..safe_input import InputError, finite_number, load_yaml, number_list, read_text
+from ..safe_input import (
+    InputError,
+    finite_number,
+    load_yaml,
+    number_list,
+    read_text,
+    ros_duration,
+)
 
 InputFileError = InputError
 _TIP_KEYS = {'time', 'tip', 'direction'}
@@ -40,11 +47,11 @@ def _waypoint(wp, where):
         raise InputError('%s must be a mapping (%s)' % (where, FORMAT))
     keys = set(wp)
     if keys == _TIP_KEYS:
-        return {'time': finite_number(wp['time'], where + ' time'),
+        return {'time': ros_duration(wp['time'], where + ' time'),
                 'tip': number_list(wp['tip'], 3, where + ' tip'),
                 'direction': number_list(wp['direction'], 3, where + ' direction')}
     if keys == _CONFIG_KEYS:
-        return {'time': finite_number(wp['time'], where + ' time'),
+        return {'time': ros_duration(wp['time'], where + ' time'),
                 'length': finite_number(wp['length'], where + ' length'),
                 'a': number_list(wp['a'], 2, where + ' a'),
                 'b': number_list(wp['b'], 2, where + ' b')}

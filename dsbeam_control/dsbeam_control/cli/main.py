@@ -17,6 +17,26 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
+class _Removed(argparse.Action):
+    """An option an earlier release had: refused, naming its replacement and its unit.
+
+    Without it argparse would call the old name unknown, and before allow_abbrev=False it
+    silently took ``--tolerance 1e-3`` as ``--tolerance-counts 0.001``.
+    """
+
+    def __init__(self, option_strings, dest, replacement='', **kwargs):
+        kwargs.update(nargs='?', help=argparse.SUPPRESS, default=argparse.SUPPRESS)
+        super().__init__(option_strings, dest, **kwargs)
+        self.replacement = replacement
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        parser.error('%s was removed: %s' % (option_string, self.replacement))
+
+
+def _removed(parser, option, replacement):
+    parser.add_argument(option, action=_Removed, replacement=replacement)
+
+
 def _parser():
     parser = _Parser(prog='dsbeam', description=__doc__)
     parser.set_defaults(namespace=None)      # the commands with --namespace set it
@@ -60,6 +80,8 @@ def _ros_parsers(sub):
     m.add_argument('--tolerance-counts', type=float, default=3.0, metavar='N',
                    help='reached when every rack is within N encoder counts of its target '
                    '(default 3; the tip error is reported beside it)')
+    _removed(m, '--tolerance', 'it was a tip tolerance in metres; use --tolerance-counts N, '
+             'the rack tolerance in encoder counts (the tip error is reported beside it)')
     f = add('follow', 'follow a task-space trajectory from a YAML file')
     f.add_argument('file')
     for name in ('stop', 'home', 'state', 'enable', 'disable', 'recover'):

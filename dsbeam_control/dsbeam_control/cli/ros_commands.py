@@ -147,6 +147,44 @@ def check_arguments(args):
     return ''
 
 
+def _loop_report(client, timeout=1.5):
+    """The controller's loop figures from its next diagnostics ({key: float}), or {}."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ..controller.node import diagnostic_name
+    name = diagnostic_name(client.node.get_namespace().rstrip('/') + '/controller')
+    found = {}
+
+    def note(msg):
+        for status in msg.status:
+            if status.name == name:
+                for kv in status.values:
+                    try:
+                        found[kv.key] = float(kv.value)
+                    except ValueError:
+                        pass
+    sub = client.node.create_subscription(DiagnosticArray, 'diagnostics', note, 10)
+    client.spin_until(lambda: found, timeout)
+    client.node.destroy_subscription(sub)
+    return found
+
+
+def why_not_reached(loop):
+    """What the controller's loop figures say about a goal not reached in time, or ''."""
+    from ..controller.timing import SLOW_LOOP
+    try:
+        recent, configured = loop['recent_rate_hz'], loop['configured_rate_hz']
+        lost = loop['motion_time_lost_s']
+    except KeyError:
+        return ''
+    text = '; the control loop ran at %.0f Hz of its %.0f Hz (%.0f %%)' % (
+        recent, configured, 100.0 * recent / configured if configured else 0.0)
+    if lost > 0.05 or recent < SLOW_LOOP * configured:
+        text += (' and the motion was slowed: it fell %.3g s behind its plan in late cycles '
+                 '(the machine cannot give the loop its rate)' % lost)
+    return text
+
+
 def _racks_now(client, timeout):
     from sensor_msgs.msg import JointState
     msg = client.latest(JointState, 'joint_states', timeout)
@@ -206,12 +244,14 @@ def move(args, client):
                 'target': {'length': target[0], 'a': target[1:3].tolist(),
                            'b': target[3:5].tolist()}})
     if rack_error is None or rack_error > tolerance:
-        out.update(success=False, error_code=ErrorCode.TIMEOUT,
+        loop = _loop_report(client)
+        out.update(success=False, error_code=ErrorCode.TIMEOUT, loop=loop,
                    message='goal not reached within %g s after the planned %.3g s: racks %s '
-                   'counts from the target (tolerance %g counts)' % (
+                   'counts from the target (tolerance %g counts)%s' % (
                        args.timeout, response.planned_duration,
                        'unknown' if rack_error is None else '%.3g' % (
-                           rack_error / args.arm.encoder_step), args.tolerance_counts))
+                           rack_error / args.arm.encoder_step), args.tolerance_counts,
+                       why_not_reached(loop)))
     else:
         out['message'] = 'goal reached: racks within %.3g counts of the target' % (
             rack_error / args.arm.encoder_step)

@@ -147,6 +147,9 @@ class ControllerCore:
         self._tracking_since = None
         self._tracked_time = None     # receive time of the measurement last judged
         self._last_cycle = None
+        # Time [s] the latest motion fell behind its plan: late cycles advance it by at most
+        # MAX_ADVANCE_PERIODS, so a loop that cannot keep its rate slows the motion by this.
+        self.motion_time_lost = 0.0
         # Why a topic of this controller has two live sources (its feedback or its command
         # stream), or None: set by the node from drive/sources.py.
         self.source_conflict = None
@@ -296,6 +299,7 @@ class ControllerCore:
         self._otg.reset()
         self.goal = (plan.x, plan.target, plan.duration_planned)
         self.abort_reason = ''
+        self.motion_time_lost = 0.0
         self.mode, self.message = Mode.MOVING, 'moving to the goal'
         return Outcome(True, ErrorCode.SUCCESS,
                        'moving: %.3g s planned' % plan.duration_planned, plan.x, plan.target,
@@ -463,6 +467,8 @@ class ControllerCore:
         elapsed = self.dt if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
         self._otg.delta_time = min(max(elapsed, 0.0), MAX_ADVANCE_PERIODS * self.dt)
+        if elapsed > self._otg.delta_time and self.mode in (Mode.MOVING, Mode.STOPPING):
+            self.motion_time_lost += elapsed - self._otg.delta_time
         if elapsed > LATE_CYCLE and self.mode not in (Mode.FEEDBACK_LOST, Mode.DRIVES_OFF):
             return self._advance()
         if self.mode != Mode.FEEDBACK_LOST and (

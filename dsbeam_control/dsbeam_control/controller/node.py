@@ -59,7 +59,7 @@ from .follow import follow_trajectory
 from .loop import MAX_PRIORITY, DeadlineLoop, share_interpreter_lock_promptly
 from .offload import Offload
 from .queries import forward_kinematics, inverse_kinematics
-from .timing import CycleStats
+from .timing import CycleStats, slow_loop_warning
 
 DIAGNOSTIC_TASK = 'control loop'
 
@@ -125,6 +125,8 @@ _CORE_ATTRIBUTES = {'ik_tier': 'ik_tier', 'interpolation': 'strategy',
 
 
 SOURCE_TOPICS = ('joint_states', 'drive_status', 'rack_command')
+# How the graph names the node of a writer whose participant is not discovered yet.
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
 
 def _dropped():
@@ -262,7 +264,9 @@ class ControllerNode(GuardedNode):
         """Note a message of ``topic``; whether its topic has two live sources now."""
         now = time.monotonic()
         if self._sources[topic].observe(sequence_of(info), now) and (
-                topic not in self._source_conflicts):
+                UNKNOWN_NODE in self._source_conflicts.get(topic, UNKNOWN_NODE)):
+            # Named from the graph; a writer's node is named there only once its participant
+            # is discovered too, so the reason is asked again until every name is known.
             self._source_conflicts[topic] = self._conflict_reason(topic)
         return self._sources[topic].live(now)
 
@@ -575,12 +579,17 @@ class ControllerNode(GuardedNode):
         summary = self.stats.summary()
         if self._loop is not None:
             summary.update(self._loop.profile())
+        configured = 1.0 / self.stats.nominal
+        summary.update(configured_rate_hz=configured, recent_rate_hz=self.stats.recent_rate())
         with self.callback_section():
             mode, message, goal = self.core.mode, self.core.message, self.core.goal
+            summary['motion_time_lost_s'] = self.core.motion_time_lost
             self._diagnosed_mode = mode
+        slow = slow_loop_warning(summary['recent_rate_hz'], configured)
         status = DiagnosticStatus(name=diagnostic_name(self.get_fully_qualified_name()),
-                                  hardware_id='dsbeam', message=message)
-        status.level = DiagnosticStatus.OK if mode not in (
+                                  hardware_id='dsbeam',
+                                  message=message + ('; ' + slow if slow else ''))
+        status.level = DiagnosticStatus.OK if not slow and mode not in (
             Mode.FEEDBACK_LOST, Mode.DRIVES_OFF, Mode.SOURCE_CONFLICT) else DiagnosticStatus.WARN
         status.values = [KeyValue(key=k, value='%.6g' % v) for k, v in summary.items()]
         status.values.append(KeyValue(key='mode', value=mode.name))

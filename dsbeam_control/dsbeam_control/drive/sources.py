@@ -48,3 +48,38 @@ def sequence_of(info):
         return None
     value = info.get('publication_sequence_number')
     return value if isinstance(value, int) and value > 0 else None
+
+
+TWO_COMMAND_SOURCES = ('two command sources publish on rack_command at once (a second '
+                       'controller?): not following until one stops')
+
+
+class CommandInbox:
+    """The newest rack command a drive has received, and whether it may follow it.
+
+    A drive's subscription puts every command in (noting its writer's sequence number); the
+    drive's cycle takes the newest one out. While two writers interleave (SourceMonitor) the
+    drive follows neither: :meth:`take` then hands back the reason instead of the command.
+    """
+
+    def __init__(self, clock, window=0.5):
+        self.sources = SourceMonitor(window)
+        self._clock = clock
+        self._pending = None
+
+    def put(self, msg, info):
+        """Note a command received with rclpy's message ``info``; the newest one wins."""
+        self.sources.observe(sequence_of(info), self._clock())
+        self._pending = msg
+
+    def take(self):
+        """(the newest command or None, None) or (None, why it is refused); empties the inbox."""
+        msg, self._pending = self._pending, None
+        if msg is not None and self.sources.live(self._clock()):
+            return None, TWO_COMMAND_SOURCES
+        return msg, None
+
+
+def stamp_seconds(header):
+    """The ``std_msgs/Header`` stamp as seconds (float)."""
+    return header.stamp.sec + 1e-9 * header.stamp.nanosec
