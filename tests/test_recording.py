@@ -135,7 +135,7 @@ def test_a_killed_recorder_is_repaired_and_every_reader_opens_the_bag(ros_contex
         proc, info, _ = run_cli('bag', 'info', str(bag))
         assert proc.returncode == 0 and 'unfinished' not in info
         # The killed file's open chunk is gone: the bag says it is not complete, and why.
-        assert info['complete'] is False and 'last complete chunk' in info['repaired'], info
+        assert info['complete'] is False and 'cut off' in info['repaired'], info
         counts = [info['topics'][NAMESPACE + '/' + t]['count']
                   for t in ('joint_states', 'rack_command')]
         # Lost: what sat in the open MCAP chunk (1 MiB, about 1.5 s of both streams here).

@@ -1,9 +1,10 @@
 """A rosbag2 bag written in MCAP files of bounded duration, and its ``metadata.yaml``.
 
 Layout (what ``ros2 bag record -s mcap`` writes, format version 9): a folder ``NAME`` holding
-``NAME_0.mcap``, ``NAME_1.mcap``, ... and ``metadata.yaml``. Each file is written by rosbags
-(schemas, channels with the offered QoS, zstd chunks of about 1 MiB, summary and index) in a
-subfolder ``NAME_N/`` while it is open, and moved up when it closes, after which
+``NAME_0.mcap``, ``NAME_1.mcap``, ... and ``metadata.yaml``. Each file is written by the
+official mcap writer (``mcap_file.McapPart``: schemas, channels with the offered QoS, zstd
+chunks of about 1 MiB with CRCs, summary and index) in a subfolder ``NAME_N/`` while it is
+open, and moved up when it closes, after which
 ``metadata.yaml`` is rewritten from every closed file. A recorder killed with SIGKILL so leaves
 every closed file listed, and an open one whose complete chunks ``repair`` recovers: at most one
 file's last chunk (a few seconds) is lost.
@@ -15,10 +16,10 @@ import shutil
 from pathlib import Path
 
 from mcap.reader import make_reader
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9, parse_qos
 from ruamel.yaml import YAML
 
+from .mcap_file import McapPart
 from .types import definition
 
 BAG_VERSION = 9
@@ -35,24 +36,36 @@ def part_name(bag, index):
     return '%s_%d' % (bag, index)
 
 
+_INDEX = re.compile(r'_(\d+)$')
+
+
+def _part_index(stem):
+    """The N of a ``..._N`` file or folder name (rosbag2's split suffix), or -1."""
+    m = _INDEX.search(stem)
+    return int(m.group(1)) if m else -1
+
+
 def closed_parts(path):
-    """[(index, Path)] of the bag's closed ``NAME_N.mcap`` files, in order."""
+    """[(index, Path)] of the bag folder's ``.mcap`` files, ordered by their ``_N`` suffix.
+
+    Every ``.mcap`` file directly in the folder, whatever its name: a bag folder renamed or
+    copied keeps its files' names (rosbag2 names them by ``relative_file_paths``).
+    """
     path = Path(path)
-    pattern = re.compile(r'^%s_(\d+)\.mcap$' % re.escape(path.name))
-    found = [(int(m.group(1)), path / m.group(0))
-             for m in map(pattern.match, os.listdir(path)) if m]
-    return sorted(found)
+    found = [(_part_index(p.stem), p) for p in path.iterdir()
+             if p.suffix == '.mcap' and p.is_file()]
+    return sorted(found, key=lambda item: (item[0], item[1].name))
 
 
 def open_parts(path):
-    """[(index, Path)] of files still in their ``NAME_N/`` subfolder (open, or killed)."""
+    """[(index, Path)] of files still in a subfolder ``X/X.mcap`` (open, or killed)."""
     path = Path(path)
-    pattern = re.compile(r'^%s_(\d+)$' % re.escape(path.name))
     found = []
-    for m in map(pattern.match, os.listdir(path)):
-        if m and (path / m.group(0) / (m.group(0) + '.mcap')).is_file():
-            found.append((int(m.group(1)), path / m.group(0) / (m.group(0) + '.mcap')))
-    return sorted(found)
+    for sub in path.iterdir():
+        if sub.is_dir() and not sub.name.startswith('.') and (
+                sub / (sub.name + '.mcap')).is_file():
+            found.append((_part_index(sub.name), sub / (sub.name + '.mcap')))
+    return sorted(found, key=lambda item: (item[0], item[1].name))
 
 
 class SplitBagWriter:
@@ -84,7 +97,8 @@ class SplitBagWriter:
         self.split_ns = int(split_seconds * 1e9)
         self.message_count = 0
         self._topics = {}             # topic -> (message type, [Qos])
-        self._writer = None
+        self._writer = None           # the open part's McapPart
+        self._folder = None           # and its NAME_N/ folder
         self._connections = {}
         self._part_start = 0
         self._next_index = 0
@@ -135,10 +149,9 @@ class SplitBagWriter:
         self._close_part()
         name = part_name(self.path.name, self._next_index)
         self._next_index += 1
-        writer = Writer(self.path / name, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
-        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        self._writer = writer          # from here on, a failure has this file to clean up
-        writer.open()
+        self._folder = self.path / name   # from here on, a failure has this part to clean up
+        self._folder.mkdir()
+        self._writer = McapPart(self._folder / (name + '.mcap'))
         self._connections, self._part_start = {}, timestamp
         for topic in self._topics:
             self._connect(topic)
@@ -150,14 +163,15 @@ class SplitBagWriter:
         holds up to its last complete chunk stays in its ``NAME_N/`` folder for ``repair``,
         and a file without one complete message is removed, folder and all.
         """
-        writer, self._writer = self._writer, None
-        where = '' if writer is None else ' %s' % writer.path.name
+        writer, folder, self._writer, self._folder = self._writer, self._folder, None, None
+        where = '' if folder is None else ' %s' % folder.name
         self.failure = 'writing the bag%s failed (%s); the closed files are kept' % (
             where, exc.strerror or exc)
         if writer is not None:
-            _abandon(writer)
-            if not part_has_messages(writer.path):
-                shutil.rmtree(writer.path, ignore_errors=True)
+            writer.abandon()
+        if folder is not None:
+            if not part_has_messages(folder):
+                shutil.rmtree(folder, ignore_errors=True)
             else:
                 self.failure += '; the unfinished one holds complete chunks: dsbeam bag repair'
         self.custom_data['dsbeam.complete'] = 'false'
@@ -169,38 +183,23 @@ class SplitBagWriter:
 
     def _connect(self, topic):
         msgtype, qos = self._topics[topic]
-        text, digest = definition(msgtype)
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, msgdef=text, rihs01=digest, offered_qos_profiles=qos)
+        self._connections[topic] = self._writer.add_channel(topic, msgtype, qos)
 
     def _close_part(self):
         if self._writer is None:
             return
-        writer = self._writer
-        writer.close()        # on OSError: still this part's writer, for _fail to clean up
-        self._writer = None
-        finish_part(writer.path)
+        self._writer.close()   # on OSError: still this part's writer, for _fail to clean up
+        folder, self._writer, self._folder = self._folder, None, None
+        finish_part(folder)
         write_metadata(self.path, self.custom_data)
-
-
-def _abandon(writer):
-    """Close a rosbags Writer's file without its summary (which cannot be written)."""
-    storage = getattr(writer, 'storage', None)
-    bio = getattr(storage, 'bio', None)
-    if bio is None:
-        return
-    try:
-        bio.close()      # flushes what fits; the descriptor is closed even when that fails
-    except OSError:
-        pass
 
 
 def part_has_messages(folder):
     """Whether the open part in ``folder`` (``NAME_N/``) holds at least one complete message."""
-    from .repair import read_complete_records  # repair builds on this module
+    from .verify import scan_file
     file = Path(folder) / (Path(folder).name + '.mcap')
     try:
-        return file.is_file() and bool(read_complete_records(file)[2])
+        return file.is_file() and bool(scan_file(file).messages)
     except OSError:
         return False
 
@@ -258,7 +257,8 @@ def write_metadata(path, custom_data=None):
     """
     path = Path(path)
     files = [file_summary(p) for _, p in closed_parts(path)]
-    files = [f for f in files if f['count'] > 0]
+    files = sorted((f for f in files if f['count'] > 0),
+                   key=lambda f: (f['start'], f['path'].name))
     start = min((f['start'] for f in files), default=0)
     end = max((f['end'] for f in files), default=0)
     topics = {}

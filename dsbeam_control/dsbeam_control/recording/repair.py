@@ -1,93 +1,83 @@
-"""``dsbeam bag repair DIR``: make a killed recording a complete rosbag2 bag again.
+"""``dsbeam bag repair DIR``: make a killed or damaged recording a complete rosbag2 bag again.
 
-A recorder killed with SIGKILL leaves its open file in ``NAME_N/NAME_N.mcap`` with no summary,
-no index and, after the last complete chunk, a truncated record; ``metadata.yaml`` lists only
-the files closed before. Repair reads that file as a stream up to the truncation, keeps every
-complete record (schemas, channels and messages of the complete chunks), writes them to a new
-indexed file ``NAME_N.mcap`` with rosbags, and rewrites ``metadata.yaml`` from every file, so
-that every reader (rosbags, mcap, rosbag2 in time order) opens the bag. A closed file whose
-summary cannot be read is recovered the same way.
+Every file of the folder is checked chunk by chunk (``verify.scan_file``): the ``.mcap`` files
+in it (whatever their names: a renamed or copied folder keeps them), the open file of a killed
+recorder in its subfolder ``X/X.mcap``, and every file ``metadata.yaml`` lists. A sound file is
+kept as it is. Any other is rewritten from what reads whole (``mcap_file.McapPart``, in log-time
+order, with CRCs) under its own name in the folder, and what could not be read is reported: per
+damaged stretch the log-time range and, where the message indexes survived, the messages lost
+per topic. A file ``metadata.yaml`` lists but the folder lacks is reported, never dropped
+silently. Then ``metadata.yaml`` is rewritten from every file, with what the repair lost in its
+``custom_data``, so that every reader (rosbags, mcap, rosbag2 in time order) opens the bag and
+the bag says what it lacks.
 """
 
+import json
 import os
 import shutil
-import struct
 from pathlib import Path
 
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
-from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-from rosbags.rosbag2.metadata import parse_qos
+from ruamel.yaml import YAML
 
 from .bag import (
-    BAG_VERSION,
     BagError,
     closed_parts,
-    file_summary,
     finish_part,
     open_parts,
     read_custom_data,
     write_metadata,
 )
-from .types import UnknownTypeError, definition
-
-# What a record cut short by a kill raises while it is read or unpacked.
-TRUNCATION = (McapError, EOFError, struct.error, ValueError)
+from .mcap_file import McapPart
+from .verify import scan_file
 
 
 def read_complete_records(path):
     """(schemas, channels, messages, whether the file ended cleanly) of an MCAP file.
 
-    Every complete record up to the first truncated or broken one; ``messages`` is a list of
+    Every record that reads whole (``verify.scan_file``); ``messages`` is a list of
     (channel id, log time [ns], data).
     """
-    schemas, channels, messages = {}, {}, []
-    clean = True
-    with open(path, 'rb') as f:
-        try:
-            for record in StreamReader(f, record_size_limit=1 << 30).records:
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                elif isinstance(record, Message):
-                    messages.append((record.channel_id, record.log_time, record.data))
-        except TRUNCATION:
-            clean = False
-    return schemas, channels, messages, clean
+    scan = scan_file(path)
+    return scan.schemas, scan.channels, scan.messages, scan.ended_cleanly
 
 
-def rewrite(source, folder):
-    """Write the complete records of ``source`` as a new bag file in ``folder``.
+def rewrite(scan, folder):
+    """Write the sound messages of ``scan`` as a new file ``folder/folder.mcap``.
 
-    ``folder`` (``NAME_N``, must not exist) then holds ``NAME_N.mcap``, ready for
-    ``finish_part``. Returns (messages kept, whether the source ended cleanly).
+    ``folder`` (``NAME_N``, must not exist) is then ready for ``finish_part``. Returns
+    (messages kept, messages dropped because their channel or schema is unknown).
     """
-    schemas, channels, messages, clean = read_complete_records(source)
-    writer = Writer(folder, version=BAG_VERSION, storage_plugin=StoragePlugin.MCAP)
-    writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    writer.open()
-    connections = {}
-    for cid, channel in sorted(channels.items()):
-        schema = schemas.get(channel.schema_id)
-        if schema is None:
-            continue
-        try:
-            _, digest = definition(schema.name)
-        except UnknownTypeError:
-            digest = 'RIHS01_' + '0' * 64     # the definition text below still reads it
-        qos = channel.metadata.get('offered_qos_profiles', '')
-        connections[cid] = writer.add_connection(
-            channel.topic, schema.name, msgdef=schema.data.decode('utf-8'), rihs01=digest,
-            offered_qos_profiles=parse_qos(qos) if qos else [])
-    kept = 0
-    for cid, stamp, data in sorted(messages, key=lambda m: m[1]):
-        if cid in connections:
-            writer.write(connections[cid], stamp, data)
-            kept += 1
-    writer.close()
-    return kept, clean
+    folder.mkdir()
+    part = McapPart(folder / (folder.name + '.mcap'), library='dsbeam bag repair')
+    channels, dropped = {}, 0
+    try:
+        for cid, channel in sorted(scan.channels.items()):
+            schema = scan.schemas.get(channel.schema_id)
+            if schema is None:
+                continue
+            channels[cid] = part.add_channel(
+                channel.topic, schema.name, text=schema.data.decode('utf-8', 'replace'),
+                qos_yaml=channel.metadata.get('offered_qos_profiles', ''))
+        for cid, stamp, data in sorted(scan.messages, key=lambda m: m[1]):
+            if cid in channels:
+                part.write(channels[cid], stamp, data)
+            else:
+                dropped += 1
+        part.close()
+    except BaseException:
+        part.abandon()
+        raise
+    return part.message_count, dropped
+
+
+def _listed(path):
+    """The file names ``metadata.yaml`` lists (empty when it has none or cannot be read)."""
+    try:
+        with open(path / 'metadata.yaml', encoding='utf-8') as f:
+            meta = YAML(typ='safe').load(f)['rosbag2_bagfile_information']
+        return [str(name) for name in meta.get('relative_file_paths') or []]
+    except Exception:  # noqa: BLE001 - missing, or YAML ruamel cannot read: nothing listed
+        return []
 
 
 def repair(path):
@@ -95,42 +85,62 @@ def repair(path):
     path = Path(path)
     if not path.is_dir():
         raise BagError('%s is not a bag folder' % path)
-    report = {'recovered_files': [], 'recovered_messages': 0}
-    broken = list(open_parts(path))
-    for index, file in closed_parts(path):
-        try:
-            file_summary(file)
-        except BagError:
-            broken.append((index, file))
-    for _, file in broken:
-        name = file.stem
-        scratch = path / ('.repair_' + name)
-        shutil.rmtree(scratch, ignore_errors=True)
-        staging = scratch / name
-        scratch.mkdir()
-        kept, clean = rewrite(file, staging)
-        # The original goes only once its records are safe in the new file.
-        if file.parent != path:
-            shutil.rmtree(file.parent)
+    report = {'recovered_files': [], 'recovered_messages': 0, 'damaged_files': [],
+              'missing_files': []}
+    files = {p.resolve(): p for _, p in (*closed_parts(path), *open_parts(path))}
+    for name in _listed(path):
+        listed = path / name
+        if not listed.is_file():
+            report['missing_files'].append(name)
         else:
-            file.unlink()
-        os.replace(staging, path / name)
-        shutil.rmtree(scratch)
-        finished = finish_part(path / name)
-        if kept == 0:
-            finished.unlink()
-        report['recovered_files'].append({'file': finished.name, 'messages': kept,
-                                          'truncated': not clean})
-        report['recovered_messages'] += kept
+            files.setdefault(listed.resolve(), listed)
+    for file in sorted(files.values(), key=lambda p: p.name):
+        _repair_file(path, file, report)
     custom = read_custom_data(path)
     custom.pop('recorded_by', None)
-    truncated = [f['file'] for f in report['recovered_files'] if f['truncated']]
-    if truncated:
-        # A killed file loses what it had not written out yet (its last, open chunk).
+    lost = [f for f in report['recovered_files'] if f['damage'] or f['dropped']]
+    if lost or report['missing_files'] or report['damaged_files']:
         custom['dsbeam.complete'] = 'false'
-        custom['dsbeam.repaired'] = 'recovered up to the last complete chunk: %s' % ', '.join(
-            truncated)
-    info = write_metadata(path, custom)
+        custom['dsbeam.repaired'] = json.dumps(
+            {'lost': {f['file']: f['damage'] for f in lost},
+             'missing_files': report['missing_files'],
+             'unreadable_files': report['damaged_files']}, sort_keys=True)
+    try:
+        info = write_metadata(path, custom)
+    except BagError as exc:
+        raise BagError('%s: metadata.yaml not rewritten: %s' % (path, exc)) from None
     report.update(files=info['relative_file_paths'], message_count=info['message_count'],
                   duration=info['duration']['nanoseconds'] * 1e-9)
     return report
+
+
+def _repair_file(bag, file, report):
+    """Check ``file``; rewrite it into ``bag`` from what reads whole unless it is sound."""
+    try:
+        scan = scan_file(file)
+    except OSError as exc:
+        report['damaged_files'].append({'file': file.name, 'reason': str(exc)})
+        return
+    if scan.sound and file.parent == bag:
+        return
+    name = file.stem
+    scratch = bag / ('.repair_' + name)
+    shutil.rmtree(scratch, ignore_errors=True)
+    scratch.mkdir()
+    kept, dropped = rewrite(scan, scratch / name)
+    # The original goes only once its records are safe in the new file.
+    if file.parent != bag:
+        shutil.rmtree(file.parent)
+    else:
+        file.unlink()
+    os.replace(scratch / name, bag / name)
+    shutil.rmtree(scratch)
+    finished = finish_part(bag / name)
+    if kept == 0:
+        finished.unlink()
+    entry = {'file': finished.name, 'messages': kept, 'truncated': not scan.ended_cleanly,
+             'dropped': dropped, 'damage': scan.lost_by_topic()}
+    if scan.summary_problem and scan.ended_cleanly:
+        entry['summary_rebuilt'] = scan.summary_problem     # no message lost by that alone
+    report['recovered_files'].append(entry)
+    report['recovered_messages'] += kept
