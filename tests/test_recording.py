@@ -89,6 +89,15 @@ def test_record_keeps_every_message_the_qos_and_the_type_hashes(ros_context, tmp
             assert topics[NAMESPACE + '/' + name]['count'] == sent, (name, topics)
         assert topics[NAMESPACE + '/description']['count'] == 1       # latched: got it late
         assert info['complete'] is True and info['losses'] == {}, info
+        # The official ROS 2 decoder (mcap-ros2-support) reads every message of every file.
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+        decoded = 0
+        for name in info['files']:
+            with open(bag / name, 'rb') as f:
+                reader = make_reader(f, decoder_factories=[DecoderFactory()])
+                decoded += sum(1 for _ in reader.iter_decoded_messages())
+        assert decoded == info['message_count'], (decoded, info['message_count'])
         assert len(info['files']) >= 3                                 # 1 s files over 3 s
         assert not {'/rosout', '/parameter_events'} & set(topics)
         for name in ('joint_states', 'rack_command', 'description'):

@@ -97,6 +97,7 @@ class SplitBagWriter:
         self.split_ns = int(split_seconds * 1e9)
         self.message_count = 0
         self._topics = {}             # topic -> (message type, [Qos])
+        self._summaries = []          # file_summary of each closed part
         self._writer = None           # the open part's McapPart
         self._folder = None           # and its NAME_N/ folder
         self._connections = {}
@@ -177,7 +178,7 @@ class SplitBagWriter:
         self.custom_data['dsbeam.complete'] = 'false'
         self.custom_data['dsbeam.stopped'] = self.failure
         try:
-            write_metadata(self.path, self.custom_data)
+            write_metadata(self.path, self.custom_data, self._summaries)
         except OSError:
             pass   # no room even for metadata.yaml: the previous one still lists every file
 
@@ -190,8 +191,8 @@ class SplitBagWriter:
             return
         self._writer.close()   # on OSError: still this part's writer, for _fail to clean up
         folder, self._writer, self._folder = self._folder, None, None
-        finish_part(folder)
-        write_metadata(self.path, self.custom_data)
+        self._summaries.append(file_summary(finish_part(folder)))
+        write_metadata(self.path, self.custom_data, self._summaries)
 
 
 def part_has_messages(folder):
@@ -250,14 +251,17 @@ def read_custom_data(path):
     return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
 
 
-def write_metadata(path, custom_data=None):
+def write_metadata(path, custom_data=None, summaries=None):
     """Write ``metadata.yaml`` of the bag folder from its closed files; return the dict.
 
     ``custom_data`` ({str: str}) goes into rosbag2's ``custom_data`` beside ``recorded_by``.
+    ``summaries``: the ``file_summary`` of every closed file, when the caller keeps them (the
+    recorder: reading every file again at each split cost O(files) per split).
     """
     path = Path(path)
-    files = [file_summary(p) for _, p in closed_parts(path)]
-    files = sorted((f for f in files if f['count'] > 0),
+    if summaries is None:
+        summaries = [file_summary(p) for _, p in closed_parts(path)]
+    files = sorted((f for f in summaries if f['count'] > 0),
                    key=lambda f: (f['start'], f['path'].name))
     start = min((f['start'] for f in files), default=0)
     end = max((f['end'] for f in files), default=0)
