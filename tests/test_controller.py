@@ -335,7 +335,11 @@ def test_either_loop_moves_stops_and_reports(ros_context, loop):
         target, direction = np.array([0.04, 0.0, 0.22]), [0.45, 0.0, 1.0]
         response = s.move(tip=target, direction=direction)
         assert response.success, response.message
-        s.spin_for(response.planned_duration + 0.15)
+        # The motion ends when the controller holds: a cycle more than 3 periods late (6 ms
+        # at 500 Hz, a loaded machine) slows it by design, so the planned time is no deadline.
+        s.spin_for(response.planned_duration)
+        assert s.controller_mode('HOLDING', 10.0)
+        s.spin_for(0.15)                                   # the servos settle (10 ms lag)
         assert np.linalg.norm(s.tip() - target) < 1e-6
         assert_stop_brakes_within_the_jerk_limit(s)
         diags = []
