@@ -134,6 +134,8 @@ def test_absurd_requests_are_refused_and_the_controller_stays_up(ros_context):
         start = s.racks()
         cases = [
             (_goal(config=[0.3, 0, 0, 0, 0], duration=9000.0), 'duration must be in'),
+            # Beyond what a ROS duration holds: refused before any trajectory or message.
+            (_goal(config=[0.3, 0, 0, 0, 0], duration=1e300), 'duration must be in'),
             (_goal(config=[0.3, 0, 0, 0, 0], speed=1e-4), 'speed scaling must be in'),
             (_goal(config=[0.3, 0, 0, 0, 0], speed=-1.0), 'speed scaling must be in'),
             (_goal(config=[0.3, 1e300, 0, 0, 0]), 'bend too strong'),
@@ -394,22 +396,36 @@ def test_kill_9_of_the_controller_mid_motion_brakes_the_racks(ros_context):
         s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
         assert _move(s, _goal(config=[0.34, 0, 0, 0, 0], speed=1.0)).success
         s.spin_for(1.0)                  # at full rack speed by now
-        controller = s.children.children[1]
+        controller = s.children.children[s.children.names.index('controller')]
         s.commands.clear()
         s.spin_for(0.1)
+        killed_at = time.time_ns()
         os.killpg(controller.pid, signal.SIGKILL)
         controller.wait(timeout=10)
         s.spin_for(0.2)
         last = np.array(s.commands[-1].position)
-        s.spin_for(1.5)
-        assert status[-1].state == 2 and status[-1].watchdog_tripped
+        # What is tested is the drive's judgement, not when this process reads it: the drive
+        # trips once no command came for its watchdog time (judged from the last command it
+        # took: its message says how long), and holds. A CI run once read "following" at a
+        # fixed 1.7 s; in 8 runs beside two busy loops since, the first tripped status was
+        # stamped 1.006 to 1.029 s after the kill and seen within 1 ms.
+        assert spin_until(s.executor, lambda: any(m.watchdog_tripped for m in status), 10.0), (
+            'the drives never reported the watchdog')
+        tripped = next(m for m in status if m.watchdog_tripped)
+        since_kill = (tripped.header.stamp.sec * 10**9 + tripped.header.stamp.nanosec
+                      - killed_at) * 1e-9
+        silent = float(tripped.message.split('no rack command for ')[1].split(' s')[0])
+        # Judged by the first tick after the timeout that is no stall (servo.STALL, 0.1 s).
+        assert tripped.state == 2 and 1.0 <= silent <= 1.0 + 0.1, (tripped.message, since_kill)
+        s.spin_for(0.3)
         racks = s.racks()
         s.spin_for(0.5)
         assert np.max(np.abs(s.racks() - racks)) <= STEP          # held
-        # After the last command the racks travel at most the watchdog time at the speed limit
-        # plus the braking distance (v^2 / 2a) and the servo lag.
-        v, a, watchdog, lag = 0.05, 0.5, 1.0, 0.01     # watchdog_timeout of the test Stack
-        bound = v * (watchdog + lag) + v * v / (2 * a) + 2 * STEP
+        # After the last command the racks travel at most the time the drive was without one
+        # (its watchdog judgement) at the speed limit, plus the braking distance (v^2 / 2a)
+        # and the servo lag.
+        v, a, lag = 0.05, 0.5, 0.01
+        bound = v * (silent + lag) + v * v / (2 * a) + 2 * STEP
         travel = float(np.max(np.abs(racks - last)))
         assert travel <= bound, (travel, bound)
     finally:

@@ -159,6 +159,43 @@ def run(seconds, scratch):
     return figures
 
 
+def metadata_cost(files=120, repeats=5):
+    """[ms] to write one metadata.yaml listing ``files`` files: libyaml, and ruamel's emitter.
+
+    The recorder rewrites it at every split, on its executor; the list grows with the
+    recording. Both emitters get the same document (what ``write_metadata`` builds).
+    """
+    import io
+
+    import yaml
+    from ruamel.yaml import YAML
+    document = {'rosbag2_bagfile_information': {
+        'version': 9, 'storage_identifier': 'mcap',
+        'relative_file_paths': ['run_%d.mcap' % i for i in range(files)],
+        'files': [{'path': 'run_%d.mcap' % i,
+                   'starting_time': {'nanoseconds_since_epoch': 10**18 + i * 2 * 10**9},
+                   'duration': {'nanoseconds': 2 * 10**9}, 'message_count': 1000}
+                  for i in range(files)],
+        'topics_with_message_count': [{'topic_metadata': {
+            'name': '/record_load/' + t, 'type': 'sensor_msgs/msg/JointState',
+            'serialization_format': 'cdr', 'offered_qos_profiles': [{
+                'history': 'unknown', 'depth': 0, 'reliability': 'reliable',
+                'durability': 'volatile'}]}, 'message_count': 1000 * files} for t in TOPICS]}}
+    ruamel = YAML(typ='safe')
+    ruamel.default_flow_style = False
+    out = {}
+    for name, dump in (('libyaml', lambda s: yaml.dump(document, s, Dumper=yaml.CSafeDumper,
+                                                         default_flow_style=False)),
+                       ('ruamel', lambda s: ruamel.dump(document, s))):
+        best = float('inf')
+        for _ in range(repeats):
+            started = time.perf_counter()
+            dump(io.StringIO())
+            best = min(best, time.perf_counter() - started)
+        out[name] = round(best * 1e3, 1)
+    return out
+
+
 def report(figures):
     """The doc text of one run."""
     lines = ['| recording under load (%g s, load average %.1f on 2 cores) | bag files | '
@@ -176,6 +213,10 @@ def report(figures):
             '%s %d' % (t, n) for t, n in sorted(f['lost_claimed'].items())) or 'incomplete')
         lines.append('| `dsbeam record --split-seconds %s` | %d | %s | %s | %s |' % (
             name.split('_')[1].rstrip('s'), f['files'], cells[0], cells[1], said))
+    cost = figures['metadata_ms_120_files']
+    lines += ['', 'metadata.yaml of 120 files (rewritten at every split, on the recorder\'s '
+              'executor): %.1f ms with libyaml (used), %.1f ms with ruamel\'s emitter, best '
+              'of 5 side by side' % (cost['libyaml'], cost['ruamel'])]
     return '\n'.join(lines) + '\n'
 
 
@@ -188,6 +229,7 @@ def main(argv=None):
     from dsbeam_control.benchmarking import update_readme_section, write_results
     with tempfile.TemporaryDirectory() as scratch:
         figures = run(args.seconds, scratch)
+    figures['metadata_ms_120_files'] = metadata_cost()
     text = report(figures)
     print(text)
     print(json.dumps(figures, indent=1))
