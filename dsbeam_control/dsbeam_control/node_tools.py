@@ -81,6 +81,8 @@ class GuardedNode(Node):
       a refused start-up value into :class:`StartupError` (one line, exit status 1).
     - :meth:`serialize_callbacks` makes every guarded callback hold a lock while it runs (a
       coroutine only between its awaits), for a node that also works on a thread of its own.
+    - Its parameter services answer one result with a reason per parameter
+      (``parameter_service.py``), and every service keeps SERVICE_DEPTH requests.
     """
 
     def __init__(self, name, start_parameter_services=True, **kwargs):

@@ -31,16 +31,6 @@ from .mcap_file import McapPart
 from .verify import scan_file
 
 
-def read_complete_records(path):
-    """(schemas, channels, messages, whether the file ended cleanly) of an MCAP file.
-
-    Every record that reads whole (``verify.scan_file``); ``messages`` is a list of
-    (channel id, log time [ns], data).
-    """
-    scan = scan_file(path)
-    return scan.schemas, scan.channels, scan.messages, scan.ended_cleanly
-
-
 def rewrite(scan, folder):
     """Write the sound messages of ``scan`` as a new file ``folder/folder.mcap``.
 
