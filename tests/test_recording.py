@@ -219,11 +219,16 @@ def test_a_recorder_stopped_for_3_s_counts_what_its_bag_lacks(ros_context, tmp_p
         info = bag_info(bag)
         topic = NAMESPACE + '/joint_states_short'
         recorded = info['topics'][topic]['count']
-        loss = info['losses'][topic]
-        assert info['complete'] is False and loss['lost'] > 0, info
+        lost = info['losses'].get(topic, {'lost': 0})['lost']
         # Every message is in the bag or counted as lost: nothing is unaccounted for, and the
-        # middleware's count and the sequence numbers agree.
-        assert recorded + loss['lost'] == sent, (recorded, loss, sent)
+        # bag claims to be complete exactly when nothing was lost. (Here the stop costs
+        # messages; a machine whose transport buffers held all 1.2 MB would lose none.)
+        assert recorded + lost == sent, (recorded, info['losses'], sent)
+        assert info['complete'] is (lost == 0), info
+        if lost == 0:
+            return
+        loss = info['losses'][topic]
+        # The middleware's count and the sequence numbers agree.
         assert loss['sequence_gaps'] == loss['lost'] == sum(h['missing'] for h in loss['holes'])
         widest = max(loss['holes'], key=lambda h: h['missing'])
         # The hole lies in the stop: between the times the messages around it were sent.

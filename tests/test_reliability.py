@@ -407,8 +407,8 @@ def test_kill_9_of_the_controller_mid_motion_brakes_the_racks(ros_context):
         # What is tested is the drive's judgement, not when this process reads it: the drive
         # trips once no command came for its watchdog time (judged from the last command it
         # took: its message says how long), and holds. A CI run once read "following" at a
-        # fixed 1.7 s; in 8 runs beside two busy loops since, the first tripped status was
-        # stamped 1.006 to 1.029 s after the kill and seen within 1 ms.
+        # fixed 1.7 s; benchmarks/kill_probe.py (beside two busy loops) finds the drive judging
+        # on time and its status seen within a millisecond of that.
         assert spin_until(s.executor, lambda: any(m.watchdog_tripped for m in status), 10.0), (
             'the drives never reported the watchdog')
         tripped = next(m for m in status if m.watchdog_tripped)

@@ -162,8 +162,8 @@ def _check_rack_limits(stack, set_param):
         _move(stack, [0.2, 0, 0, 0, 0])
 
 
-def _inconsistency(commands):
-    """Largest distance [m] of a commanded rack set from the nearest consistent one."""
+def _inconsistency(positions):
+    """Largest distance [m] of rack sets (N, 6) from the nearest consistent one."""
     from dsbeam_control.kinematics import (
         ArmGeometry,
         configuration_from_racks,
@@ -171,25 +171,35 @@ def _inconsistency(commands):
     )
     g = ArmGeometry.default()
     worst = 0.0
-    for q in _stream(commands, 'position')[::5]:
+    for q in positions:
         x = configuration_from_racks(g, q, validate=False).x
         worst = max(worst, float(np.max(np.abs(rack_lengths_exact(g, x) - q))))
     return worst
 
 
 def _check_interpolation(stack, set_param):
-    # From one bend to the opposite one: rack interpolation commands the straight line
-    # between the two rack sets, whose middle is 0.31 um from every consistent set (six racks,
-    # five degrees of freedom); task interpolation commands a consistent set every cycle.
+    # From one bend to the opposite one: rack interpolation commands the straight line between
+    # the two rack sets, whose sets are off every consistent one (six racks, five degrees of
+    # freedom) by what the model says for that line; task interpolation commands a consistent
+    # set every cycle.
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    g = ArmGeometry.default()
+    start, end = ([0.2, 0.0, b, 0.0, 0.0] for b in (8.0, -8.0))
+    line = [rack_lengths_exact(g, start) + t * (rack_lengths_exact(g, end)
+                                                - rack_lengths_exact(g, start))
+            for t in np.linspace(0.0, 1.0, 41)]
+    predicted = _inconsistency(line)
     inconsistency = {}
     for strategy in ('rack', 'task'):
         assert set_param('controller', 'interpolation', strategy).successful
-        _move(stack, [0.2, 0.0, 8.0, 0.0, 0.0])
-        _, commands = _move(stack, [0.2, 0.0, -8.0, 0.0, 0.0])
-        inconsistency[strategy] = _inconsistency(commands)
+        _move(stack, start)
+        _, commands = _move(stack, end)
+        inconsistency[strategy] = _inconsistency(_stream(commands, 'position')[::5])
         _move(stack, [0.2, 0, 0, 0, 0])
-    assert inconsistency['task'] < 1e-9 < 1.5e-7 < inconsistency['rack'] < 3.2e-7, (
-        inconsistency)
+    # Sampled every fifth command, the rack line comes within half of the line's worst.
+    assert 0.5 * predicted < inconsistency['rack'] <= predicted + 1e-9, (inconsistency,
+                                                                          predicted)
+    assert inconsistency['task'] < 1e-9 < predicted, (inconsistency, predicted)
 
 
 def _check_ik_tier(stack, set_param):
@@ -198,7 +208,7 @@ def _check_ik_tier(stack, set_param):
     from dsbeam_control.kinematics.tiers import make_tier
     g = ArmGeometry.default()
     exact = make_tier('exact_3d')
-    # An S-bend, where the first-order model's tip is 0.3 mm off the exact one.
+    # An S-bend, where the first-order model's solution puts the tip off the target.
     position, rotation = exact.tip_pose(g, np.array([0.25, 3.0, 0.0, 0.0, 4.0]))
     direction = rotation[:, 2]                           # the tip's z axis
     errors = {}
@@ -214,8 +224,12 @@ def _check_ik_tier(stack, set_param):
                                   np.array([0.2, 0, 0, 0, 0])).x
         got = [response.target.length, *response.target.a, *response.target.b]
         np.testing.assert_allclose(got, expected, atol=1e-5)   # the tier's own solution
-        errors[tier] = np.linalg.norm(stack.tip() - position)
-    assert errors['exact_3d'] < 5e-5 and errors['first_order'] > 2e-4, errors
+        # The arm (the simulator is exact) ends where the exact model puts that solution's tip.
+        predicted = np.linalg.norm(exact.tip_pose(g, expected)[0] - position)
+        errors[tier] = (np.linalg.norm(stack.tip() - position), predicted)
+    (exact_error, _), (first_error, first_predicted) = errors['exact_3d'], errors['first_order']
+    assert exact_error < 5e-5 and first_predicted > 1e-4, errors
+    assert abs(first_error - first_predicted) < 5e-5, errors
     _move(stack, [0.2, 0, 0, 0, 0])
 
 

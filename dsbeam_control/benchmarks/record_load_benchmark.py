@@ -96,7 +96,7 @@ def compare(counted, recorded):
     return out
 
 
-def _move_back_and_forth(seconds, stop_at):
+def _move_back_and_forth(stop_at):
     """Keep the arm moving (dsbeam move in the namespace) until ``stop_at`` (monotonic)."""
     from shutil import which
     lengths = (0.26, 0.2)
@@ -134,7 +134,7 @@ def run(seconds, scratch):
                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         time.sleep(5.0)                                   # every reader matched
         started = time.monotonic()
-        _move_back_and_forth(seconds, started + seconds)
+        _move_back_and_forth(started + seconds)
         load = os.getloadavg()[0]
         summaries = {}
         for name, proc in recorders.items():

@@ -89,6 +89,4 @@ def duration_msg(value):
                          % (value, MAX_ROS_SECONDS))
     # Whole nanoseconds first: 0.9999999999 s is 1 s, not 0 s and 1e9 ns (an invalid Duration).
     sec, nanosec = divmod(int(round(float(value) * 1e9)), 1_000_000_000)
-    if sec > MAX_ROS_SECONDS:
-        sec, nanosec = MAX_ROS_SECONDS, 0
     return Duration(sec=sec, nanosec=nanosec)

@@ -184,3 +184,14 @@ def test_a_killed_file_with_a_damaged_first_chunk_repairs_in_one_json_line(bag):
                                       for d in entry['damage']), entry
     assert not open_parts(bag)
     decoded(bag)                                   # whatever was kept decodes
+
+
+def test_a_file_beyond_the_size_bound_is_reported_and_left_as_it_is(bag, monkeypatch):
+    from dsbeam_control.recording import verify
+    monkeypatch.setattr(verify, 'MAX_FILE_BYTES', 1000)      # every file of the bag is larger
+    before = (bag / 'run_0.mcap').read_bytes()
+    report = repair(bag)
+    assert {f['file'] for f in report['damaged_files']} == {'run_0.mcap', 'run_1.mcap'}
+    assert 'not checked' in report['damaged_files'][0]['reason']
+    assert (bag / 'run_0.mcap').read_bytes() == before and report['recovered_files'] == []
+    assert bag_info(bag)['complete'] is False

@@ -37,19 +37,24 @@ def _removed(parser, option, replacement):
     parser.add_argument(option, action=_Removed, replacement=replacement)
 
 
+def _command(sub, name, **kwargs):
+    """A subcommand's parser: no option of it is reached by an abbreviation either."""
+    return sub.add_parser(name, allow_abbrev=False, **kwargs)
+
+
 def _parser():
     parser = _Parser(prog='dsbeam', description=__doc__)
     parser.set_defaults(namespace=None)      # the commands with --namespace set it
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
-    k = sub.add_parser('kin', help='kinematics on JSON lines (stdin -> stdout)',
-                       description=kin.__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    k = _command(sub, 'kin', help='kinematics on JSON lines (stdin -> stdout)',
+                 description=kin.__doc__, formatter_class=argparse.RawTextHelpFormatter)
     k.add_argument('operation', nargs='?', choices=kin.OPERATIONS)
     k.add_argument('--tier', default=DEFAULT_TIER, choices=TIER_NAMES,
                    help='model tier (default %(default)s)')
     k.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     k.add_argument('--list-tiers', action='store_true', help='list the tiers and exit')
     _ros_parsers(sub)
-    r = sub.add_parser('report', help='kinematics report of the arm (text)')
+    r = _command(sub, 'report', help='kinematics report of the arm (text)')
     r.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     r.add_argument('--tier', default=DEFAULT_TIER, choices=TIER_NAMES)
     return parser
@@ -62,7 +67,7 @@ def _namespace_option(parser):
 
 def _ros_parsers(sub):
     def add(name, help_text):
-        p = sub.add_parser(name, help=help_text)
+        p = _command(sub, name, help=help_text)
         p.add_argument('--timeout', type=float, default=10.0, help='seconds (default 10)')
         p.add_argument('--geometry', metavar='FILE',
                        help='arm geometry YAML of the running stack (default: embedded arm)')
@@ -89,7 +94,7 @@ def _ros_parsers(sub):
     s = add('scene', 'simulator scenes')
     s.add_argument('action', choices=['load'])
     s.add_argument('file')
-    b = sub.add_parser('bringup', help='start the nodes as child processes (Ctrl-C stops)')
+    b = _command(sub, 'bringup', help='start the nodes as child processes (Ctrl-C stops)')
     b.add_argument('--sim', action='store_true', help='with the simulator')
     b.add_argument('--scene', help='scene YAML for the simulator')
     b.add_argument('--can', action='store_true', help='with the CAN driver (can_driver)')
@@ -100,7 +105,7 @@ def _ros_parsers(sub):
     b.add_argument('--view', action='store_true',
                    help='serve the live 3D view for Foxglove on ws://127.0.0.1:8765')
     _namespace_option(b)
-    rec = sub.add_parser('record', help='record topics to a rosbag2 bag (MCAP; Ctrl-C stops)')
+    rec = _command(sub, 'record', help='record topics to a rosbag2 bag (MCAP; Ctrl-C stops)')
     rec.add_argument('bag', metavar='DIR', help='bag folder to create')
     rec.add_argument('--topics', nargs='+', metavar='TOPIC', default=[],
                      help='topics to record (default: every topic in the namespace)')
@@ -109,15 +114,15 @@ def _ros_parsers(sub):
     rec.add_argument('--duration', type=float, default=0.0, metavar='S',
                      help='stop after S seconds (default: until Ctrl-C)')
     _namespace_option(rec)
-    v = sub.add_parser('view', help='the arm live in Foxglove (WebSocket on 127.0.0.1; Ctrl-C '
-                       'stops)')
+    v = _command(sub, 'view', help='the arm live in Foxglove (WebSocket on 127.0.0.1; Ctrl-C '
+                 'stops)')
     v.add_argument('--port', type=int, default=8765, help='0: any free port (default 8765)')
     v.add_argument('--rate', type=float, default=30.0, help='scene updates [Hz], 1 to 60')
     v.add_argument('--source', choices=['controller', 'sim_node'], default='controller',
                    help="whose arm state: the controller's estimate or the simulator's truth")
     _namespace_option(v)
-    bag = sub.add_parser('bag', help='rosbag2 bags: info (JSON), repair a killed recording, '
-                         'plot a run (PNG)')
+    bag = _command(sub, 'bag', help='rosbag2 bags: info (JSON), repair a killed recording, '
+                   'plot a run (PNG)')
     bag.add_argument('action', choices=['info', 'repair', 'plot'])
     bag.add_argument('bag', metavar='DIR')
     bag.add_argument('--out', metavar='PNG', help='plot: the image (default: DIR.png)')

@@ -22,6 +22,7 @@ from ruamel.yaml import YAML
 
 from .mcap_file import McapPart
 from .types import definition
+from .verify import scan_file
 
 _DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 BAG_VERSION = 9
@@ -199,7 +200,6 @@ class SplitBagWriter:
 
 def part_has_messages(folder):
     """Whether the open part in ``folder`` (``NAME_N/``) holds at least one complete message."""
-    from .verify import scan_file
     file = Path(folder) / (Path(folder).name + '.mcap')
     try:
         return file.is_file() and bool(scan_file(file).messages)

@@ -45,13 +45,13 @@ class TopicLosses:
         """Note a message with publication ``sequence`` (None: unknown) sent at ``stamp`` [ns]."""
         last = self._last_sequence
         self._last_sequence, previous_stamp, self._last_stamp = sequence, self._last_stamp, stamp
-        if sequence is None or last is None or sequence == last + 1:
+        if sequence is None or last is None or sequence == last + 1 or self.interleaved:
             return
-        if sequence <= last or not self._single_publisher():
-            # Another writer (a second publisher, or one restarted): its numbers are its own.
-            self.interleaved = self.interleaved or sequence > last
-            return
-        if self.interleaved:
+        if sequence <= last:
+            return          # a restarted writer numbers from 1 again: a new baseline
+        if not self._single_publisher():
+            # The numbers of two writers interleave: a jump is the other one's, not a loss.
+            self.interleaved = True
             return
         missing = sequence - last - 1
         self.gap_total += missing

@@ -14,7 +14,9 @@ No storage library's exception leaves this module: each becomes a line in ``dama
 """
 
 import dataclasses
+import errno
 import io
+import os
 import struct
 
 from mcap.data_stream import ReadDataStream
@@ -23,6 +25,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message, MessageIndex, Schema
 from mcap.stream_reader import breakup_chunk
 
+MAX_FILE_BYTES = 4 << 30            # 4 GiB; a 30 s file of the stack is a few MiB
 MAGIC = b'\x89MCAP0\r\n'
 _KNOWN = frozenset(int(op) for op in Opcode)
 _RECORD_HEAD = 9                    # opcode (1 byte) and content length (uint64)
@@ -136,8 +139,13 @@ def _problem(exc):
 def scan_file(path):
     """Read the MCAP file ``path`` whole and check it; return a :class:`FileScan`.
 
-    Raises ``OSError`` only when the file cannot be read at all.
+    Raises ``OSError`` when the file cannot be read at all, or is larger than MAX_FILE_BYTES
+    (the walk and a repair hold the file in memory; the recorder's files are far smaller).
     """
+    size = os.path.getsize(path)
+    if size > MAX_FILE_BYTES:
+        raise OSError(errno.EFBIG, 'larger than %d GiB (%d bytes): not checked; split it first'
+                      % (MAX_FILE_BYTES >> 30, size), str(path))
     with open(path, 'rb') as f:
         data = f.read()
     scan = _Walk(path, data).run()
