@@ -385,7 +385,7 @@ def test_cli_move_state_stop(stack):
 
 @pytest.mark.ros
 def test_a_move_slowed_by_a_starved_loop_says_why(stack):
-    # The controller gets 20 ms of every 100 (SIGSTOP for the rest): its late cycles advance
+    # The controller gets 10 ms of every 100 (SIGSTOP for the rest): its late cycles advance
     # the motion by 3 periods at most, so the move falls behind its plan; the answer must say
     # that, with the loop's rate, and diagnostics must warn meanwhile.
     import signal
@@ -403,26 +403,33 @@ def test_a_move_slowed_by_a_starved_loop_says_why(stack):
     def starve():
         while not done.is_set():
             os.kill(pid, signal.SIGSTOP)
-            done.wait(0.08)
+            done.wait(0.09)
             os.kill(pid, signal.SIGCONT)
-            done.wait(0.02)
+            done.wait(0.01)
     thread = threading.Thread(target=starve, daemon=True)
-    thread.start()
+    seen = len(stack.commands)
+    # The command's 5 s are for finding move_to (2 to 3.3 s were measured here for a new
+    # process) and then beyond the plan of about 2.2 s; the move, starved from its first moving
+    # command on, advances some 20 ms of every 100 and needs about 11 s.
+    proc = subprocess.Popen([shutil.which('dsbeam'), 'move', '--length', '0.3', '--a', '0',
+                             '0', '--b', '0', '0', '--timeout', '5'],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        proc = subprocess.Popen([shutil.which('dsbeam'), 'move', '--length', '0.3', '--a', '0',
-                                 '0', '--b', '0', '0', '--timeout', '2'],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert spin_until(stack.executor, lambda: proc.poll() is not None or any(
+            any(c.velocity) for c in stack.commands[seen:]), 30.0)
+        thread.start()
         assert spin_until(stack.executor, lambda: proc.poll() is not None, 60.0)
     finally:
         done.set()
-        thread.join(timeout=5.0)
+        if thread.is_alive():
+            thread.join(timeout=5.0)
         os.kill(pid, signal.SIGCONT)
     out = json.loads(proc.stdout.read().strip().splitlines()[-1])
     assert proc.returncode == 1 and not out['success'] and out['error_code'] == -6, out
     assert 'the control loop ran at' in out['message'] and 'slowed' in out['message'], out
     loop = out['loop']
     assert loop['recent_rate_hz'] < 0.8 * loop['configured_rate_hz'], loop
-    assert loop['motion_time_lost_s'] > 0.5, loop       # of about 3 s at 68 % lost
+    assert loop['motion_time_lost_s'] > 0.5, loop       # of about 7 s at 80 % lost
     assert any('control loop runs at' in w for w in warnings), warnings
 
 

@@ -84,23 +84,23 @@ def core_timing(repeats):
 
 
 def cycle_allocations(cycles=2000):
-    """Python memory a control cycle allocates, as the node runs it (core step, message fill).
+    """Python memory a control cycle allocates, as the node runs it (core step, command bytes).
 
     A ControllerCore moving back and forth between two goals with ideal feedback, and the
-    node's RackCommand filled from each set-point (the publish itself is rclpy's C code; the
-    goals are planned between the measured cycles, as the node plans them off the loop). Per
+    node's RackCommand encoded from each set-point (stream_codec; the publish itself is rclpy's
+    C code; the goals are planned between the measured cycles, as the node plans them off the
+    loop). Per
     cycle: the peak of tracemalloc's traced memory above its level at the start of the cycle
     (what the cycle allocates at most at one time, freed again by its end), as the median and
     maximum over the cycles, and the net change of Python's allocated blocks per cycle over
     them all (a retained allocation would show as a positive figure).
     """
     from dsbeam_control.controller.core import DRIVE_ENABLED, ControllerCore, Limits
-    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
-
-    from dsbeam_msgs.msg import RackCommand
+    from dsbeam_control.kinematics import RACK_NAMES, ArmGeometry, rack_lengths_exact
+    from dsbeam_control.stream_codec import Encoder
     g = ArmGeometry.default()
     core = ControllerCore(g, 500.0, Limits(0.05, 0.5, 10.0))
-    msg = RackCommand()
+    encoder = Encoder('dsbeam_base', RACK_NAMES)
     goals = ([0.3, 0.0, 5.0, 2.0, 10.0], [0.2, 3.0, -4.0, -10.0, 5.0])
     clock = np.zeros(1)          # the cycle time [s] (an array: no float object per cycle)
     moves = np.zeros(1)
@@ -118,9 +118,8 @@ def cycle_allocations(cycles=2000):
             q, v, a = command
             core.on_feedback(q, now)              # an ideal drive: at the command at once
             core.on_drive_status(DRIVE_ENABLED, False, 'following', now)
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(now * 1e9),
-                                                                    1_000_000_000)
-            msg.position, msg.velocity, msg.acceleration = q.tolist(), v.tolist(), a.tolist()
+            sec, nanosec = divmod(int(now * 1e9), 1_000_000_000)
+            encoder.encode(sec, nanosec, q, v, a)
 
     core.on_drive_status(DRIVE_ENABLED, False, 'following', 0.0)
     core.on_feedback(rack_lengths_exact(g, [0.2, 0, 0, 0, 0]), 0.0)

@@ -6,10 +6,13 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 from dsbeam_control.controller.loop import (
     SWITCH_INTERVAL,
     DeadlineLoop,
+    PeriodicTasks,
+    StopSignal,
     set_realtime_priority,
     share_interpreter_lock_promptly,
 )
@@ -223,3 +226,55 @@ def test_the_switch_interval_is_shortened_never_lengthened():
         assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL / 2, abs=1.5e-6)
     finally:
         sys.setswitchinterval(before)
+
+
+class _Clock:
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_periodic_tasks_run_each_at_its_own_period_from_one_cycle():
+    clock, calls = _Clock(), []
+    tasks = PeriodicTasks([(0.02, lambda: calls.append('state')),
+                           (0.1, lambda: calls.append('status')),
+                           (1.0, lambda: calls.append('diagnostics'))], clock)
+    assert tasks.period == 0.02
+    for _ in range(100):          # 2 s of cycles, each a little early or late
+        tasks()
+        clock.now += 0.02 + (0.001 if len(calls) % 3 else -0.001)
+    assert calls.count('state') == 100
+    assert calls.count('status') in (20, 21) and calls.count('diagnostics') in (2, 3)
+
+
+def test_periodic_tasks_after_a_stall_run_once_then_keep_their_period():
+    clock, calls = _Clock(), []
+    tasks = PeriodicTasks([(0.02, lambda: calls.append(clock.now))], clock)
+    tasks()
+    clock.now += 1.0              # a stall of 50 periods: no burst of catch-up runs after it
+    for _ in range(5):
+        tasks()
+        clock.now += 0.02
+    assert len(calls) == 6
+    assert np.allclose(np.diff(calls[1:]), 0.02)
+
+
+@pytest.mark.parametrize('tasks', [[], [(0.0, print)], [(-1.0, print)], [(float('nan'), print)]])
+def test_periodic_tasks_need_positive_periods(tasks):
+    with pytest.raises(ValueError, match='periods > 0'):
+        PeriodicTasks(tasks)
+
+
+def test_stop_signal_wakes_a_wait_at_once_and_every_later_one():
+    signal = StopSignal()
+    assert not signal.is_set() and not signal.wait(0.01)
+    woke = []
+    waiter = threading.Thread(target=lambda: woke.append(signal.wait(30.0)))
+    waiter.start()
+    signal.set()
+    signal.set()                    # a second set changes nothing
+    waiter.join(timeout=30.0)
+    assert woke == [True] and signal.is_set()
+    assert signal.wait(30.0) and signal.wait(-1.0)     # at once, for every later wait

@@ -173,3 +173,26 @@ def test_preparations_run_ahead_of_requests_and_again_in_a_restarted_worker():
         assert future.result() == 1             # the new worker prepared the table again
     finally:
         o.close()
+
+
+def test_every_answer_calls_on_done_after_its_future_holds_it():
+    # The controller's executor waits on its entities, not on these Futures: on_done (a guard
+    # condition's trigger there) must follow every answer and error, with the Future done.
+    seen = []
+    offload = Offload(on_done=lambda: seen.append(future.done() if future else None))
+    try:
+        future = None
+        future = offload.submit(os.getpid)
+        _wait(future)
+        deadline = time.monotonic() + 60.0
+        while len(seen) < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        failing = offload.submit(int, 'not a number')
+        future = failing
+        _wait(failing)
+        while len(seen) < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen == [True, True]
+        assert isinstance(failing.exception(), ValueError)
+    finally:
+        offload.close()

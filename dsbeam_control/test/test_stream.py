@@ -16,7 +16,7 @@ from dsbeam_control.kinematics.contact import SETTLE_ARC, PointContact
 from dsbeam_control.kinematics.obstacles import Cylinder
 from dsbeam_control.kinematics.racks import ExactRacksFloats, exact_lengths
 from dsbeam_control.kinematics.statics import solve_statics
-from dsbeam_control.kinematics.stream import RackStream
+from dsbeam_control.kinematics.stream import TRACK_REANCHOR, RackStream
 from kin_helpers import random_configurations
 
 
@@ -68,6 +68,35 @@ def test_rack_stream_follows_full_solves_along_smooth_paths(geometry, rng):
             assert np.max(np.abs(rack_lengths_exact(geometry, x) - q)) < 1e-7
             assert abs(residual) < 1e-7 and np.max(np.abs(vector)) < 1e-7
         assert stream.anchors <= 2 + len(path) // stream.reanchor_every
+
+
+def test_rack_sets_a_state_rate_apart_converge_like_full_solves(geometry, rng):
+    # Rack sets 50 Hz apart along moves at the rack speed limit (up to 1 mm per update, where
+    # update() re-anchors at nearly every step): track() stands in for that full solve per
+    # update (what the simulator's and the controller's states took before) and must give its
+    # answer within the state's budget: 5e-7 m of rack, as for its tip (shape_steps; a
+    # fifteenth of an encoder count), with an anchor (a full solve) for a small share of the
+    # updates. (A chord's fixed point from an anchor millimetres away is off the solution by
+    # 1e-8 m mostly, by up to 1e-7 m at short L and strong bends, where the rack map is
+    # ill-conditioned: the module docstring.)
+    updates = anchors = 0
+    for _ in range(4):
+        stream = RackStream(geometry, reanchor_step=TRACK_REANCHOR)
+        path = _smooth_path(geometry, rng, step=1e-3)
+        previous = None
+        for x_true in path:
+            q = rack_lengths_exact(geometry, x_true)
+            x, residual, vector = stream.track(q)
+            # The full solve an anchor takes, from the previous estimate, on the same rack map.
+            full = configuration_from_racks(geometry, q, nodes=stream.nodes, tol=1e-10,
+                                            initial=previous)
+            bound = 5e-7
+            assert np.max(np.abs(exact_lengths(geometry, x, stream.nodes) - exact_lengths(
+                geometry, full.x, stream.nodes))) < bound
+            assert abs(residual - full.residual) < bound
+            previous = x
+        updates, anchors = updates + len(path), anchors + stream.anchors
+    assert anchors <= 0.25 * updates, (anchors, updates)
 
 
 def test_rack_stream_reanchors_on_a_jump_and_reports_inconsistency(geometry):

@@ -99,8 +99,9 @@ def shortcut_accuracy(geometry, scene_text, seconds):
     against cold solves (contact point, force, tip); the 64-step statics grid against 256.
     """
     from dsbeam_control.kinematics import shape
+    from dsbeam_control.kinematics.shape import shape_steps
     from dsbeam_control.kinematics.statics import solve_statics
-    from dsbeam_sim_node.arm_model import CONTACT_TOL, STATICS_TOL, shape_steps
+    from dsbeam_sim_node.arm_model import CONTACT_TOL, STATICS_TOL
     rng = np.random.default_rng(7)
     reference = make_tier('reference')
     tip = 0.0

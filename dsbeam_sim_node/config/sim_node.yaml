@@ -3,6 +3,7 @@
   ros__parameters:
     geometry_file: ''          # empty: the embedded default arm of dsbeam_control
     rate: 250.0                # servo step and /joint_states [Hz]
+    loop_priority: 0           # SCHED_FIFO priority of the servo loop thread; 0: off
     state_rate: 50.0           # ground-truth arm state [Hz]
     visual_rate: 10.0          # path and markers [Hz]
     watchdog_timeout: 0.2      # command stream timeout [s]

@@ -9,32 +9,18 @@
 """
 
 import dataclasses
-import math
 
 import numpy as np
 from dsbeam_control.kinematics import KinematicsError, make_tier
 from dsbeam_control.kinematics.configuration import check_configuration
-from dsbeam_control.kinematics.shape import tip_pose_3d, tip_pose_planar
+from dsbeam_control.kinematics.shape import tip_pose_planar
 from dsbeam_control.kinematics.snapshot import ArmSnapshot
 from dsbeam_control.kinematics.statics import solve_statics
-from dsbeam_control.kinematics.stream import RackStream
-from dsbeam_control.kinematics.tiers import is_planar
+from dsbeam_control.kinematics.stream import TRACK_REANCHOR, RackStream
+from dsbeam_control.kinematics.tiers import tip_pose_streamed
 
 BACKBONE_SAMPLES = 21
 _NO_TENSIONS = np.zeros(0)
-# Magnus steps of the 3D tip, chosen per configuration: the fourth-order error is measured to
-# follow 0.006 L^4 |b| max|u| / steps^4 (exact for b = 0), so steps = L (1.2e4 |b| max|u|)^(1/4)
-# keeps it near 5e-7 m (a fifteenth of an encoder count), between 2 and 16 steps (the strongest
-# 3D bends reach the cap with 4e-7 m). Planar configurations take the exact closed form.
-SHAPE_MAX_STEPS = 16
-
-
-def shape_steps(x):
-    """Magnus steps for the tip of configuration x (5,) to about 5e-7 m."""
-    length, ax, ay, bx, by = (float(v) for v in x)
-    b = math.hypot(bx, by)
-    u = max(math.hypot(ax, ay), math.hypot(ax + bx * length, ay + by * length))
-    return int(min(SHAPE_MAX_STEPS, max(2, math.ceil(length * (1.2e4 * b * u) ** 0.25))))
 # Statics convergence on the tip [m]: a hundredth of the contact tolerance and ~1/800 of an
 # encoder count (the library's default, 1e-9 m, costs an extra fixed-point iteration per solve).
 STATICS_TOL = 1e-7
@@ -46,8 +32,11 @@ CONTACT_TOL = 1e-6
 class ArmModel:
     """Evaluates the arm for a scene; keeps the last good snapshot for invalid rack sets."""
 
-    def __init__(self, geometry, scene):
+    def __init__(self, geometry, scene, tracking=False):
         self.geometry = geometry
+        # tracking: evaluated further apart than a servo step (at a state rate below it), so
+        # every evaluation converges by chord steps (RackStream.track) instead of taking one.
+        self.tracking = tracking
         self.set_scene(scene)
 
     def set_scene(self, scene):
@@ -57,7 +46,9 @@ class ArmModel:
         self._ignored = tuple(self.ignored)
         self.last_good = None
         self._statics = None   # last statics solution: the warm start of the next
-        self._stream = RackStream(self.geometry)   # the kinematic physics' configuration
+        # The kinematic physics' configuration.
+        self._stream = (RackStream(self.geometry, reanchor_step=TRACK_REANCHOR) if self.tracking
+                        else RackStream(self.geometry))
         self._shape_tier = make_tier('planar' if scene.planar else 'exact_3d')
 
     def backbone(self, snapshot):
@@ -71,9 +62,7 @@ class ArmModel:
         # The shape tier's tip, called directly: the stream hands over checked floats, and the
         # tier's argument handling costs as much as a planar tip here.
         check_configuration(self.geometry, x)
-        if self.scene.planar or is_planar(x):
-            return tip_pose_planar(x)
-        return tip_pose_3d(x, shape_steps(x))
+        return tip_pose_planar(x) if self.scene.planar else tip_pose_streamed(x)
 
     def evaluate(self, racks):
         """Return the snapshot for rack positions ``racks`` (6,).
@@ -91,8 +80,9 @@ class ArmModel:
 
     def _evaluate(self, racks):
         # The racks move little between evaluations: the unloaded configuration by one chord
-        # step per rack set, exact to well below an encoder count (kinematics/stream.py).
-        x, residual, vector = self._stream.update(racks)
+        # step per rack set, or a few to convergence at a state rate (kinematics/stream.py).
+        stream = self._stream
+        x, residual, vector = stream.track(racks) if self.tracking else stream.update(racks)
         if self.physics == 'kinematic':
             tip_p, tip_r = self._tip_pose(x)
             # The backbone is sampled on demand (visual rate), see backbone().

@@ -2,7 +2,7 @@
 
 Same interfaces as the CAN driver, so the controller cannot tell them apart:
 
-- subscribes ``rack_command`` (dsbeam_msgs/RackCommand);
+- reads ``rack_command`` (dsbeam_msgs/RackCommand);
 - publishes ``joint_states`` (sensor_msgs/JointState, six racks) at ``rate`` and
   ``drive_status`` (dsbeam_msgs/DriveStatus, on change and at 10 Hz);
 - serves ``drive/{enable,disable,stop,recover}`` (dsbeam_msgs/Command).
@@ -11,6 +11,12 @@ The simulator adds its ground truth: ``~/arm_state`` (dsbeam_msgs/ArmState, load
 ``~/backbone`` (nav_msgs/Path), ``~/markers`` (visualization_msgs/MarkerArray) in dsbeam_base,
 and ``~/load_scene`` (dsbeam_msgs/LoadScene), served by a companion node on its own thread
 (``SceneServices``): files are never read on the thread of the servo loop.
+
+The servo loop runs on a thread of its own, woken at absolute deadlines (DeadlineLoop, as the
+controller's): each step takes the rack commands that arrived (polled.py), steps the servos and
+publishes ``joint_states``. The lower-rate work (arm state, visuals, status) runs on a second
+thread (PeriodicTasks); the executor only serves the requests; all share one lock with the
+servo loop. The arm state and the visuals are computed again only when the racks moved.
 """
 
 import collections
@@ -18,8 +24,14 @@ import threading
 import time
 
 import numpy as np
+from dsbeam_control.controller.loop import (
+    MAX_PRIORITY,
+    DeadlineLoop,
+    PeriodicTasks,
+    share_interpreter_lock_promptly,
+)
 from dsbeam_control.drive.commands import CommandError, RackCommandValidator
-from dsbeam_control.drive.sources import CommandInbox, stamp_seconds
+from dsbeam_control.drive.sources import CommandInbox
 from dsbeam_control.drive.state import DriveStateMachine, StepGuard
 from dsbeam_control.kinematics import (
     RACK_NAMES,
@@ -36,7 +48,9 @@ from dsbeam_control.node_tools import (
     run_node,
 )
 from dsbeam_control.parameters import Param, declare_table
+from dsbeam_control.polled import PolledSubscription
 from dsbeam_control.ros_msgs import arm_state_msg, path_msg
+from dsbeam_control.stream_codec import Decoder, Encoder
 from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
@@ -49,12 +63,15 @@ from .markers import arm_markers
 from .scene import Scene, SceneError, load_scene_file, parse_scene
 from .servo import RealTimeSteps, ServoBank, ServoParameters
 
+STATUS_PERIOD = 0.1  # [s] drive_status besides every change
 MAX_CATCH_UP = 2.0   # [s] of servo steps a late tick may owe (their cost stays bounded)
 
 # Read at start-up only (the servo model and timers are built from them) but watchdog_timeout.
 SIM_PARAMETERS = (
     Param('geometry_file', '', 'arm geometry YAML; empty: the embedded default arm'),
     Param('rate', 250.0, 'servo step and joint_states rate [Hz]', 10.0, 2000.0),
+    Param('loop_priority', 0, 'SCHED_FIFO priority of the servo loop thread; 0: normal '
+          'scheduling; refused by the system: normal scheduling and a warning', 0, MAX_PRIORITY),
     Param('state_rate', 50.0, 'arm state rate [Hz]', 1.0, 500.0),
     Param('visual_rate', 10.0, 'path/markers rate [Hz]', 0.1, 60.0),
     Param('watchdog_timeout', 0.2, 'command timeout [s]', 0.01, 10.0, read_only=False),
@@ -73,7 +90,12 @@ class SimNode(GuardedNode):
 
     def __init__(self):
         self.drive = None      # built once the parameters are read
+        self._loop = None
         super().__init__('sim_node')
+        # The servo loop runs on its own thread; the callbacks share its state under this lock.
+        self._lock = threading.RLock()
+        self.serialize_callbacks(self._lock)
+        share_interpreter_lock_promptly()
         values = declare_table(self, SIM_PARAMETERS, self._apply_parameter)
         resume, jump, inconsistency = declare_drive_guards(self)
         try:
@@ -88,7 +110,8 @@ class SimNode(GuardedNode):
                 scene = load_scene_file(scene_file)
             except SceneError as exc:
                 raise SystemExit('sim_node: %s' % exc) from None
-        self.model = ArmModel(self.geometry, scene)
+        self.model = ArmModel(self.geometry, scene,
+                              tracking=values['state_rate'] < values['rate'])
         length = values['initial_length']
         start = rack_lengths_exact(self.geometry, [length, 0, 0, 0, 0])
         g = self.geometry
@@ -111,7 +134,9 @@ class SimNode(GuardedNode):
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
         self.path_pub = self.create_publisher(Path, '~/backbone', 10)
         self.marker_pub = self.create_publisher(MarkerArray, '~/markers', 10)
-        self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
+        # Taken raw by the servo loop and decoded without message objects (stream_codec.py).
+        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True)
+        self._decode = Decoder()
         for name in ('enable', 'disable', 'stop', 'recover'):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))
         self._calls = collections.deque()     # work handed to this thread (SceneServices)
@@ -119,11 +144,26 @@ class SimNode(GuardedNode):
 
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
-        self.create_timer(self.dt, self._step)
-        self.create_timer(1.0 / values['state_rate'], self._publish_state)
-        self.create_timer(1.0 / values['visual_rate'], self._publish_visuals)
-        self.create_timer(0.1, self._publish_status)
-        self._joint_msg = JointState(name=list(RACK_NAMES))
+        self._state = (None, None)       # (snapshot, its ArmState) last published
+        self._visuals = (None, None, None)   # (snapshot, Path, MarkerArray) last published
+        self._publish_loop = None
+        self._joint_encoder = Encoder('', RACK_NAMES)
+        self._no_tensions = np.zeros(6)
+        self._loop = DeadlineLoop(
+            self.dt, self._step, name='servo_loop', lock=self._lock,
+            on_error=lambda exc: self.report_callback_error('servo loop', exc),
+            priority=values['loop_priority'], capacity=1000).start()
+        if self._loop.priority_refused:
+            self.get_logger().warning('%s: the servo loop runs with normal scheduling'
+                                      % self._loop.priority_refused)
+        # The lower-rate work on a thread of its own, not on the executor (polled.py says why).
+        tasks = PeriodicTasks([(1.0 / values['state_rate'], self._publish_state),
+                               (1.0 / values['visual_rate'], self._publish_visuals),
+                               (STATUS_PERIOD, self._publish_status)])
+        self._publish_loop = DeadlineLoop(
+            tasks.period, tasks, name='publish_loop',
+            on_error=lambda exc: self.report_callback_error('publish loop', exc),
+            capacity=100).start()
         self.get_logger().info('sim_node ready: scene "%s", physics %s (%s)'
                                % (scene.name, self.model.physics, self.model.physics_reason))
 
@@ -137,22 +177,21 @@ class SimNode(GuardedNode):
     def _now(self):
         return time.monotonic()
 
-    def _on_command(self, msg, info):
-        # The newest command wins: the servos take one set-point per step, so commands faster
-        # than the servo rate are checked (and counted) only when a step uses them.
-        self.inbox.put(msg, info)
+    def _on_command(self, raw, info):
+        try:
+            self.inbox.put(self._decode(raw), info)
+        except ValueError as exc:
+            self._refuse(exc)
 
     def _apply_command(self, msg):
         try:
-            positions, velocities = self.validate(msg.name, msg.position, msg.velocity,
-                                                  msg.acceleration)
+            positions, velocities = self.validate(msg.name, msg.first, msg.second, msg.third)
         except CommandError as exc:
             return self._refuse(exc)
         offset = float(np.max(np.abs(positions - self.servos.rack)))
         # The step guard uses the sender's velocities only when it sent them.
         ok, code, reason = self.drive.accept_command(
-            self._now(), offset, positions, velocities if len(msg.velocity) else None,
-            stamp_seconds(msg.header))
+            self._now(), offset, positions, velocities if len(msg.second) else None, msg.stamp)
         if ok:
             self.servos.command(positions, velocities)
         elif code == ErrorCode.OUT_OF_LIMITS:   # a jump; disabled or in fault, commands are ignored
@@ -165,6 +204,9 @@ class SimNode(GuardedNode):
 
     def _step(self):
         self._run_calls()
+        # The newest command wins: the servos take one set-point per step, so commands faster
+        # than the servo rate are checked (and counted) only when a step uses them.
+        self._commands.take(self._on_command)
         msg, refused = self.inbox.take()
         if refused is not None:
             self._refuse(refused)
@@ -173,51 +215,69 @@ class SimNode(GuardedNode):
         now = self._now()
         # The drives run in real time: the steps a late tick missed are taken one tick later,
         # towards the newest command (RealTimeSteps), so simulated racks do not lag the clock.
-        # A tick after a stall of this process judges no watchdog: the commands that came
-        # meanwhile wait in the queue until the executor takes them, after this tick. Merely
-        # late ticks (jitter, a loaded machine) do judge it: under sustained load every tick is
-        # a little late, and a dead command source must still trip the watchdog.
+        # A tick after a stall of this process judges no watchdog: the gap is this process's
+        # own stall, not the command source's. Merely late ticks (jitter, a loaded machine) do
+        # judge it: under sustained load every tick is a little late, and a dead command source
+        # must still trip the watchdog.
         steps = self._real_time.steps(now)
         if (not self._real_time.stalled and self.drive.check_watchdog(now)) or (
                 not self.drive.moving):
             self.servos.hold()
         for _ in range(steps):
             self.servos.step(self.dt)
-        msg = self._joint_msg
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.position = self.servos.measured().tolist()
-        msg.velocity = self.servos.velocity.tolist()
-        msg.effort = (self.snapshot.tensions.tolist() if len(self.snapshot.tensions) == 6
-                      else [0.0] * 6)
-        self.joint_pub.publish(msg)
+        tensions = self.snapshot.tensions
+        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+        self.joint_pub.publish(self._joint_encoder.encode(
+            sec, nanosec, self.servos.measured(), self.servos.velocity,
+            tensions if len(tensions) == 6 else self._no_tensions))
         if (self.drive.state, self.drive.watchdog_tripped) != self._last_status:
             self._publish_status()
 
     def _publish_state(self):
-        self.snapshot = self.model.evaluate(self.servos.rack)
-        self.state_pub.publish(arm_state_msg(self.snapshot, self.get_clock().now().to_msg()))
+        stamp = self.get_clock().now().to_msg()
+        with self.callback_section():
+            snapshot, msg = self._state
+            if snapshot is not self.snapshot or not np.array_equal(self.servos.rack,
+                                                                   snapshot.racks):
+                # The racks moved (or a scene was loaded): evaluate the model again.
+                self.snapshot = snapshot = self.model.evaluate(self.servos.rack.copy())
+                msg = arm_state_msg(snapshot, stamp)
+                self._state = snapshot, msg
+        msg.header.stamp = stamp
+        self.state_pub.publish(msg)
 
     def _publish_visuals(self):
+        # Outside the loop's lock: the snapshot is never mutated, only replaced, and the scene
+        # it was evaluated in is read once.
+        if not (self.path_pub.get_subscription_count()
+                or self.marker_pub.get_subscription_count()):
+            return        # nobody looks: not built (on the next look, at once)
         stamp = self.get_clock().now().to_msg()
-        backbone, frames = self.model.backbone(self.snapshot)
-        self.path_pub.publish(path_msg(backbone, stamp))
-        self.marker_pub.publish(arm_markers(self.geometry, self.snapshot.x, backbone, frames,
-                                            self.model.scene, stamp))
+        snapshot, path, markers = self._visuals
+        if snapshot is not self.snapshot:
+            snapshot, scene = self.snapshot, self.model.scene
+            backbone, frames = self.model.backbone(snapshot)
+            path = path_msg(backbone, stamp)
+            markers = arm_markers(self.geometry, snapshot.x, backbone, frames, scene, stamp)
+            self._visuals = snapshot, path, markers
+        _restamp(path, markers, stamp)
+        self.path_pub.publish(path)
+        self.marker_pub.publish(markers)
 
     def _publish_status(self):
-        msg = DriveStatus()
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.header.frame_id = 'dsbeam_base'
-        msg.state = int(self.drive.state)
-        msg.name = list(RACK_NAMES)
-        msg.rack_state = [int(self.drive.state)] * 6
-        msg.rack_error_code = [0] * 6
-        msg.watchdog_tripped = self.drive.watchdog_tripped
-        msg.bus_load = 0.0
-        msg.message = self.drive.message + command_sources_warning(
-            self, 'rack_command', self.inbox.sources.live(self._now()))
-        self.status_pub.publish(msg)
-        self._last_status = (self.drive.state, self.drive.watchdog_tripped)
+        # From the publish loop, the servo loop (on a change) and the services: the lock keeps
+        # the state and the flags read together.
+        with self.callback_section():
+            state, tripped = self.drive.state, self.drive.watchdog_tripped
+            message = self.drive.message + command_sources_warning(
+                self, 'rack_command', self.inbox.sources.live(self._now()))
+            msg = DriveStatus(state=int(state), name=list(RACK_NAMES),
+                              rack_state=[int(state)] * 6, rack_error_code=[0] * 6,
+                              watchdog_tripped=tripped, bus_load=0.0, message=message)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            msg.header.frame_id = 'dsbeam_base'
+            self.status_pub.publish(msg)
+            self._last_status = (state, tripped)
 
     def _drive_service(self, name):
         def handle(request, response):
@@ -226,6 +286,13 @@ class SimNode(GuardedNode):
             self._publish_status()
             return response
         return handle
+
+    def destroy_node(self):
+        """Stop the servo and publish loops before the node goes."""
+        for loop in (self._loop, self._publish_loop):
+            if loop is not None:
+                loop.stop()
+        return super().destroy_node()
 
     def on_servo_thread(self, fn, timeout=5.0):
         """Run ``fn()`` on the thread of the servo loop, at its next step; its result.
@@ -250,7 +317,7 @@ class SimNode(GuardedNode):
         previous = self.model.scene
         self.model.set_scene(scene)
         try:
-            self.snapshot = self.model.evaluate(self.servos.rack)
+            self.snapshot = self.model.evaluate(self.servos.rack.copy())
         except KinematicsError as exc:
             self.model.set_scene(previous)
             return False, ErrorCode.INVALID_SCENE, (
@@ -262,6 +329,15 @@ class SimNode(GuardedNode):
         """(running scene name, physics, physics reason, ignored keys) (servo thread)."""
         m = self.model
         return m.scene.name, m.physics, m.physics_reason, list(m.ignored)
+
+
+def _restamp(path, markers, stamp):
+    """Stamp a backbone Path (and its poses) and a MarkerArray with ``stamp``."""
+    path.header.stamp = stamp
+    for pose in path.poses:
+        pose.header.stamp = stamp
+    for marker in markers.markers:
+        marker.header.stamp = stamp
 
 
 class _Call:

@@ -7,7 +7,8 @@ from dsbeam_control.kinematics import (
     make_tier,
     rack_lengths_exact,
 )
-from dsbeam_sim_node.arm_model import ArmModel, shape_steps
+from dsbeam_control.kinematics.shape import shape_steps
+from dsbeam_sim_node.arm_model import ArmModel
 from dsbeam_sim_node.scene import Scene
 
 GEOMETRY = ArmGeometry.default()

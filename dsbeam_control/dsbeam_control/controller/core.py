@@ -462,8 +462,8 @@ class ControllerCore:
             self.mode, self.message = Mode.FEEDBACK_LOST, (
                 'the second source is gone: resuming at the next joint_states')
         # A cycle that comes late (this process was not running, on a loaded machine) judges
-        # no timeout: the feedback and drive status that came meanwhile are still queued and
-        # are taken after it; the next cycle judges them.
+        # no timeout: the gap is this process's own stall, not the feedback's; the next cycle
+        # judges them.
         elapsed = self.dt if self._last_cycle is None else now - self._last_cycle
         self._last_cycle = now
         self._otg.delta_time = min(max(elapsed, 0.0), MAX_ADVANCE_PERIODS * self.dt)

@@ -4,8 +4,9 @@
   ``~/follow_trajectory`` (dsbeam_msgs/FollowTaskTrajectory), ``~/target`` (dsbeam_msgs/TaskGoal,
   streaming: the latest wins, dropped after ``target_timeout``);
 - ``~/forward_kinematics`` and ``~/inverse_kinematics`` model queries;
-- subscribes ``joint_states`` and ``drive_status``; publishes ``rack_command`` every cycle (from
-  a thread woken at absolute deadlines, or with ``loop:=timer`` from an rclpy timer), the
+- reads ``joint_states`` and ``drive_status`` (taken by the cycle itself); publishes
+  ``rack_command`` every cycle (from a thread woken at absolute deadlines, or with
+  ``loop:=timer`` from an rclpy timer), the
   estimated ``~/arm_state`` (dsbeam_msgs/ArmState) and ``diagnostics`` (rate, jitter, overruns,
   stalls, the loop's scheduling, lateness and lock wait, mode, goal) on every mode change and
   once a second.
@@ -35,14 +36,16 @@ from ..kinematics import (
     ArmGeometry,
     GeometryError,
     KinematicsError,
-    configuration_from_racks,
     make_tier,
 )
 from ..kinematics.snapshot import ArmSnapshot
-from ..kinematics.tiers import TIER_NAMES
+from ..kinematics.stream import TRACK_REANCHOR, RackStream
+from ..kinematics.tiers import TIER_NAMES, tip_pose_streamed
 from ..node_tools import SERVICE_QOS, STREAM_DEPTH, GuardedNode, run_node
 from ..parameters import Param, declare_table
+from ..polled import PolledSubscription
 from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
+from ..stream_codec import Decoder, Encoder
 from .core import (
     STRATEGIES,
     ControllerCore,
@@ -56,12 +59,15 @@ from .core import (
     tip_goal_configuration,
 )
 from .follow import follow_trajectory
-from .loop import MAX_PRIORITY, DeadlineLoop, share_interpreter_lock_promptly
+from .loop import MAX_PRIORITY, DeadlineLoop, PeriodicTasks, share_interpreter_lock_promptly
 from .offload import Offload
 from .queries import forward_kinematics, inverse_kinematics
 from .timing import CycleStats, slow_loop_warning
 
 DIAGNOSTIC_TASK = 'control loop'
+STATE_PERIOD = 0.02         # [s] the estimated ~/arm_state
+DIAGNOSTICS_PERIOD = 1.0    # [s] diagnostics besides every mode change
+WRITERS_PERIOD = 0.1        # [s] how often the graph is asked for other rack_command writers
 
 
 def diagnostic_name(node_name):
@@ -148,7 +154,7 @@ class ControllerNode(GuardedNode):
             raise SystemExit('controller: %s' % exc) from None
         self.geometry = geometry
         values = declare_table(self, controller_parameters(geometry), self._apply_parameter)
-        self._loop = None
+        self._loop = self._state_loop = None
         if values['loop'] == 'thread':
             # The cycle runs on its own thread; the callbacks share the core with it.
             self._core_lock = threading.RLock()
@@ -165,21 +171,31 @@ class ControllerNode(GuardedNode):
         self._target_timeout = values['target_timeout']
         self.max_waypoints = values['max_waypoints']
         self._diagnosed_mode = None
-        self._offload = Offload(preload=('dsbeam_control.controller.core',))
+        # A solver's answer wakes the executor: the callback awaiting it resumes at once (the
+        # executor otherwise waits for its next request, up to run_node's 0.1 s).
+        self._solved = self.create_guard_condition(lambda: None)
+        self._offload = Offload(preload=('dsbeam_control.controller.core',),
+                                on_done=self._solved.trigger)
         self._offload.prepare(prepare_tip_goals, geometry, values['ik_tier'])
         self._goal_serial = 0            # goals requested so far (the newest wins)
         self._target_busy, self._target_next = False, None
         self.stats = CycleStats(1.0 / rate)
         self.state_tier = make_tier('exact_3d')
-        self._command = RackCommand(name=list(RACK_NAMES))
-        self._command.header.frame_id = 'dsbeam_base'
+        # The stream is written and read as bytes, without message objects (stream_codec.py).
+        self._encoder = Encoder('dsbeam_base', RACK_NAMES)
+        self._decode = Decoder()
+        self._rack_orders = {}     # name order of joint_states -> indices in rack order
         # A command is stamped with the cycle time its set-point is for (the monotonic clock
         # the trajectory advances on, shifted onto ROS time once): stamp differences are the
         # exact time steps of the stream.
         self._stamp_offset_ns = (self.get_clock().now().nanoseconds
                                  - int(time.monotonic() * 1e9))
+        # The estimate behind ~/arm_state, from one state to the next by a few chord steps
+        # (kinematics/stream.py); the state loop's own.
+        self._tracker = RackStream(geometry, reanchor_step=TRACK_REANCHOR)
         self._streamed = None
         self._action = None
+        self._state_msg = None     # the last ArmState published (of latest_snapshot)
 
         self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
@@ -187,21 +203,25 @@ class ControllerNode(GuardedNode):
         self.goal_pub = self.create_publisher(PoseStamped, '~/goal', QoSProfile(
             depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states, 10)
+        # The feedback and the drives' status are taken by the control cycle itself, at its
+        # start (polled.py): no executor turn per message.
+        self._joint_states = PolledSubscription(self, JointState, 'joint_states', 10, raw=True)
+        self._drive_status = PolledSubscription(self, DriveStatus, 'drive_status', 10)
         # The one feedback source and the one command source this controller trusts: two
         # writers on joint_states, drive_status or rack_command (its own stream, read back raw,
         # undecoded) are told apart by their sequence numbers (drive/sources.py).
         self._sources = {topic: SourceMonitor() for topic in SOURCE_TOPICS}
         self._monitors = tuple(self._sources.values())
         self._source_conflicts = {}
-        self.create_subscription(RackCommand, 'rack_command', self._on_own_topic, STREAM_DEPTH,
-                                 raw=True)
+        self._own_topic = PolledSubscription(self, RackCommand, 'rack_command', STREAM_DEPTH,
+                                             raw=True)
+        self._command_topic = self.resolve_topic_name('rack_command')
+        self._read_back = True      # whether the graph shows another writer (until checked)
         # The callbacks that await the solver process share a reentrant group: in the default
         # (mutually exclusive) group an awaiting callback would hold the control timer off.
         solving = ReentrantCallbackGroup()
         self.create_subscription(TaskGoal, '~/target', self._on_target, 10,
                                  callback_group=solving)
-        self.create_subscription(DriveStatus, 'drive_status', self._on_drive_status, 10)
         self.create_service(MoveTo, '~/move_to', self._on_move_to, callback_group=solving)
         self.create_service(Command, '~/stop', self._on_stop)
         self.create_service(Command, '~/home', self._on_home, callback_group=solving)
@@ -214,9 +234,15 @@ class ControllerNode(GuardedNode):
                      cancel_callback=lambda _: CancelResponse.ACCEPT,
                      goal_service_qos_profile=SERVICE_QOS, result_service_qos_profile=SERVICE_QOS,
                      cancel_service_qos_profile=SERVICE_QOS)
-        # These two take the callback lock themselves, only to read the core.
-        self.create_timer(0.02, self._publish_state, serialize=False)
-        self.create_timer(1.0, self._publish_diagnostics, serialize=False)
+        # The estimate and the diagnostics on a thread of their own, not on the executor
+        # (polled.py says why); both take the callback lock themselves, only to read the core.
+        tasks = PeriodicTasks([(STATE_PERIOD, self._publish_state),
+                               (DIAGNOSTICS_PERIOD, self._publish_diagnostics),
+                               (WRITERS_PERIOD, self._check_command_writers)])
+        self._state_loop = DeadlineLoop(
+            tasks.period, tasks, name='state_loop',
+            on_error=lambda exc: self.report_callback_error('state loop', exc),
+            capacity=100).start()
         if values['loop'] == 'thread':
             self._loop = DeadlineLoop(
                 1.0 / rate, self._cycle, name='control_loop', lock=self._core_lock,
@@ -285,6 +311,12 @@ class ControllerNode(GuardedNode):
     def _on_own_topic(self, raw, info):
         self._seen('rack_command', info)
 
+    def _check_command_writers(self):
+        # Two writers can interleave only while the graph shows another one (its reader
+        # matches a writer no sooner than the graph has it): until then the cycle does not
+        # read its own stream back (a raw take per cycle, for nothing).
+        self._read_back = self.count_publishers(self._command_topic) > 1
+
     def _update_source_conflict(self, now):
         """The core's source_conflict from the monitors (the loop's cycle, under its lock)."""
         for monitor in self._monitors:          # the cycle's path: nothing allocated
@@ -302,18 +334,31 @@ class ControllerNode(GuardedNode):
         self.core.source_conflict = '; '.join(self._source_conflicts.get(t, t) for t in live
                                               ) or None
 
-    def _on_joint_states(self, msg, info):
+    def _on_joint_states(self, raw, info):
         if self._seen('joint_states', info):
             return          # whose racks these are cannot be told: not used
         try:
-            order = [list(msg.name).index(n) for n in RACK_NAMES]
-            racks = np.array(msg.position, dtype=float)[order]
-        except (ValueError, IndexError):
-            self.get_logger().warning('ignoring joint_states without the six racks',
+            msg = self._decode(raw)
+            racks = msg.first[self._rack_order(msg.name)]
+        except (ValueError, IndexError) as exc:
+            self.get_logger().warning('ignoring joint_states without the six racks: %s' % exc,
                                       throttle_duration_sec=2.0)
             return
         if np.all(np.isfinite(racks)):
             self.core.on_feedback(racks, time.monotonic())
+
+    def _rack_order(self, names):
+        """Indices of the six racks in a joint_states name list (ValueError without one)."""
+        key = tuple(names)
+        order = self._rack_orders.get(key)
+        if order is None:
+            missing = [n for n in RACK_NAMES if n not in names]
+            if missing:
+                raise ValueError('no %s among %d names' % (', '.join(missing), len(names)))
+            order = self._rack_orders[key] = np.array([names.index(n) for n in RACK_NAMES])
+            if len(self._rack_orders) > 64:       # a source that changes its order each time
+                self._rack_orders.clear()
+        return order
 
     def _on_drive_status(self, msg, info):
         if self._seen('drive_status', info):
@@ -322,6 +367,10 @@ class ControllerNode(GuardedNode):
 
     def _cycle(self):
         self.stats.tick(time.monotonic())
+        if self._read_back:
+            self._own_topic.take(self._on_own_topic)
+        self._drive_status.take(self._on_drive_status)
+        self._joint_states.take(self._on_joint_states)
         now = time.monotonic()
         if self._streamed is not None and now - self._streamed[1] > self._target_timeout:
             self._streamed = None
@@ -334,11 +383,8 @@ class ControllerNode(GuardedNode):
         if command is None:
             return
         q, v, a = command
-        msg = self._command
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(
-            self._stamp_offset_ns + int(now * 1e9), 1_000_000_000)
-        msg.position, msg.velocity, msg.acceleration = q.tolist(), v.tolist(), a.tolist()
-        self.command_pub.publish(msg)
+        sec, nanosec = divmod(self._stamp_offset_ns + int(now * 1e9), 1_000_000_000)
+        self.command_pub.publish(self._encoder.encode(sec, nanosec, q, v, a))
         self.stats.work_done(time.monotonic())
 
     def _outcome_to(self, response, outcome):
@@ -547,29 +593,36 @@ class ControllerNode(GuardedNode):
 
     # ---------------------------------------------------------------------------------- state
     def _publish_state(self):
-        # The estimate is computed outside the callback lock (it takes about a millisecond, a
-        # late cycle of loop:=thread): the core replaces, never mutates, the arrays read here.
+        # The estimate is made outside the callback lock (a late cycle of loop:=thread
+        # otherwise): the core replaces, never mutates, the arrays read here.
         with self.callback_section():
-            mode, measured, config = self.core.mode, self.core.measured, self.core.config
+            mode, measured = self.core.mode, self.core.measured
         if mode == Mode.WAITING:
             return
-        try:
-            est = configuration_from_racks(self.geometry, measured, initial=config, tol=1e-9)
-            p, rot = self.state_tier.tip_pose(self.geometry, est.x)
-            snapshot = ArmSnapshot(measured, est.x, p, rot, None, None, est.residual,
-                                   est.residual_vector / measured, np.zeros(0),
-                                   'exact_3d', 'estimate from joint_states', (), True, 'ok')
-        except KinematicsError as exc:
-            self.get_logger().warning('state estimate failed: %s' % exc,
-                                      throttle_duration_sec=2.0)
-            return
-        self.latest_snapshot = snapshot
-        self.state_pub.publish(arm_state_msg(snapshot, self.get_clock().now().to_msg()))
+        stamp = self.get_clock().now().to_msg()
+        snapshot = self.latest_snapshot
+        if self._state_msg is None or not np.array_equal(measured, snapshot.racks):
+            # The racks moved: a new estimate (else the same one, stamped now).
+            try:
+                x, residual, vector = self._tracker.track(measured)
+            except KinematicsError as exc:
+                self.get_logger().warning('state estimate failed: %s' % exc,
+                                          throttle_duration_sec=2.0)
+                return
+            # To about 5e-7 m (a fifteenth of an encoder count) at a quarter of the cost.
+            p, rot = tip_pose_streamed(x)
+            self.latest_snapshot = ArmSnapshot(
+                measured, x, p, rot, None, None, residual, vector / measured, np.zeros(0),
+                'exact_3d', 'estimate from joint_states', (), True, 'ok')
+            self._state_msg = arm_state_msg(self.latest_snapshot, stamp)
+        self._state_msg.header.stamp = stamp
+        self.state_pub.publish(self._state_msg)
 
     def destroy_node(self):
-        """Stop the control loop and the solver before the node goes."""
-        if self._loop is not None:
-            self._loop.stop()
+        """Stop the control and state loops and the solver before the node goes."""
+        for loop in (self._loop, self._state_loop):
+            if loop is not None:
+                loop.stop()
         self._offload.close()
         return super().destroy_node()
 

@@ -52,10 +52,14 @@ class Offload:
 
     ``preload``: modules the worker imports at start-up, so that the first request does not
     wait for them (the controller's solvers: 0.6 s for the first tip goal otherwise).
+    ``on_done``: called (from the pool's thread) once a result is in its Future: an executor
+    that waits on its entities, not on such Futures, is woken by it (a guard condition's
+    ``trigger``) to resume the callback that awaits the result.
     """
 
-    def __init__(self, max_pending=4, preload=()):
+    def __init__(self, max_pending=4, preload=(), on_done=None):
         self.max_pending = max_pending
+        self._on_done = on_done
         self._preload = tuple(preload)
         self._preparations = []
         self._lock = threading.Lock()
@@ -103,6 +107,8 @@ class Offload:
                 future.set_exception(exc)
             except Exception as exc:  # noqa: BLE001 - handed to the awaiting callback
                 future.set_exception(exc)
+            if self._on_done is not None:
+                self._on_done()
         try:
             self._pool.submit(fn, *args).add_done_callback(done)
         except concurrent.futures.process.BrokenProcessPool:

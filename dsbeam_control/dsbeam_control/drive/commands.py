@@ -5,6 +5,9 @@ and the simulator, on every command. A refused command changes nothing: the call
 last good command and state.
 """
 
+import array
+import copy
+
 import numpy as np
 
 from ..kinematics import RACK_NAMES, KinematicsError, configuration_from_racks
@@ -114,6 +117,42 @@ def _check_configuration(geometry, q, initial, max_inconsistency):
     return est.x
 
 
+_KEPT = (list, array.array, np.ndarray)   # how commands arrive (rclpy, stream_codec)
+
+
+def _kept(field):
+    """A command field as kept for comparison: a copy, or None for kinds outside _KEPT.
+
+    A read-only array (the stream codec's view of a message's bytes) needs no copy.
+    """
+    if isinstance(field, np.ndarray) and not field.flags.writeable:
+        return field
+    return copy.copy(field) if isinstance(field, _KEPT) else None
+
+
+def _copied_fields(fields):
+    """The command fields (names, position, velocity, acceleration) as kept for comparison."""
+    return tuple(_kept(f) for f in fields)
+
+
+def _same_fields(kept, fields):
+    """Whether a command's fields equal the kept ones.
+
+    Only fields of the kinds in _KEPT compare (anything else is never the same); NaN never
+    equals itself. The positions first: in motion they are what differs.
+    """
+    for k in (1, 2, 3, 0):
+        a, b = kept[k], fields[k]
+        if a is None or type(a) is not type(b):
+            return False
+        if isinstance(b, np.ndarray):
+            if a.shape != b.shape or not (a == b).all():
+                return False
+        elif a != b:
+            return False
+    return True
+
+
 class RackCommandValidator:
     """validate_rack_command for a stream, in tens of microseconds per command.
 
@@ -140,25 +179,33 @@ class RackCommandValidator:
         self._stream = RackStream(geometry, nodes=8, reanchor_step=2e-3)
         self._orders = {}
         self.full_checks = 0
+        self._last = None      # (fields, positions, velocities) of the last accepted command
 
     def __call__(self, names, position, velocity=(), acceleration=()):
         """Check one command of the stream (see validate_rack_command)."""
+        fields = (names, position, velocity, acceleration)
+        if self._last is not None and _same_fields(self._last[0], fields):
+            # A holding controller sends the same command every cycle: the same answer.
+            return self._last[1].copy(), self._last[2].copy()
         positions, velocities = checked_fields(self.geometry, names, position, velocity,
                                                acceleration, self._orders)
+        self._last = None
         if self._clear(self._stream.propose(positions, self.CONVERGE)):
             self._stream.accept()
-            return positions, velocities
-        self.full_checks += 1
-        try:
-            x = _check_configuration(self.geometry, positions, self._stream.x,
-                                     self.max_inconsistency)
-        except CommandError:
-            if self._stream.x is None:
-                raise
-            # After a jump the warm start can lead the solve into another minimum, outside
-            # the arm: a refusal is decided from the cold start, as the one-off check does.
-            x = _check_configuration(self.geometry, positions, None, self.max_inconsistency)
-        self._stream.anchor(positions, initial=x)
+        else:
+            self.full_checks += 1
+            try:
+                x = _check_configuration(self.geometry, positions, self._stream.x,
+                                         self.max_inconsistency)
+            except CommandError:
+                if self._stream.x is None:
+                    raise
+                # After a jump the warm start can lead the solve into another minimum, outside
+                # the arm: a refusal is decided from the cold start, as the one-off check does.
+                x = _check_configuration(self.geometry, positions, None,
+                                         self.max_inconsistency)
+            self._stream.anchor(positions, initial=x)
+        self._last = (_copied_fields(fields), positions.copy(), velocities.copy())
         return positions, velocities
 
     def _clear(self, proposed):

@@ -292,6 +292,21 @@ def tip_pose_3d(x, steps=DEFAULT_STEPS):
     return positions[-1], rotations[-1]
 
 
+# Magnus steps of the 3D tip, chosen per configuration: the fourth-order error is measured to
+# follow 0.006 L^4 |b| max|u| / steps^4 (exact for b = 0), so steps = L (1.2e4 |b| max|u|)^(1/4)
+# keeps it near 5e-7 m (a fifteenth of an encoder count), between 2 and 16 steps (the strongest
+# 3D bends reach the cap with 4e-7 m). Planar configurations take the exact closed form.
+SHAPE_MAX_STEPS = 16
+
+
+def shape_steps(x):
+    """Magnus steps for the tip of configuration x (5,) to about 5e-7 m."""
+    length, ax, ay, bx, by = (float(v) for v in x)
+    b = math.hypot(bx, by)
+    u = max(math.hypot(ax, ay), math.hypot(ax + bx * length, ay + by * length))
+    return int(min(SHAPE_MAX_STEPS, max(2, math.ceil(length * (1.2e4 * b * u) ** 0.25))))
+
+
 def _tip_pose_3d_batch(x, steps):
     """tip_pose_3d of (N, 5) configurations: integrate_profile's steps, vectorised over N."""
     h = x[:, 0] / steps

@@ -11,6 +11,12 @@ the error left by a step is carried into the next one, so the estimate tracks th
 Accuracy: at the rack speed limit and 500 Hz within 1e-7 m of a full solve in rack space (a
 seventieth of an encoder count), 1e-9 m along the simulator benchmark's motion.
 
+For rack sets further apart (a state published at 50 Hz of a move at the rack speed limit: up
+to a millimetre), :meth:`RackStream.track` takes chord steps until what they still owe (from
+their contraction) is within ``TRACK_CONVERGE`` of rack (up to ``1 + TRACK_STEPS`` rack
+evaluations from an anchor up to ``TRACK_REANCHOR`` away): the least-squares solution at every
+update (see its docstring for how close), where a full solve takes several Jacobians.
+
 The anchor (a full solve, its Jacobian, inverse and consistency direction) is renewed when the
 step moved any rack by more than ``reanchor_step`` (the chord is then too far from the
 Jacobian), or after ``reanchor_every`` updates; a full solve also checks the arm's limits.
@@ -27,6 +33,12 @@ from .validation import finite_array
 # solve of a new anchor refuses them with the reason.
 _FAR = 1e3
 REFINE_STEPS = 2   # chord steps after the first one when an estimate must converge
+# track(): converged to TRACK_CONVERGE [m] of rack (an 8000th of an encoder count) by up to
+# TRACK_STEPS more chord steps, from an anchor up to TRACK_REANCHOR [m] away (the Euclidean
+# norm of the six rack moves of the first step: the reanchor_step of a tracking stream).
+TRACK_CONVERGE = 1e-9
+TRACK_STEPS = 4
+TRACK_REANCHOR = 5e-3
 
 
 class RackStream:
@@ -72,14 +84,16 @@ class RackStream:
         self._proposed = None
         return est.residual, est.residual_vector
 
-    def propose(self, racks, converge=None):
+    def propose(self, racks, converge=None, steps=REFINE_STEPS, bounded=False):
         """One chord step towards ``racks`` (6,) [m], not yet taken (:meth:`accept` takes it).
 
-        With ``converge`` [m], up to ``REFINE_STEPS`` more chord steps (one rack evaluation
+        With ``converge`` [m], up to ``steps`` more chord steps (one rack evaluation
         each) follow until the last one moves no rack by more than ``converge``: the estimate
         is then the least-squares solution to about that much of rack (a caller that decides
         limits on it needs this; a step alone can lag a full solve by counts where the rack
-        map is ill-conditioned, at short L).
+        map is ill-conditioned, at short L). ``bounded``: converged only when the error the steps
+        still owe, estimated from their contraction, is within ``converge`` (a chord far from
+        its anchor contracts slowly; the last step alone then understates it).
 
         Returns (x, residual, residual_vector) as :meth:`update`, or None when the stream needs
         a new anchor instead (the first rack set, a large move, ``reanchor_every`` steps, or
@@ -102,14 +116,21 @@ class RackStream:
         x = start + step
         vector = error - moved
         if converge is not None:
-            for _ in range(REFINE_STEPS):
+            last = float(np.abs(moved).max())
+            for _ in range(steps):
                 error = q - self._racks(x)
                 step = self._solve @ error
                 moved = self._jac @ step
                 x = x + step
                 vector = error - moved
-                if np.abs(moved).max() <= converge:
+                size = float(np.abs(moved).max())
+                # With ``bounded``, what the steps still owe (a geometric series of ratio
+                # size / last) must be within ``converge``, not only the last step.
+                left = size if not bounded else (
+                    size * size / (last - size) if size < last else np.inf)
+                if left <= converge:
                     break
+                last = size
             else:
                 return None
         self._proposed = x
@@ -135,7 +156,20 @@ class RackStream:
 
         Raises KinematicsError (from the full solve) for a rack set outside the arm.
         """
-        proposed = self.propose(racks)
+        return self._take(self.propose(racks), racks)
+
+    def track(self, racks):
+        """Advance to rack set ``racks`` (6,) [m], converged (see the module docstring).
+
+        For rack sets further apart than one chord step follows: within 1e-8 m of rack of the
+        full solve an anchor takes, 1e-7 m at short L and strong bends (``test_stream.py``
+        holds it to the state's 5e-7 m). Returns and raises as :meth:`update`. Use a stream
+        of ``reanchor_step=TRACK_REANCHOR``.
+        """
+        return self._take(self.propose(racks, TRACK_CONVERGE, TRACK_STEPS, bounded=True),
+                          racks)
+
+    def _take(self, proposed, racks):
         if proposed is None:
             residual, vector = self.anchor(racks)
             return self.x, residual, vector

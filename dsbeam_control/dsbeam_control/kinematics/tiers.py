@@ -142,6 +142,17 @@ def is_planar(x):
     return _parallel(float(x[1]), float(x[2]), float(x[3]), float(x[4]))
 
 
+def tip_pose_streamed(x):
+    """Tip pose of a checked configuration (5,) for a stream: to about 5e-7 m, cheaply.
+
+    The planar closed form when a and b are parallel (exact), else Magnus integration with
+    :func:`shape.shape_steps` steps; position (3,) [m], rotation (3, 3).
+    """
+    if is_planar(x):
+        return shape.tip_pose_planar(x)
+    return shape.tip_pose_3d(x, shape.shape_steps(x))
+
+
 def _parallel(ax, ay, bx, by):
     """Whether (ax, ay) and (bx, by) are parallel; floats, or arrays element by element."""
     return abs(ax * by - ay * bx) <= 1e-13 * (abs(ax) + abs(ay)) * (abs(bx) + abs(by))
