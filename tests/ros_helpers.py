@@ -140,11 +140,18 @@ class DriveClient:
         self.command_pub.publish(msg)
 
     def repeat(self, positions, seconds, rate=100.0):
-        """Publish the same raw rack command at ``rate`` for ``seconds``, spinning in between."""
+        """Publish the same raw rack command at ``rate`` for ``seconds``, spinning in between.
+
+        Returns the ``time.monotonic()`` of the last send: a stall of this process after it
+        (under load) must not count as the drives' silence.
+        """
         deadline = AwakeDeadline(seconds)
+        sent = time.monotonic()
         while not deadline.expired():
             self.send(positions)
+            sent = time.monotonic()
             self.spin_for(1.0 / rate)
+        return sent
 
     def stream(self, target, seconds, rate=100.0, speed=0.049):
         """Stream rack commands at ``rate`` for ``seconds``, moving to ``target`` as a source would.

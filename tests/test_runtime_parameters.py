@@ -120,14 +120,17 @@ def _move(stack, config):
 
     Returns (the response, the commands streamed meanwhile). A loaded machine slows a motion
     (the loop cannot keep its rate), so the end is the controller's HOLDING, not the plan's
-    duration.
+    duration. Only the commands stamped after the request count: on a loaded machine this
+    process may still be taking the previous move's from its queue.
     """
     stack.commands.clear()
+    requested = time.time_ns()
     response = stack.move(config=config)
     assert response.success, response.message
     stack.spin_for(response.planned_duration)
     assert stack.controller_mode('HOLDING', 20.0), 'the move to %s did not end' % (config,)
-    return response, list(stack.commands)
+    return response, [c for c in stack.commands
+                      if c.header.stamp.sec * 1_000_000_000 + c.header.stamp.nanosec > requested]
 
 
 def _stream(commands, field):
@@ -293,6 +296,10 @@ def _modes_while_sim_stopped(stack, seconds):
         modes.extend(kv.value for s in msg.status if s.name == name for kv in s.values
                      if kv.key == 'mode')
     sub = stack.node.create_subscription(DiagnosticArray, 'diagnostics', note, 50)
+    # The controller publishes a mode change once, at once: the new subscription must be
+    # matched before it (its 1 Hz diagnostics arriving shows it is), or that one is missed.
+    assert spin_until(stack.executor, lambda: modes, 10.0), 'no diagnostics from the controller'
+    modes.clear()
     sim = stack.children.children[stack.children.names.index('sim_node')]
     os.kill(sim.pid, signal.SIGSTOP)
     try:
@@ -387,8 +394,7 @@ def test_the_drives_watchdog_timeout_takes_effect_at_run_time(ros_context, child
 
     def tripped_within(seconds):
         """Stream the racks for 0.5 s, then nothing: whether the watchdog trips in time."""
-        client.repeat(client.racks(), 0.5)
-        started = time.monotonic()
+        started = client.repeat(client.racks(), 0.5)        # the last command's time
         client.status.clear()
         hit = spin_until(client.executor,
                          lambda: client.status and client.status[-1].watchdog_tripped, seconds)

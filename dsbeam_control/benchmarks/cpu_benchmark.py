@@ -24,7 +24,8 @@ files, each stack in a namespace of its own.
 3. **Two arms** (``/left`` and ``/right``) moving at once, M moves each: each move's duration
    from the arm's own command stream (the stamp of the first moving command to that of the
    first at the target at rest) against its planned duration, and the longest gap between two
-   commands of a stream, in control periods.
+   commands of a stream, in control periods: while the moves ran (first goal to last
+   arrival), and over the whole stream (start-up, enabling and discovery too).
 """
 
 import argparse
@@ -331,6 +332,7 @@ def two_arms(client, paths, moves, tag):
         # process of its own, no ROS: the longest period this machine gives any loop meanwhile.
         floor = start_probe('floor', '250', str(2.5 * moves), '50')
         before, t0 = [a.cpu() for a in arms], time.monotonic()
+        first_sent = time.time()
         for k in range(moves):
             sent = time.time()
             plans = {ns: client.move(ns, GOALS[k % 2]) for ns in namespaces}
@@ -354,7 +356,7 @@ def two_arms(client, paths, moves, tag):
                 ratios[ns].append((found[1] - found[0]) / plan[0] if found else float('inf'))
             print('  %s move %d/%d: %s' % (tag, k + 1, moves, ', '.join(
                 '%.3f' % ratios[ns][-1] for ns in namespaces)), flush=True)
-        elapsed = time.monotonic() - t0
+        elapsed, last_seen = time.monotonic() - t0, time.time()
         cpu = sum(sum(a.cpu().values()) - sum(b.values()) for a, b in zip(arms, before,
                                                                            strict=True))
         floor_max = probe_summary(floor, 2.5 * moves + 60.0)['period_max_ms'] * 1e-3 / PERIOD
@@ -367,7 +369,11 @@ def two_arms(client, paths, moves, tag):
     gaps = {}
     for ns in namespaces:
         stamps = np.array([r[0] for r in client.streams[ns]])
-        gaps[ns] = float(np.diff(stamps).max() / PERIOD) if len(stamps) > 1 else float('nan')
+        # While the moves ran (from the first goal to the last arrival) and over the whole
+        # stream (start-up, enabling and discovery included), apart.
+        moving = stamps[(stamps >= first_sent) & (stamps <= last_seen)]
+        gaps[ns] = tuple(float(np.diff(s).max() / PERIOD) if len(s) > 1 else float('nan')
+                         for s in (moving, stamps))
     return ratios, gaps, cpu / elapsed, floor_max
 
 
@@ -417,7 +423,8 @@ def main(argv=None):
             for ns, values in ratios.items():
                 rows.append({'part': 'two arms', 'version': v, 'arm': ns,
                              'worst_ratio': max(values), 'median_ratio': statistics.median(
-                                 values), 'max_gap_periods': gaps[ns], 'cpu_cores': load,
+                                 values), 'max_gap_moving_periods': gaps[ns][0],
+                             'max_gap_whole_run_periods': gaps[ns][1], 'cpu_cores': load,
                              'floor_max_period_periods': floor_max})
     finally:
         if client is not None:
@@ -470,16 +477,17 @@ def report(args, cpu, profiles, two):
                 '-' if c is None else '%.3f' % c for c in cells)))
     lines += ['', 'Two arms in one domain, moving at once, %d moves each (the duration of '
               'each move from its own command stream against its planned duration; the '
-              'longest gap between two commands in control periods of 4 ms):' % (
-                  args.two_arm_moves), '',
+              'longest gap between two commands in control periods of 4 ms, while the moves '
+              'ran and over the whole stream, start-up included):' % (args.two_arm_moves), '',
               '| version | arm | median duration / planned | worst | moves over 1.1 | '
-              'longest command gap [periods] | the floor\'s longest period [periods] | CPU '
-              'of the four nodes [cores] |', '|---|---|---|---|---|---|---|---|']
+              'longest command gap, moving [periods] | the same, whole run [periods] | the '
+              'floor\'s longest period [periods] | CPU of the four nodes [cores] |',
+              '|---|---|---|---|---|---|---|---|---|']
     for v, (ratios, gaps, load, floor_max) in two.items():
         for ns, values in ratios.items():
-            lines.append('| %s | %s | %.3f | %.3f | %d | %.1f | %.1f | %.2f |' % (
+            lines.append('| %s | %s | %.3f | %.3f | %d | %.1f | %.1f | %.1f | %.2f |' % (
                 v, ns.rsplit('_', 1)[0], statistics.median(values), max(values),
-                sum(1 for r in values if r > 1.1), gaps[ns], floor_max, load))
+                sum(1 for r in values if r > 1.1), *gaps[ns], floor_max, load))
     lines += ['', 'The floor: a thread of its own that only wakes at 250 Hz under SCHED_FIFO 50, '
               'no ROS and no work, in a process beside the arms while they move (what this '
               'machine gives any loop then).']

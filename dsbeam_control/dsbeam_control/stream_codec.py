@@ -118,6 +118,7 @@ class Decoder:
 
     def __init__(self):
         self._known = None      # (encapsulation and frame-and-names bytes, frame_id, names)
+        self._last = None       # (the last message's bytes, its StreamMessage)
 
     def __call__(self, data):
         """The :class:`StreamMessage` in ``data`` (bytes)."""
@@ -128,6 +129,22 @@ class Decoder:
                              '01), or shorter than a header (%d bytes)' % (data[:2].hex(),
                                                                           len(data)))
         sec, nanosec = struct.unpack_from(order + 'iI', data, 4)
+        last = self._last
+        if (last is not None and len(data) == len(last[0]) and data[:4] == last[0][:4]
+                and data[12:] == last[0][12:]):
+            # The message before, newly stamped (a holding stream): its arrays are read-only
+            # views of bytes equal to these, so they are shared, not read again.
+            m = last[1]
+            return StreamMessage(sec, nanosec, m.frame_id, list(m.name), m.first, m.second,
+                                 m.third)
+        message = self._decode(data, order, sec, nanosec)
+        if message.first.flags.writeable:     # big-endian: converted copies, not views
+            self._last = None
+        else:
+            self._last = (data, message)
+        return message
+
+    def _decode(self, data, order, sec, nanosec):
         r = _Reader(data, order)
         known = self._known
         if known is not None and data[:2] == known[0][:2] and data.startswith(known[0][2:], 12):
@@ -175,22 +192,38 @@ class Encoder:
         for name in self.names:
             head += _pad(head, 4) + _string(name)
         self._head = head
+        self._layouts = {}   # array lengths -> (template bytearray, offset of each array)
 
     def encode(self, sec, nanosec, first, second, third):
         """The message bytes for stamp (sec, nanosec) and three float64 sequences."""
-        parts = [self._head]
+        arrays = [np.ascontiguousarray(v, dtype='<f8') for v in (first, second, third)]
+        sizes = (arrays[0].size, arrays[1].size, arrays[2].size)
+        layout = self._layouts.get(sizes)
+        if layout is None:
+            # Lengths not seen before: the layout once, field by field; from then on a
+            # message of these lengths is the template with its stamp and values written in.
+            if len(self._layouts) >= 8:      # a caller whose lengths keep changing
+                self._layouts.clear()
+            layout = self._layouts[sizes] = self._layout(sizes)
+        data, offsets = layout
+        struct.pack_into('<iI', data, 4, sec, nanosec)
+        for a, offset in zip(arrays, offsets, strict=True):
+            data[offset:offset + 8 * a.size] = a.tobytes()
+        return bytes(data)
+
+    def _layout(self, sizes):
+        """(template bytearray with zero stamp and values, offset of each array's values)."""
+        parts, offsets = [self._head], []
         size = len(self._head)
-        for values in (first, second, third):
-            values = np.ascontiguousarray(values, dtype='<f8')
-            pad = (-(size - 4)) % 4
-            count = b'\x00' * pad + struct.pack('<I', len(values))
+        for n in sizes:
+            count = b'\x00' * ((-(size - 4)) % 4) + struct.pack('<I', n)
             size += len(count)
-            if len(values):
+            if n:
                 align = (-(size - 4)) % 8
                 count += b'\x00' * align
-                size += align + 8 * len(values)
+                size += align
             parts.append(count)
-            parts.append(values.tobytes())
-        data = bytearray(b''.join(parts))
-        struct.pack_into('<iI', data, 4, sec, nanosec)
-        return bytes(data)
+            offsets.append(size)
+            parts.append(b'\x00' * (8 * n))
+            size += 8 * n
+        return bytearray(b''.join(parts)), offsets

@@ -63,17 +63,35 @@ class Rig:
         self.run(0.05)
         return self
 
-    def run(self, seconds, each=None):
-        """Cycles at RATE for ``seconds`` (absolute deadlines, like a timer)."""
+    def run(self, seconds, each=None, lockstep=False):
+        """Cycles at RATE for ``seconds`` (absolute deadlines, like a timer).
+
+        ``lockstep``: the drive policy's clock advances by exactly one period per cycle (never
+        ahead of the real one), and each SYNC's feedback from every drive is awaited (at most
+        a second) before the next cycle. A test of how feedback follows the commands then
+        counts SYNCs, not how this thread and the emulation's were scheduled on a loaded
+        machine (a late cycle of a real-time loop is the loop tests' subject, not this one).
+        """
         period = 1.0 / RATE
         deadline = time.monotonic()
         end = deadline + seconds
         while deadline < end:
             if each is not None:
                 each()
-            self.drive.tick(time.monotonic())
+            self.drive.tick(deadline if lockstep else time.monotonic())
+            if lockstep:
+                self.wait_for_feedback()
             deadline += period
             time.sleep(max(0.0, deadline - time.monotonic()))
+
+    def wait_for_feedback(self, timeout=1.0):
+        """Wait until every drive's motion feedback arrived since the last SYNC; whether it did."""
+        m, end = self.master, time.monotonic() + timeout
+        while not np.all(m.feedback_cycle >= m.counters['cycles']):
+            if time.monotonic() > end:
+                return False
+            time.sleep(2e-4)
+        return True
 
     def finish(self, operation, timeout=3.0):
         """Cycle until ``operation`` is done; its result."""

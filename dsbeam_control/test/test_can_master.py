@@ -74,7 +74,7 @@ def test_csp_streaming_follows_the_commands(rig, geometry):
     def each():
         rig.drive.command(rig.drive.now, RACK_NAMES, next(it, goal))   # then hold the goal
         each_with_error()
-    rig.run(1.3, each)
+    rig.run(1.3, each, lockstep=True)
     assert rig.drive.state.state == DriveState.ENABLED
     # Feedback lags the command by the SYNC round trip and the drive's 2 ms lag only.
     peak_step = np.max(np.abs(np.diff(targets, axis=0)))
@@ -100,7 +100,9 @@ def test_cyclic_synchronous_velocity_follows_the_commands(geometry):
     # CSV (mode 9), added through the mode registry: RPDO1 carries the target velocity, the
     # master closes the position loop with the commanded velocity as feed-forward.
     from dsbeam_control.can.modes import CSV_GAIN_PER_RATE
-    rig = Rig(geometry, mode=p402.MODE_CSV).start()
+    # Stepped by SYNCs (lockstep, no run-on): the lag is counted in cycles, not in how late
+    # this thread was scheduled (a late SYNC lets a real CSV motor run on at its velocity).
+    rig = Rig(geometry, mode=p402.MODE_CSV, drive_args={'run_on': False}).start()
     try:
         m = rig.master
         for nid in m.node_ids:
@@ -121,7 +123,7 @@ def test_cyclic_synchronous_velocity_follows_the_commands(geometry):
             rig.drive.command(rig.drive.now, RACK_NAMES, q, v)
             lag.append(np.max(np.abs(rig.positions() - rig.scaling.to_metres(
                 rig.drive.commanded))))
-        rig.run(1.6, each)
+        rig.run(1.6, each, lockstep=True)
         assert rig.drive.state.state == DriveState.ENABLED
         # With feed-forward the lag is a few cycles of motion, not the P loop's v / gain.
         peak_speed = np.max(np.abs(velocity))

@@ -69,6 +69,42 @@ def test_one_decoder_follows_writers_whose_names_differ():
         assert got.second.size == 0 and got.third.tolist() == [1.0, 2.0]
 
 
+@settings(max_examples=100, deadline=None)
+@given(content=MESSAGE, changes=st.lists(st.tuples(st.booleans(), st.integers(0, 2 ** 31 - 1),
+                                                   ARRAY), min_size=1, max_size=6))
+def test_one_encoder_and_decoder_over_a_stream_match_rclpy_message_by_message(content,
+                                                                             changes):
+    # Repeated messages (only the stamp new: a holding stream) are decoded from the message
+    # before and written into the last layout; a changed value or length is never missed.
+    _, _, frame, names, *arrays = content
+    encoder, decoder = Encoder(frame, names), Decoder()
+    for k, (repeat, sec, values) in enumerate(changes):
+        if not repeat:
+            arrays[k % 3] = values
+        data = encoder.encode(sec, k, *arrays)
+        back = deserialize_message(data, RackCommand)    # (rclpy's padding bytes are not zero)
+        assert (back.header.stamp.sec, back.header.stamp.nanosec) == (sec, k)
+        assert back.header.frame_id == frame and list(back.name) == names
+        assert [list(back.position), list(back.velocity), list(back.acceleration)] == arrays
+        got = decoder(data)
+        assert (got.sec, got.nanosec, got.frame_id, got.name) == (sec, k, frame, names)
+        assert [a.tolist() for a in (got.first, got.second, got.third)] == arrays
+
+
+def test_a_repeated_message_shares_the_arrays_and_a_changed_one_does_not():
+    encoder, decoder = Encoder('dsbeam_base', ['a', 'b']), Decoder()
+    first = decoder(encoder.encode(1, 0, [0.1, 0.2], [0.0, 0.0], []))
+    again = decoder(encoder.encode(1, 4_000_000, [0.1, 0.2], [0.0, 0.0], []))
+    assert again.nanosec == 4_000_000 and again.first is first.first
+    assert not again.first.flags.writeable
+    moved = decoder(encoder.encode(1, 8_000_000, [0.1, 0.2000001], [0.0, 0.0], []))
+    assert moved.first is not first.first and moved.first.tolist() == [0.1, 0.2000001]
+    # Another writer with a message of the same length and stamp layout: parsed again.
+    other = decoder(Encoder('dsbeam_base', ['a', 'c']).encode(1, 9, [0.1, 0.2000001],
+                                                             [0.0, 0.0], []))
+    assert other.name == ['a', 'c']
+
+
 def _big_endian(sec, nanosec, frame, names, arrays):
     """A plain big-endian CDR message of the layout, written here field by field."""
     out = bytearray(b'\x00\x00\x00\x00')

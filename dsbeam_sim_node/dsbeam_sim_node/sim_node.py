@@ -226,7 +226,9 @@ class SimNode(GuardedNode):
         for _ in range(steps):
             self.servos.step(self.dt)
         tensions = self.snapshot.tensions
-        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+        # The node's ROS time is the system clock (use_sim_time is refused, node_tools), read
+        # here without the Time object rclpy's Clock.now builds per call.
+        sec, nanosec = divmod(time.time_ns(), 1_000_000_000)
         self.joint_pub.publish(self._joint_encoder.encode(
             sec, nanosec, self.servos.measured(), self.servos.velocity,
             tensions if len(tensions) == 6 else self._no_tensions))

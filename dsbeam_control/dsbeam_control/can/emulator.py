@@ -49,14 +49,19 @@ class EmulatedDrive:
         Time constant of the position loop [s].
     rpdos, tpdos : int
         PDO parameter records the drive has (1 to 4 each).
+    run_on : bool
+        With no SYNC for two periods the motor runs on in steps of the period, as a real one
+        does (True); or it waits for the next SYNC (False: a test that steps the bus and
+        counts SYNCs, whatever the scheduling of its thread).
     on_event : callable, optional
         ``on_event(drive, event, now, detail)`` for what a log of the device would show:
         boot-up, reset node, a lost master, power state changes, standstill after braking.
     """
 
     def __init__(self, node_id, send, position=0, max_velocity=2.0e5, lag=0.002, rpdos=4,
-                 tpdos=4, on_event=None):
+                 tpdos=4, run_on=True, on_event=None):
         self.node_id = co.check_node_id(node_id)
+        self.run_on = bool(run_on)
         self._send = send
         self._on_event = on_event
         self.lag = lag
@@ -383,7 +388,7 @@ class EmulatedDrive:
         it runs on in steps of the period, on the last set-point (CSV: at the last velocity).
         """
         period = self._period()
-        if now - self._last_step > 2 * period:
+        if self.run_on and now - self._last_step > 2 * period:
             while now - self._last_step > period:
                 self._last_step += period
                 self._step_motor(period, self._last_step)

@@ -344,7 +344,7 @@ class ControllerNode(GuardedNode):
             self.get_logger().warning('ignoring joint_states without the six racks: %s' % exc,
                                       throttle_duration_sec=2.0)
             return
-        if np.all(np.isfinite(racks)):
+        if np.isfinite(racks).all():
             self.core.on_feedback(racks, time.monotonic())
 
     def _rack_order(self, names):

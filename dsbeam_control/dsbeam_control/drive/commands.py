@@ -139,10 +139,14 @@ def _same_fields(kept, fields):
     """Whether a command's fields equal the kept ones.
 
     Only fields of the kinds in _KEPT compare (anything else is never the same); NaN never
-    equals itself. The positions first: in motion they are what differs.
+    equals itself, but one read-only array is the same as itself (the kept values were
+    accepted, so finite; _kept holds such arrays without a copy already). The positions
+    first: in motion they are what differs.
     """
     for k in (1, 2, 3, 0):
         a, b = kept[k], fields[k]
+        if a is b and isinstance(a, np.ndarray) and not a.flags.writeable:
+            continue      # one read-only view (the codec's repeated message): the same values
         if a is None or type(a) is not type(b):
             return False
         if isinstance(b, np.ndarray):
