@@ -1,9 +1,12 @@
 """Conversions between library values and ROS messages (imports ROS; used by the nodes)."""
 
+import array
+
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Vector3
 from nav_msgs.msg import Path
+from std_msgs.msg import Header
 
 from dsbeam_msgs.msg import ArmConfiguration, ArmState
 
@@ -36,28 +39,28 @@ def pose_msg(position, rotation):
 
 def arm_state_msg(snapshot, stamp):
     """ArmState from an arm snapshot (see dsbeam_sim_node.arm_model.ArmSnapshot)."""
-    direction, offset = snapshot.mean_angle_line()
-    msg = ArmState()
-    msg.header.stamp = stamp
-    msg.header.frame_id = FRAME
-    msg.configuration = configuration_msg(snapshot.x)
-    msg.tip_angle = [float(v) for v in snapshot.tip_angle()]
-    msg.mean_angle = [float(v) for v in snapshot.mean_angle()]
-    msg.tip_pose = pose_msg(snapshot.tip_position, snapshot.tip_rotation)
-    msg.mean_angle_line = Vector3(x=float(direction[0]), y=float(direction[1]),
-                                  z=float(direction[2]))
-    msg.tip_line_offset = offset
-    msg.rack_name = list(RACK_NAMES)
-    msg.rack_position = [float(v) for v in snapshot.racks]
-    msg.rack_strain = [float(v) for v in snapshot.rack_strain]
-    msg.rack_tension = [float(v) for v in snapshot.tensions]
-    msg.consistency_residual = float(snapshot.residual)
-    msg.valid = bool(snapshot.valid)
-    msg.validity_message = '' if snapshot.valid else snapshot.message
-    msg.tier = snapshot.tier
-    msg.tier_reason = snapshot.tier_reason
-    msg.ignored = list(snapshot.ignored)
-    return msg
+    tip_angle, mean_angle, direction, offset = snapshot.angles()
+    # Arrays as the generated setters take them without a check per element (float64 ndarray
+    # for float64[2], array.array('d') for float64[]): both nodes build one at 50 Hz.
+    return ArmState(
+        header=Header(stamp=stamp, frame_id=FRAME),
+        configuration=configuration_msg(snapshot.x),
+        tip_angle=np.array(tip_angle, dtype=np.float64),
+        mean_angle=np.array(mean_angle, dtype=np.float64),
+        tip_pose=pose_msg(snapshot.tip_position, snapshot.tip_rotation),
+        mean_angle_line=Vector3(x=float(direction[0]), y=float(direction[1]),
+                                z=float(direction[2])),
+        tip_line_offset=offset,
+        rack_name=list(RACK_NAMES),
+        rack_position=array.array('d', np.asarray(snapshot.racks, dtype=float).tolist()),
+        rack_strain=array.array('d', np.asarray(snapshot.rack_strain, dtype=float).tolist()),
+        rack_tension=array.array('d', np.asarray(snapshot.tensions, dtype=float).tolist()),
+        consistency_residual=float(snapshot.residual),
+        valid=bool(snapshot.valid),
+        validity_message='' if snapshot.valid else snapshot.message,
+        tier=snapshot.tier,
+        tier_reason=snapshot.tier_reason,
+        ignored=list(snapshot.ignored))
 
 
 def path_msg(points, stamp):

@@ -12,6 +12,8 @@ from dsbeam_control.error_codes import ErrorCode
 from dsbeam_control.kinematics import RACK_NAMES, rack_lengths_exact
 from dsbeam_control.kinematics.estimation import consistency_direction
 from dsbeam_control.kinematics.racks import rack_jacobian
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 
 def test_valid_command_is_reordered_by_name(geometry):
@@ -210,6 +212,29 @@ def test_the_step_guard_refuses_what_the_rack_limits_do_not_allow():
     # A holding drive resumes under the resume tolerance only: the guard starts again.
     assert sm.stop()[0]
     assert sm.accept_command(5.0, 0.0, q1 + 5e-4, None, 20.0)[0]
+
+
+@settings(max_examples=200, deadline=None)
+@given(dt=st.floats(0.0, 0.05), moves=st.lists(st.floats(-2e-3, 2e-3), min_size=6, max_size=6),
+       speeds=st.one_of(st.none(), st.lists(st.floats(-0.06, 0.06), min_size=6, max_size=6)))
+def test_the_step_guard_refuses_exactly_the_steps_beyond_each_racks_reach(dt, moves, speeds):
+    # Each rack's reach over dt: the speed limit, and from the sender's velocity (if it sent
+    # one) the acceleration limit too; with slack and a count's floor.
+    from dsbeam_control.drive.state import STEP_FLOOR, STEP_SLACK, StepGuard
+    vmax, amax = 0.05, 0.5
+    guard, q0 = StepGuard(vmax, amax), np.full(6, 0.2)
+    v0 = None if speeds is None else np.array(speeds)
+    guard.accepted(q0, v0, 0.0, 0.0)
+    q = q0 + np.array(moves)
+    reason = guard.refusal(q, None, 0.0, dt)
+    for j in range(6):
+        speed = vmax if v0 is None else abs(v0[j])
+        reach = min(vmax * dt, speed * dt + 0.5 * amax * dt ** 2)
+        if abs(q[j] - q0[j]) > reach * (1 + STEP_SLACK) + STEP_FLOOR:
+            assert reason.startswith('command step') and guard.refused == 1
+            break
+    else:
+        assert reason == '' and guard.refused == 0
 
 
 def test_the_source_monitor_tells_one_writer_from_two():

@@ -76,6 +76,15 @@ def test_answers_and_refuses_beyond_max_pending(offload):
     assert _wait(offload.submit(pow, 2, 3)).result() == 8   # room again
 
 
+def test_the_worker_runs_niced_below_the_controller(offload):
+    # Its path checks must yield to the loops when they wake (offload.WORKER_NICENESS).
+    from dsbeam_control.controller.offload import WORKER_NICENESS
+    pid = _wait(offload.submit(os.getpid)).result()
+    assert pid != os.getpid()
+    assert os.getpriority(os.PRIO_PROCESS, pid) == min(
+        19, os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICENESS)
+
+
 def test_an_exception_reaches_the_awaiting_side(offload):
     future = _wait(offload.submit(int, 'not a number'))
     with pytest.raises(ValueError):

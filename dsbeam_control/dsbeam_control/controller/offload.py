@@ -26,6 +26,12 @@ import time
 from rclpy.task import Future
 
 PARENT_CHECK_PERIOD = 0.2   # [s] how often the worker looks whether the controller still runs
+# The worker's niceness above the controller's. A goal's path check (tens of milliseconds of
+# CPU) starts as the goal arrives; at the controller's own niceness, on a machine whose cores
+# the loops share (two arms on two cores), it competed with the control loop for the core (gaps
+# of several periods in the command stream, starting with the request). Niced, the loops'
+# threads preempt it when they wake; on an idle core it runs as fast as before.
+WORKER_NICENESS = 10
 
 
 def _watch_parent(parent):
@@ -37,6 +43,7 @@ def _watch_parent(parent):
 def _worker_start(parent):
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    os.nice(WORKER_NICENESS)      # raising one's own niceness needs no privilege
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True,
                      name='parent_watch').start()
 

@@ -69,12 +69,21 @@ class StepGuard:
                         'source or a replayed command' % (stamp, stamp0))
             dt = min(stamp - stamp0, dt + STAMP_SLACK)
         dt = max(dt, 0.0)
-        speed = np.abs(v0) if v0 is not None else self.max_speed
-        reach = np.minimum(self.max_speed * dt, speed * dt + 0.5 * self.max_acceleration * dt ** 2)
         step = np.abs(np.asarray(positions, dtype=float) - q0)
-        allowed = np.broadcast_to(reach * (1 + STEP_SLACK) + STEP_FLOOR, step.shape)
+        if v0 is None:       # no sender velocity: the speed limit alone, one figure for all
+            allowed = min(self.max_speed * dt, self.max_speed * dt
+                          + 0.5 * self.max_acceleration * dt ** 2) * (1 + STEP_SLACK) + STEP_FLOOR
+            if float(step.max()) <= allowed:
+                return ''
+            allowed = np.full(step.shape, allowed)
+        else:
+            reach = np.minimum(self.max_speed * dt,
+                               np.abs(v0) * dt + 0.5 * self.max_acceleration * dt ** 2)
+            allowed = reach * (1 + STEP_SLACK) + STEP_FLOOR
+            if (step <= allowed).all():
+                return ''
         over = np.flatnonzero(step > allowed)
-        if over.size == 0:
+        if over.size == 0:       # (not finite: the field check refuses such commands first)
             return ''
         i = int(over[np.argmax(step[over] - allowed[over])])
         self.refused += 1

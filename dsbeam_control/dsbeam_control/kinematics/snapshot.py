@@ -39,7 +39,17 @@ class ArmSnapshot:
 
     def mean_angle_line(self):
         """Return the unit direction of the tip's line through the base, and the tip's offset."""
-        m = self.mean_angle()
+        return self.angles()[2:]
+
+    def angles(self):
+        """(tip angle (2,), mean angle (2,) [rad], line direction (3,), tip offset [m]) at once.
+
+        The four figures of :meth:`tip_angle`, :meth:`mean_angle` and :meth:`mean_angle_line`
+        from one evaluation of the curvature integrals (an ArmState carries all of them).
+        """
+        u_int, v_int = curvature_integrals(self.x)
+        m = u_int - v_int / self.x[0]
         direction = exp_so3(np.array([m[0], m[1], 0.0]))[:, 2]
         tip = self.tip_position
-        return direction, float(np.linalg.norm(tip - (tip @ direction) * direction))
+        return (u_int, m, direction,
+                float(np.linalg.norm(tip - (tip @ direction) * direction)))
