@@ -379,8 +379,8 @@ def two_arms(client, paths, moves, tag):
 
 def main(argv=None):
     """Run the benchmark; write its results unless ``--quick``."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n', 1)[0],
-                                     allow_abbrev=False)
+    parser = argparse.ArgumentParser(allow_abbrev=False,
+                                     description=__doc__.split('\n\n', 1)[0])
     parser.add_argument('--baseline', default=BASELINE, help='git ref of the code to compare '
                         'against (default %(default)s)')
     parser.add_argument('--rounds', type=int, default=3, help='one-arm rounds per version')

@@ -216,9 +216,9 @@ def _plot(figure, out_dir):
 
 def main(argv=None):
     """Run the demo; return the process exit code."""
-    parser = argparse.ArgumentParser(prog='ros2_ws/run demo', description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter,
-                                     allow_abbrev=False)
+    parser = argparse.ArgumentParser(allow_abbrev=False, prog='ros2_ws/run demo',
+                                     description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--report', action='store_true', help='kinematics report only')
     parser.add_argument('--tier', default=DEFAULT_TIER, choices=TIER_NAMES)
     parser.add_argument('--out', default='out', help='directory for the plot (default out/)')
