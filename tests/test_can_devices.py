@@ -79,6 +79,20 @@ def _up(client, driver):
         'can_driver did not come up: ' + driver.stop())
 
 
+def _racks_stamped_after(client, since, timeout=10.0):
+    """Positions of the first joint_states stamped after ``since`` (time.time()).
+
+    A sample the killed driver had in flight can still reach the client after it cleared its
+    list (it was found there, 713 counts behind where the drives stopped): it is not the new
+    driver's.
+    """
+    def fresh():
+        return [m for m in client.joints
+                if m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec >= since]
+    assert spin_until(client.executor, fresh, timeout), 'no joint_states of the new can_driver'
+    return np.array(fresh()[0].position)
+
+
 @pytest.mark.ros
 @pytest.mark.parametrize('mode', ['csp', 'csv'])
 def test_kill_9_of_can_driver_mid_motion_quick_stops_every_drive(ros_context, child_process,
@@ -118,9 +132,10 @@ def test_kill_9_of_can_driver_mid_motion_quick_stops_every_drive(ros_context, ch
         travel = np.array([stopped[n]['position'] for n in range(1, 7)]) - kill_counts
         assert np.all(np.abs(travel) <= bound * cpm + 2), (travel / cpm, bound)
         # A new can_driver: the racks where the drives stopped, and no jump when enabled.
+        restarted = time.time()
         driver = _driver(child_process, port, mode)
         _up(client, driver)
-        held = client.racks()
+        held = _racks_stamped_after(client, restarted)
         np.testing.assert_allclose(held * cpm, [stopped[n]['position'] for n in range(1, 7)],
                                    atol=1.5)
         assert client.command('enable').success

@@ -447,7 +447,10 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
         from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
         g = ArmGeometry.default()
         want = rack_lengths_exact(g, [0.24, 0, 2.0, 0, 0])
-        deadline = AwakeDeadline(6.0)       # discovery, then about a second of motion
+        # Discovery, then about a second of motion: 6 s of awake time was not always enough
+        # on a slow machine (the streamed target still on its way); what is tested is that
+        # the stream gets there, not how fast the machine is.
+        deadline = AwakeDeadline(15.0)
         while not deadline.expired() and np.max(np.abs(s.racks() - want)) > 7.7e-7:
             for _ in range(4):              # latest wins: the same target, streamed
                 pub.publish(goal)

@@ -17,6 +17,9 @@ import stat
 import yaml
 
 MAX_DEPTH = 32
+# Flow brackets nested deeper than this are refused before parsing. Four times MAX_DEPTH: the
+# count does not skip brackets inside quoted text, so it only bounds the true depth.
+FLOW_DEPTH_GUARD = 4 * MAX_DEPTH
 MAX_NODES = 200_000
 MAX_FILE_BYTES = 1 << 20   # 1 MiB: a scene or trajectory file is a few kB
 
@@ -69,6 +72,10 @@ def load_yaml(text, source='document', max_bytes=MAX_FILE_BYTES):
         raise InputError('%s must be text, got %s' % (source, type(text).__name__))
     if len(text) > max_bytes:
         raise InputError('%s: %d characters, at most %d allowed' % (source, len(text), max_bytes))
+    if _bracket_depth(text) > FLOW_DEPTH_GUARD:
+        # Refused before the parser recurses into it: PyYAML takes seconds to reach its
+        # recursion limit on "[[[[..." (a service thread stalled that long by one request).
+        raise InputError('%s: nested too deeply (at most %d levels)' % (source, MAX_DEPTH))
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
@@ -84,6 +91,15 @@ def load_yaml(text, source='document', max_bytes=MAX_FILE_BYTES):
         raise InputError('%s: cannot be read as data (%s)' % (source, exc)) from None
     check_tree(data, source)
     return data
+
+
+def _bracket_depth(text):
+    """The deepest nesting of [ and { in ``text``, quotes not told apart (an upper bound)."""
+    depth = deepest = 0
+    for char in re.findall(r'[\[\]{}]', text):
+        depth = depth + 1 if char in '[{' else max(depth - 1, 0)
+        deepest = max(deepest, depth)
+    return deepest
 
 
 def check_tree(data, source):

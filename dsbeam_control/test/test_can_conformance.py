@@ -206,7 +206,9 @@ def _stream_then_lose_the_master(rig, geometry, velocity):
     def each():
         q, v = next(it)
         rig.drive.command(rig.drive.now, RACK_NAMES, q, v if velocity else ())
-    rig.run(0.8, each)                            # mid-way, at speed
+    # Mid-way, at speed: stepped SYNC by SYNC, so that a loaded machine's late emulation
+    # thread cannot leave the drives behind the ramp (they were found barely moving then).
+    rig.run(0.8, each, lockstep=True)
     drives = rig.emulation.drives.values()
     lost_at = time.monotonic()
     moving = np.array([d.velocity for d in drives])

@@ -11,6 +11,11 @@ Operations (SI units, frame dsbeam_base, rack order p0, p1, p2, c0, c1, c2):
               "racks_model": "rigid" | "elastic" | "free", "sample_s": [..]? ->
               {"tip": {"position", "rotation"}, "samples": [[x, y, z], ..], "tensions": [6],
                "tier": "statics_<racks_model>"}
+  With ``--physics disks`` (or "physics": "disks" in the request) the statics is the
+  disk-resolved one (planar, in the y-z plane: a, b and the forces without x components), the
+  arm's disks and rods from the geometry, "disks": {design parameters}? overriding them
+  (disk_count, hole_clearance, joint_bending_stiffness, rolling_radius, bay_elements, ...);
+  the answer adds "tip_compliance" (3 x 3 in y, z, theta) and "bay_buckling_factor".
 
 A bad line gets {"error": "<reason>"} and processing goes on with the next line: every line
 gets exactly one answer, whatever it holds (lines over 1 MiB, nesting deeper than 32 levels and
@@ -28,6 +33,7 @@ from ..safe_input import InputError, check_tree, finite_number
 
 MAX_LINE = 1 << 20   # [characters] one request line
 OPERATIONS = ('racks', 'config', 'tip', 'ik', 'statics')
+PHYSICS = ('continuous', 'disks')
 
 
 class RequestError(ValueError):
@@ -73,7 +79,7 @@ def _config_dict(x):
             'b': [float(x[3]), float(x[4])]}
 
 
-def handle(operation, obj, geometry, tier):
+def handle(operation, obj, geometry, tier, physics='continuous'):
     """Answer one request ``obj`` (a dict) for ``operation``; raise on a bad request."""
     if not isinstance(obj, dict):
         raise RequestError('each line must be a JSON object, got %s' % type(obj).__name__)
@@ -99,7 +105,11 @@ def handle(operation, obj, geometry, tier):
                 'position_error': result.position_error,
                 'direction_error': result.direction_error}
     if operation == 'statics':
-        return _statics(obj, geometry)
+        physics = obj.get('physics', physics)
+        if physics not in PHYSICS:
+            raise RequestError('"physics" must be one of %s, got %s'
+                               % (', '.join(PHYSICS), json.dumps(physics)))
+        return _statics_disks(obj, geometry) if physics == 'disks' else _statics(obj, geometry)
     raise RequestError('unknown operation %r; choose one of %s' % (operation,
                                                                    ', '.join(OPERATIONS)))
 
@@ -140,6 +150,56 @@ def _statics(obj, geometry):
     return out
 
 
+def _statics_disks(obj, geometry):
+    from ..kinematics.disk_design import DiskDesign
+    from ..kinematics.disk_statics import PlanarDiskModel
+    model = obj.get('racks_model', 'elastic')
+    if model not in RACKS_MODELS:
+        raise RequestError('"racks_model" must be one of %s, got %s'
+                           % (', '.join(RACKS_MODELS), json.dumps(model)))
+    overrides = obj.get('disks', {})
+    if not isinstance(overrides, dict):
+        raise RequestError('"disks" must be a mapping of design parameters, got %s'
+                           % _shown(overrides))
+    loads = obj.get('loads', [])
+    if not isinstance(loads, list):
+        raise RequestError('"loads" must be a list of {"s": s, "force": [fx, fy, fz]}')
+    if 'racks' in obj:
+        # The racks' unloaded configuration; the disk model holds its rack lengths.
+        x = configuration_from_racks(geometry, _numbers('racks', obj['racks'], 6)).x.copy()
+        # The estimate's rounding out of the y-z plane is not a bend out of it.
+        x[[2, 4]] = np.where(np.abs(x[[2, 4]]) < 1e-9, 0.0, x[[2, 4]])
+    else:
+        x = _configuration(obj)
+    params = {'a': [float(x[1]), float(x[2])], 'b': [float(x[3]), float(x[4])],
+              'racks': 'rigid' if model == 'rigid' else 'elastic',
+              'rod_ends': 'free' if model == 'free' else 'held', **overrides}
+    design = DiskDesign.from_geometry(geometry, length=float(x[0]), **params)
+    disks = PlanarDiskModel(design)
+    state = disks.solve(loads)
+    tip = state.tip_angle
+    rotation = [[1.0, 0.0, 0.0], [0.0, math.cos(tip), math.sin(tip)],
+                [0.0, -math.sin(tip), math.cos(tip)]]
+    out = {'tip': {'position': state.tip_position.tolist(), 'rotation': rotation},
+           'tensions': state.tensions.tolist(), 'tier': 'statics_disks_' + model,
+           'tip_compliance': disks.compliance(state, [design.length])[0].tolist(),
+           'disk_count': design.disk_count}
+    buckling = float(np.min(disks.bay_buckling(state)))
+    out['bay_buckling_factor'] = None if math.isinf(buckling) else buckling
+    sample_s = obj.get('sample_s')
+    if sample_s is None:
+        out['samples'] = state.positions.tolist()
+        return out
+    if not isinstance(sample_s, list):
+        raise RequestError('"sample_s" must be a list of arc lengths in m')
+    values = [_numbers('sample_s[%d]' % i, v) for i, v in enumerate(sample_s)]
+    if any(not 0 <= v <= design.length * (1 + 1e-12) for v in values):
+        raise RequestError('"sample_s" values must lie in [0, L = %.9g] m' % design.length)
+    out['samples'] = np.stack([np.interp(values, state.s, state.positions[:, k])
+                               for k in range(3)], axis=1).tolist()
+    return out
+
+
 def _finite_json(value):
     """Replace non-finite floats (never expected) so every output line is strict JSON."""
     if isinstance(value, float) and not math.isfinite(value):
@@ -151,7 +211,7 @@ def _finite_json(value):
     return value
 
 
-def answer_line(operation, line, geometry, tier):
+def answer_line(operation, line, geometry, tier, physics='continuous'):
     """Answer one input line with one output JSON text (an ``error`` object on a bad line)."""
     if len(line) > MAX_LINE:
         return json.dumps({'error': 'line of %d characters; at most %d allowed'
@@ -168,7 +228,7 @@ def answer_line(operation, line, geometry, tier):
     except ValueError as exc:   # e.g. an integer of more than 4300 digits
         return json.dumps({'error': 'not usable JSON: %s' % exc})
     try:
-        out = _finite_json(handle(operation, obj, geometry, tier))
+        out = _finite_json(handle(operation, obj, geometry, tier, physics))
     except (RequestError, KinematicsError) as exc:
         return json.dumps({'error': str(exc)})
     except (np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
@@ -178,10 +238,10 @@ def answer_line(operation, line, geometry, tier):
     return json.dumps(out, allow_nan=False)
 
 
-def run(operation, stdin, stdout, geometry, tier):
+def run(operation, stdin, stdout, geometry, tier, physics='continuous'):
     """Process JSON lines from ``stdin`` to ``stdout`` in order; blank lines are skipped."""
     for line in stdin:
         if not line.strip():
             continue
-        stdout.write(answer_line(operation, line, geometry, tier) + '\n')
+        stdout.write(answer_line(operation, line, geometry, tier, physics) + '\n')
         stdout.flush()

@@ -53,11 +53,31 @@ def _parser():
                    help='model tier (default %(default)s)')
     k.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     k.add_argument('--list-tiers', action='store_true', help='list the tiers and exit')
+    k.add_argument('--physics', default='continuous', choices=kin.PHYSICS,
+                   help='statics: the continuous tiers or the disk-resolved model '
+                        '(default %(default)s)')
     _ros_parsers(sub)
+    _design_parser(sub)
     r = _command(sub, 'report', help='kinematics report of the arm (text)')
     r.add_argument('--geometry', metavar='FILE', help='arm geometry YAML (default: embedded arm)')
     r.add_argument('--tier', default=DEFAULT_TIER, choices=TIER_NAMES)
     return parser
+
+
+def _design_parser(sub):
+    from .. import design_study
+    d = _command(sub, 'design', help='stiffness of a disk-resolved design, or a sweep (Dask)',
+                 description=design_study.__doc__,
+                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument('file', metavar='FILE', help='a design YAML, or a sweep YAML (base, sweep)')
+    d.add_argument('--out', metavar='JSONL',
+                   help='sweep: the results, one JSON line per design (resumed if it exists)')
+    d.add_argument('--plot', metavar='PNG', help='sweep: the ratio against each parameter')
+    d.add_argument('--scheduler', metavar='ADDRESS',
+                   help='sweep: a running Dask scheduler (default: a local cluster)')
+    d.add_argument('--workers', type=int, metavar='N',
+                   help='sweep: local cluster worker processes (default: the CPU count)')
+    d.add_argument('--serial', action='store_true', help='sweep: compute here, without Dask')
 
 
 def _namespace_option(parser):
@@ -184,7 +204,12 @@ def _kin(args, geometry):
         print('dsbeam kin: standard input is closed: give one JSON object per line on it',
               file=sys.stderr)
         return 2
-    kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier))
+    if args.physics != 'continuous' and args.operation != 'statics':
+        print('dsbeam kin: --physics is for the statics operation, not %s' % args.operation,
+              file=sys.stderr)
+        return 2
+    kin.run(args.operation, sys.stdin, sys.stdout, geometry, make_tier(args.tier),
+            args.physics)
     return 0
 
 
@@ -213,6 +238,9 @@ def _main(argv):
         from . import bags
         return {'view': bags.view_command, 'record': bags.record_command,
                 'bag': bags.bag_command}[args.command](args)
+    if args.command == 'design':
+        from ..design_study import design_command
+        return design_command(args)
     if args.command == 'report':
         from ..report import kinematics_report
         print(kinematics_report(geometry, make_tier(args.tier)))

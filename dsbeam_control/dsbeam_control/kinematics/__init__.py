@@ -8,6 +8,8 @@ Modules by concept:
 - :mod:`.estimation`: rack lengths to configuration, consistency residual, encoder sensitivity;
 - :mod:`.shape`: backbone and tip pose (planar closed form, 3D integration), tip Jacobians;
 - :mod:`.disk_chain`: the discrete disk-chain model;
+- :mod:`.disk_design`, :mod:`.disk_statics`, :mod:`.disk_terms`: the disk-resolved statics (rods
+  as beams between rigid disks on rolling joints, sliding holes with clearance), planar;
 - :mod:`.tiers`: named model tiers; :mod:`.ik`: inverse kinematics.
 
 Conventions (model.md): SI units, frame dsbeam_base, rack order p0, p1, p2, c0, c1, c2.
