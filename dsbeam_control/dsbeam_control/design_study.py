@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from .kinematics.disk_design import DesignError, DiskDesign
-from .kinematics.disk_statics import PlanarDiskModel
+from .kinematics.disk_spatial import disk_model
 from .kinematics.loads import PointLoad, StaticsError
 from .kinematics.validation import KinematicsError
 from .safe_input import InputError, load_yaml, read_text
@@ -48,7 +48,9 @@ def evaluate(mapping, probe_force=DEFAULT_PROBE_FORCE):
     dict
         tip_stiffness, centre_stiffness [N/m], ratio, stiffness ('tangent' or 'secant'),
         softest_mode_stiffness [N/m] and softest_mode_peak_s [m] (where that mode moves most),
-        bay_buckling_factor (None: no rod compressed), tensions [N], disk_count, disk_pitch [m].
+        bay_buckling_factor (None: no rod compressed), tensions [N], disk_count, disk_pitch [m],
+        statics ('planar' or '3d'); with 3D also why_3d, out_of_plane_tip_stiffness [N/m]
+        (along x) and twist_stiffness [N m/rad] (None: torsionally rigid joints).
 
     Raises
     ------
@@ -56,7 +58,7 @@ def evaluate(mapping, probe_force=DEFAULT_PROBE_FORCE):
         For a bad design; :class:`StaticsError` when it has no converged equilibrium.
     """
     design = DiskDesign.from_mapping(mapping)
-    model = PlanarDiskModel(design)
+    model, why_3d = disk_model(design)
     rest = model.solve()
     length = design.length
     lu = model.tangent(rest)
@@ -64,16 +66,26 @@ def evaluate(mapping, probe_force=DEFAULT_PROBE_FORCE):
         tip, centre = (_secant(model, rest, s, probe_force) for s in (length, length / 2))
         kind = 'secant'
     else:
-        tip, centre = (model.stiffness(rest, s, [1.0, 0.0], lu) for s in (length, length / 2))
+        lateral = [1.0, 0.0] if why_3d is None else [0.0, 1.0, 0.0]
+        tip, centre = (model.stiffness(rest, s, lateral, lu) for s in (length, length / 2))
         kind = 'tangent'
     mode_stiffness, shape = model.softest_modes(rest, 1, lu)[0]
+    if shape.ndim == 2:
+        shape = np.linalg.norm(shape, axis=1)       # 3D: how far each station moves
     buckling = float(np.min(model.bay_buckling(rest)))
-    return {'tip_stiffness': tip, 'centre_stiffness': centre, 'ratio': tip / centre,
+    out = {'tip_stiffness': tip, 'centre_stiffness': centre, 'ratio': tip / centre,
             'stiffness': kind, 'softest_mode_stiffness': mode_stiffness,
             'softest_mode_peak_s': float(model.s[1:][np.argmax(np.abs(shape))]),
             'bay_buckling_factor': None if math.isinf(buckling) else buckling,
             'tensions': [float(t) for t in rest.tensions], 'disk_count': design.disk_count,
-            'disk_pitch': design.disk_pitch}
+            'disk_pitch': design.disk_pitch, 'statics': 'planar' if why_3d is None else '3d'}
+    if why_3d is not None:
+        tip6 = model.tip_compliance(rest, lu)
+        out['why_3d'] = why_3d
+        out['out_of_plane_tip_stiffness'] = 1.0 / tip6[0, 0]
+        out['twist_stiffness'] = (None if design.joint_torsion_stiffness is None
+                                  else 1.0 / tip6[5, 5])
+    return out
 
 
 def _secant(model, rest, s, force):
@@ -91,6 +103,9 @@ def evaluate_line(index, key, mapping, probe_force):
         out.update(evaluate(mapping, probe_force))
     except (StaticsError, KinematicsError) as exc:
         out['error'] = str(exc)
+    except (RuntimeError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        # A numerical failure of one design is that design's result, not the sweep's end.
+        out['error'] = 'numerical failure: %s: %s' % (type(exc).__name__, exc)
     return out
 
 

@@ -125,16 +125,27 @@ def test_no_design_option_is_reached_by_an_abbreviation(tmp_path):
 
 
 def test_a_design_without_equilibrium_is_a_result_line_with_the_reason(tmp_path):
-    # Rods of 0.01 mm holding a strong bend: the continuation finds no equilibrium or refuses
-    # the fold; either way the line says why and the exit status is 1.
-    path = _write(tmp_path / 'd.yaml', 'length: 0.3\ndisk_count: 3\nrod_diameter: 1.0e-5\n'
-                                       'a: [-30, 0]\nhole_clearance: 5.0e-6\n')
+    # Free rods cannot hold a bent unloaded shape: the line says why, the exit status is 1.
+    path = _write(tmp_path / 'd.yaml', 'length: 0.3\ndisk_count: 5\nrod_ends: free\n'
+                                       'a: [-2, 0]\n')
     proc = dsbeam('design', path)
     (line,) = [json.loads(t) for t in proc.stdout.splitlines()]
-    if 'error' in line:
-        assert proc.returncode == 1 and line['error']
-    else:
-        assert proc.returncode == 0 and np.isfinite(line['ratio'])
+    assert proc.returncode == 1 and 'needs held rods' in line['error']
+    assert 'ratio' not in line
+
+
+def test_a_design_that_twists_is_evaluated_in_3d():
+    base = {'length': 0.3, 'body_length': 0.4, 'disk_count': 10}
+    planar = evaluate(base)
+    twisting = evaluate({**base, 'joint_torsion_stiffness': 0.5})
+    assert planar['statics'] == 'planar' and 'twist_stiffness' not in planar
+    assert twisting['statics'] == '3d' and 'twist' in twisting['why_3d']
+    # Joints in series (0.05 N m/rad) and the rods' bending and torsion in parallel with them.
+    assert twisting['twist_stiffness'] > 0.5 / 10
+    # The triangle is isotropic in bending; twisting joints do not change the lateral stiffness.
+    assert twisting['out_of_plane_tip_stiffness'] == pytest.approx(planar['tip_stiffness'],
+                                                                   rel=0.01)
+    assert twisting['tip_stiffness'] == pytest.approx(planar['tip_stiffness'], rel=0.01)
 
 
 def test_clearance_gives_the_secant_stiffness_under_the_probe_force():
@@ -153,6 +164,8 @@ def test_kin_statics_with_disk_physics():
         {'length': 0.3, 'a': [-3.0, 1.0], 'b': [0.0, 0.0]},
         {'length': 0.3, 'a': [0.0, 0.0], 'b': [0.0, 0.0], 'disks': {'spacing': 2}},
         {'length': 0.3, 'a': [0.0, 0.0], 'b': [0.0, 0.0], 'physics': 'disc'},
+        {'length': 0.3, 'a': [0.0, 0.0], 'b': [0.0, 0.0], 'disks': {'disk_count': 10},
+         'loads': [{'s': 0.3, 'force': [0.2, 0.0, 0.0]}]},
     ]
     proc = dsbeam('kin', 'statics', '--physics', 'disks',
                   stdin='\n'.join(json.dumps(r) for r in requests) + '\n')
@@ -164,7 +177,12 @@ def test_kin_statics_with_disk_physics():
     np.testing.assert_allclose(first['samples'][1], first['tip']['position'])
     compliance = np.array(first['tip_compliance'])
     assert compliance.shape == (3, 3) and compliance[0, 0] > 0
-    assert 'y-z plane' in answers[1]['error']
+    bent = answers[1]                          # out of the y-z plane: the 3D model, and why
+    assert bent['statics'] == '3d' and 'out of the y-z plane' in bent['why_3d']
+    six = np.array(bent['tip_compliance'])
+    assert six.shape == (6, 6) and np.allclose(six, six.T, atol=1e-9 * np.abs(six).max())
+    assert answers[4]['statics'] == '3d' and 'out-of-plane force' in answers[4]['why_3d']
+    assert answers[4]['tip']['position'][0] > 0     # pushed along +x, it moved along +x
     assert 'unknown design parameter' in answers[2]['error']
     assert '"physics" must be one of' in answers[3]['error']
     proc = dsbeam('kin', 'racks', '--physics', 'disks', stdin='')

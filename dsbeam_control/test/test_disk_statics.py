@@ -219,7 +219,8 @@ def test_compliance_is_symmetric_and_positive(count, offset, diameter, bend):
     ({'layout': [{'proximal': [0, 0]}]}, 'layout rod 0'),
     ({'layout': [{'proximal': [0, 0], 'distal': [0, 0], 'held': 'yes'}]}, 'held must be'),
     ({'spacing': 1}, 'unknown design parameter'),
-    ({'joint_torsion_stiffness': 1.0}, 'twist is not modelled'),
+    ({'joint_torsion_stiffness': -1.0}, 'joint_torsion_stiffness'),
+    ({'statics': 'spatial'}, 'statics must be one of'),
     ({'a': [1]}, 'list of 2 numbers'),
     ({'rolling_radius': 0.01, 'disk_count': 30}, 'half the disk pitch'),
 ])
@@ -229,8 +230,10 @@ def test_bad_designs_are_refused_by_name(params, message):
 
 
 def test_the_planar_model_refuses_what_it_does_not_model():
-    with pytest.raises(KinematicsError, match='y-z plane'):
+    with pytest.raises(KinematicsError, match='needs the 3D model: the unloaded shape bends'):
         PlanarDiskModel(DiskDesign.from_mapping(BASE, a=[0.0, 2.0]))
+    with pytest.raises(KinematicsError, match='needs the 3D model: the joints twist'):
+        PlanarDiskModel(DiskDesign.from_mapping(BASE, joint_torsion_stiffness=1.0))
     model = PlanarDiskModel(DiskDesign.from_mapping(BASE, disk_count=5))
     with pytest.raises(KinematicsError, match='fx'):
         model.solve([PointLoad(L, np.array([0.1, 0.0, 0.0]))])

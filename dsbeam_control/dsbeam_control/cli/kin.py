@@ -152,7 +152,8 @@ def _statics(obj, geometry):
 
 def _statics_disks(obj, geometry):
     from ..kinematics.disk_design import DiskDesign
-    from ..kinematics.disk_statics import PlanarDiskModel
+    from ..kinematics.disk_spatial import disk_model
+    from ..kinematics.loads import parse_loads
     model = obj.get('racks_model', 'elastic')
     if model not in RACKS_MODELS:
         raise RequestError('"racks_model" must be one of %s, got %s'
@@ -175,15 +176,21 @@ def _statics_disks(obj, geometry):
               'racks': 'rigid' if model == 'rigid' else 'elastic',
               'rod_ends': 'free' if model == 'free' else 'held', **overrides}
     design = DiskDesign.from_geometry(geometry, length=float(x[0]), **params)
-    disks = PlanarDiskModel(design)
+    loads = parse_loads(loads, design.length)
+    disks, why_3d = disk_model(design, loads)
     state = disks.solve(loads)
-    tip = state.tip_angle
-    rotation = [[1.0, 0.0, 0.0], [0.0, math.cos(tip), math.sin(tip)],
-                [0.0, -math.sin(tip), math.cos(tip)]]
+    if why_3d is None:
+        tip = state.tip_angle
+        rotation = [[1.0, 0.0, 0.0], [0.0, math.cos(tip), math.sin(tip)],
+                    [0.0, -math.sin(tip), math.cos(tip)]]
+        compliance = disks.compliance(state, [design.length])[0]
+    else:
+        rotation = state.tip_rotation.tolist()
+        compliance = disks.tip_compliance(state)
     out = {'tip': {'position': state.tip_position.tolist(), 'rotation': rotation},
            'tensions': state.tensions.tolist(), 'tier': 'statics_disks_' + model,
-           'tip_compliance': disks.compliance(state, [design.length])[0].tolist(),
-           'disk_count': design.disk_count}
+           'statics': 'planar' if why_3d is None else '3d', 'why_3d': why_3d,
+           'tip_compliance': compliance.tolist(), 'disk_count': design.disk_count}
     buckling = float(np.min(disks.bay_buckling(state)))
     out['bay_buckling_factor'] = None if math.isinf(buckling) else buckling
     sample_s = obj.get('sample_s')

@@ -19,10 +19,17 @@ keyword arguments; SI units, the frames of model.md)::
                                   # "held" overrides it)
     hole_clearance: 0.0           # hole diameter minus rod diameter [m]
     joint_bending_stiffness: 0.0  # each backbone joint [N m / rad]
+    joint_torsion_stiffness: ~    # each joint's twist [N m / rad]; absent: torsionally rigid
+    rod_poisson_ratio: 0.3        # the rods' shear modulus E / (2 (1 + nu)), for their torsion
+    statics: auto                 # auto | planar | 3d: which disk model (auto: planar unless
+                                  # the design needs 3D: twist, an out-of-plane bend)
     rolling_radius: 0.0           # the joint's rolling-contact radius [m] (0: a pin)
     bay_elements: 2               # beam elements per rod between two disks
     a: [0, 0]                     # the unloaded configuration's curvature (model.md section 5)
     b: [0, 0]                     #   [1/m], [1/m^2]; the planar model bends in y-z: a, b = (ax, 0)
+
+The planar model takes loads in the y-z plane, the 3D one any (:func:`needs_3d` says why a
+design or a question needs 3D).
 
 The prototype's triad (the paper, Section II): parallel rods at y = -a0/2 and +a0/2, the
 convergent rod from +a0/2 at sigma = 0 to -a0/2 at the distal disk; the second triad is its
@@ -42,6 +49,7 @@ from .validation import KinematicsError
 
 RACK_MODES = ('elastic', 'rigid')
 ROD_ENDS = ('held', 'free')
+STATICS = ('auto', 'planar', '3d')
 
 # name -> (low, high): inclusive ranges of the scalar parameters.
 _RANGES = {
@@ -55,10 +63,12 @@ _RANGES = {
     'triad_gap': (0.0, 0.1),
     'hole_clearance': (0.0, 0.05),
     'joint_bending_stiffness': (0.0, 1e6),
+    'joint_torsion_stiffness': (0.0, 1e6),
+    'rod_poisson_ratio': (0.0, 0.5),
     'rolling_radius': (0.0, 0.5),
 }
 _INTEGERS = {'disk_count': (1, 400), 'bay_elements': (1, 8)}
-_KEYS = set(_RANGES) | set(_INTEGERS) | {'layout', 'racks', 'rod_ends', 'a', 'b'}
+_KEYS = set(_RANGES) | set(_INTEGERS) | {'layout', 'racks', 'rod_ends', 'a', 'b', 'statics'}
 
 
 class DesignError(KinematicsError):
@@ -91,6 +101,9 @@ class DiskDesign:
     bay_elements: int = 2
     a: tuple = (0.0, 0.0)
     b: tuple = (0.0, 0.0)
+    joint_torsion_stiffness: float = None     # None: torsionally rigid joints
+    rod_poisson_ratio: float = 0.3
+    statics: str = 'auto'
 
     # ------------------------------------------------------------------------------ building
     @classmethod
@@ -104,10 +117,8 @@ class DiskDesign:
         """
         params = dict(params or {})
         params.update(overrides)
-        if 'joint_torsion_stiffness' in params:
-            raise DesignError('joint_torsion_stiffness: twist is not modelled by the planar disk '
-                              'model (bending in the y-z plane only; the 3D model is not built '
-                              'yet)')
+        if params.get('joint_torsion_stiffness', 0.0) is None:
+            del params['joint_torsion_stiffness']       # YAML's ~: rigid, as when absent
         unknown = sorted(set(params) - _KEYS)
         if unknown:
             raise DesignError('unknown design parameter(s) %s; allowed: %s'
@@ -136,7 +147,8 @@ class DiskDesign:
         a = _pair('a', params.get('a', (0.0, 0.0)))
         b = _pair('b', params.get('b', (0.0, 0.0)))
         design = cls(disk_pitch=pitch, rods=rods, racks=params.get('racks', 'elastic'),
-                     bay_elements=bay_elements, a=a, b=b, **values)
+                     bay_elements=bay_elements, a=a, b=b,
+                     statics=params.get('statics', 'auto'), **values)
         if clearance >= design.rod_diameter:
             raise DesignError('hole_clearance (%g m) must be below the rod diameter (%g m)'
                               % (clearance, design.rod_diameter))
@@ -165,6 +177,11 @@ class DiskDesign:
     def rod_ea(self):
         """Axial stiffness of one rod [N]."""
         return self.rod_modulus * math.pi * self.rod_diameter ** 2 / 4
+
+    @property
+    def rod_shear_modulus(self):
+        """The rods' shear modulus E / (2 (1 + nu)) [Pa]."""
+        return self.rod_modulus / (2 * (1 + self.rod_poisson_ratio))
 
     @property
     def total_ei(self):
@@ -208,6 +225,29 @@ class DiskDesign:
         return out
 
 
+def needs_3d(design, loads=()):
+    """Why this design (under these loads) needs the 3D disk model: a reason, or None.
+
+    The planar model is exact for a design that bends in the y-z plane, its joints torsionally
+    rigid, loaded in that plane, and cheaper; ``statics: 3d`` asks for 3D regardless.
+    """
+    reasons = []
+    if design.statics == '3d':
+        reasons.append('statics: 3d was asked for')
+    if design.joint_torsion_stiffness is not None:
+        reasons.append('the joints twist (joint_torsion_stiffness %g N m/rad)'
+                       % design.joint_torsion_stiffness)
+    if design.a[1] != 0.0 or design.b[1] != 0.0:
+        reasons.append('the unloaded shape bends out of the y-z plane (a, b with y parts %g, %g)'
+                       % (design.a[1], design.b[1]))
+    for load in loads:
+        force = load.force if hasattr(load, 'force') else load.get('force', (0.0,))
+        if float(force[0]) != 0.0:
+            reasons.append('a load has an out-of-plane force (fx = %g N)' % float(force[0]))
+            break
+    return '; '.join(reasons) or None
+
+
 def _scalars(params):
     """The checked scalar parameters of a mapping (numbers, integers, choices)."""
     values = {}
@@ -217,7 +257,8 @@ def _scalars(params):
     for name, (low, high) in _INTEGERS.items():
         if name in params:
             values[name] = _integer(name, params[name], low, high)
-    for name, choices in (('racks', RACK_MODES), ('rod_ends', ROD_ENDS)):
+    for name, choices in (('racks', RACK_MODES), ('rod_ends', ROD_ENDS),
+                          ('statics', STATICS)):
         if name in params and params[name] not in choices:
             raise DesignError('%s must be one of %s, got %r'
                               % (name, ', '.join(choices), params[name]))
@@ -288,4 +329,5 @@ def _rods(layout, held, rho, offset, gap):
     return tuple(rods)
 
 
-__all__ = ['DesignError', 'DiskDesign', 'RACK_MODES', 'ROD_ENDS', 'Rod']
+__all__ = ['DesignError', 'DiskDesign', 'RACK_MODES', 'ROD_ENDS', 'Rod', 'STATICS',
+           'needs_3d']

@@ -34,12 +34,13 @@ eigenvalue of the same elements, each bay's buckling load.
 """
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.linalg
 
+from .disk_design import needs_3d
+from .disk_solver import DiskSolver, SparseSystem
 from .disk_terms import (
     BayConstants,
     bay_matrices,
@@ -48,17 +49,8 @@ from .disk_terms import (
     pinned_bay_factor,
     smooth_ramp,
 )
-from .loads import PointLoad, StaticsError, parse_loads
-from .validation import KinematicsError, finite_array
-
-RIGID_FACTOR = 1e6          # ``rigid`` racks: EA times this (the tension stays determinate)
-CONTACT_FACTOR = 1e3        # hole wall stiffness, in units of one bay's 12 EI / p^3
-FREE_PLAY_FACTOR = 1e-5     # centring spring inside the clearance, in one bay's 12 EI / p^3
-
-
-def _scaled(points, t):
-    """Load points with their forces times t."""
-    return [(station, lever, force * t) for station, lever, force in points]
+from .loads import PointLoad, StaticsError
+from .validation import KinematicsError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,7 +90,7 @@ class DiskEquilibrium:
         return float(self.angles[-1])
 
 
-class PlanarDiskModel:
+class PlanarDiskModel(DiskSolver):
     """The planar disk-resolved statics of one :class:`~.disk_design.DiskDesign`.
 
     Parameters
@@ -112,40 +104,21 @@ class PlanarDiskModel:
     """
 
     def __init__(self, design, held_lengths=None):
-        if design.a[1] != 0.0 or design.b[1] != 0.0:
-            raise KinematicsError('the planar disk model bends in the y-z plane: a and b must '
-                                  'have y components 0, got a = %s, b = %s'
-                                  % (list(design.a), list(design.b)))
-        self.design = design
-        self.s = design.stations
-        self.k = len(self.s) - 1
-        self.h = np.diff(self.s)
-        rods = design.rods
-        self.held = np.array([r.held for r in rods])
-        self.r = len(rods)
+        reason = needs_3d(design)
+        if reason:
+            raise KinematicsError('the planar disk model bends in the y-z plane with '
+                                  'torsionally rigid joints; this design needs the 3D model: '
+                                  '%s' % reason)
+        super().__init__(design, held_lengths)
         offsets = design.offsets(self.s)                 # (R, K+1, 2): (x, y)
         self.d = offsets[:, :, 1]
         self.dx = np.diff(offsets[:, :, 0], axis=1)      # out-of-plane run per bay (R, K)
         slopes = design.slopes()
         self.slope_y = slopes[:, 1]
         self.beta = np.arctan(self.slope_y)
-        self.m = design.bay_elements
         self.bay_b, self.bay_g = bay_matrices(self.m)
-        self.ei = design.rod_ei
-        stiff = self.ei * 12 / design.disk_pitch ** 3
-        self.contact_stiffness = CONTACT_FACTOR * stiff
-        self.free_play_stiffness = FREE_PLAY_FACTOR * stiff
-        self.gap = design.hole_clearance / 2
         self._index()
         self._bay_setup()
-        self._held = None
-        self._held_given = held_lengths is not None
-        self._factor = None     # (unknowns, loads, LU) of the last converged Newton solve
-        if held_lengths is not None:
-            held = finite_array('held_lengths', held_lengths, (self.r,))
-            if np.any(held <= 0):
-                raise KinematicsError('held_lengths must be positive [m], got %s' % held)
-            self._held = held
 
     # ------------------------------------------------------------------------------ indexing
     def _index(self):
@@ -236,17 +209,8 @@ class PlanarDiskModel:
         return index, grad, hess, cons
 
     def _assemble(self, x, held_lengths, loads, springs=None):
-        rows, cols, vals = [], [], []
-        grad = np.zeros(self.size + 1)
-
-        def add(index, g, hmat):
-            np.add.at(grad, index.ravel(), g.ravel())
-            rr = np.broadcast_to(index[:, :, None], hmat.shape)
-            cc = np.broadcast_to(index[:, None, :], hmat.shape)
-            keep = (rr >= 0) & (cc >= 0)
-            rows.append(rr[keep])
-            cols.append(cc[keep])
-            vals.append(hmat[keep])
+        system = SparseSystem(self.size)
+        add = system.add
         _, g_bay, h_bay, _ = self._bays(x)
         add(self.bay_index, g_bay, h_bay)
         j_index, g_joint, h_joint, _ = self._joints(x)
@@ -256,7 +220,7 @@ class PlanarDiskModel:
         if held.size:
             t_index = self.i_t[held]
             tension = x[t_index]
-            flexibility = np.diag(self._compliance()[held]) + self._out_of_plane()[
+            flexibility = np.diag(self._compliance()[held]) + self._out_of_plane[
                 np.ix_(held, held)]
             add(t_index[None], (-held_lengths[held] - flexibility @ tension)[None],
                 -flexibility[None])
@@ -293,25 +257,9 @@ class PlanarDiskModel:
             hmat = np.zeros((1, 3, 3))
             hmat[0, 2, 2] = lever * force @ t
             add(index, g, hmat)
-        rows, cols, vals = (np.concatenate(a) for a in (rows, cols, vals))
-        matrix = scipy.sparse.csc_matrix((vals, (rows, cols)), shape=(self.size, self.size))
-        return grad[:self.size], matrix
+        return system.result()
 
-    def system(self, unknowns, loads=(), stage=1.0):
-        """The Lagrangian's gradient (size,) and Hessian (sparse, size x size) at ``unknowns``.
-
-        ``stage`` in [0, 1]: where in the clearance continuation (1: the final hole walls).
-        What Newton's method and the tangent quantities use; public for checks of the model.
-        """
-        points = self._load_points(parse_loads(loads, self.design.length))
-        return self._assemble(np.asarray(unknowns, dtype=float), self.held_lengths(), points,
-                              self._springs(stage))
-
-    def _compliance(self):
-        """1 / k_j of every rod [m/N] (zero for free rods: they are not in the system)."""
-        ea = self.design.rod_ea * (RIGID_FACTOR if self.design.racks == 'rigid' else 1.0)
-        return np.where(self.held, self._rest_lengths() / ea, 0.0)
-
+    @functools.cached_property
     def _out_of_plane(self):
         """C (R, R) [m/N]: rod length change per tension through out-of-plane bending.
 
@@ -322,54 +270,14 @@ class PlanarDiskModel:
         for a layout without out-of-plane offsets; it keeps a layout that is not mirror-symmetric
         about the plane (the triangle's convergent racks) from taking tensions it cannot hold.
         """
-        if not hasattr(self, '_oop'):
-            nodes, weights = np.polynomial.legendre.leggauss(16)
-            length = self.design.length
-            s = (nodes + 1) * length / 2
-            dx = self.design.offsets(s)[:, :, 0]                    # (R, 16)
-            ei = self.design.total_ei + (self.design.joint_bending_stiffness
-                                         * self.design.disk_pitch)
-            self._oop = (dx * weights) @ dx.T * (length / 2) / ei
-        return self._oop
+        nodes, weights = np.polynomial.legendre.leggauss(16)
+        length = self.design.length
+        s = (nodes + 1) * length / 2
+        dx = self.design.offsets(s)[:, :, 0]                    # (R, 16)
+        ei = self.design.total_ei + self.design.joint_bending_stiffness * self.design.disk_pitch
+        return (dx * weights) @ dx.T * (length / 2) / ei
 
     # -------------------------------------------------------------------------- the shapes
-    def _rest_lengths(self):
-        """The held rods' lengths along the unloaded continuous shape (model.md section 4)."""
-        if not hasattr(self, '_rest'):
-            nodes, weights = np.polynomial.legendre.leggauss(64)
-            length = self.design.length
-            s = (nodes + 1) * length / 2
-            kappa = self.design.a[0] * -1 + self.design.b[0] * -1 * s   # planar: kappa = -u_x
-            off = self.design.offsets(s)
-            slopes = self.design.slopes()
-            w = 1 - kappa[None] * off[:, :, 1]
-            self._rest = (np.sqrt(w ** 2 + np.sum(slopes ** 2, 1)[:, None]) @ weights) * (
-                length / 2)
-        return self._rest
-
-    def unloaded_tensions(self):
-        """Rod tensions [N] that hold the unloaded shape in the continuous model.
-
-        EI kappa(s) = sum_j T_j d_jy(s) and zero out-of-plane moment and axial load, the
-        smallest such set (held rods only), as :func:`.statics.tension_map` for the racks.
-        """
-        held = np.flatnonzero(self.held)
-        kappa0, kappa1 = -self.design.a[0], -self.design.b[0]
-        if not held.size:
-            if kappa0 or kappa1:
-                raise KinematicsError('a bent unloaded shape needs held rods: every rod is free')
-            return np.zeros(self.r)
-        ei = self.design.total_ei + self.design.joint_bending_stiffness * self.design.disk_pitch
-        off0 = self.design.offsets([0.0])[:, 0]
-        slopes = self.design.slopes()
-        stretch = np.sqrt(1 + np.sum(slopes ** 2, 1))
-        rows = np.vstack([off0[held, 1], slopes[held, 1], off0[held, 0], slopes[held, 0],
-                          1 / stretch[held]])
-        rhs = np.array([ei * kappa0, ei * kappa1, 0.0, 0.0, 0.0])
-        out = np.zeros(self.r)
-        out[held] = np.linalg.lstsq(rows, rhs, rcond=None)[0]
-        return out
-
     def initial_guess(self):
         """Unknowns of the unloaded continuous shape sampled at the stations."""
         x = np.zeros(self.size)
@@ -390,167 +298,24 @@ class PlanarDiskModel:
         x[self.i_t[held]] = self.unloaded_tensions()[held]
         return x
 
-    def held_lengths(self):
-        """Unstretched held lengths l0 (R,) [m]: those given, or the default.
+    def _load_force(self, load):
+        """A load's force (y, z): the planar model takes none out of its plane."""
+        if load.force[0] != 0.0:
+            raise KinematicsError('the planar disk model takes forces in the y-z plane: load '
+                                  'at s = %g has fx = %g' % (load.s, load.force[0]))
+        return np.asarray(load.force[1:], dtype=float)
 
-        The default: the unloaded shape's rod lengths less the stretch of the tensions that
-        hold it (the racks held as the elastic tier holds them). Free rods' entries are unused.
+    def _clip_holes(self, x, step):
+        """A rod never goes through its hole's wall (in place, the step with it).
+
+        Newton's step would otherwise jump across the rounded wall into a deep penetration
+        and back.
         """
-        if self._held is None:
-            self._held = self._rest_lengths() - self._compliance() * self.unloaded_tensions()
-        return self._held
-
-    # ------------------------------------------------------------------------------- solve
-    def _load_points(self, loads):
-        """(station, lever, force (y, z)) of each point load; the guide's segment carries none."""
-        out = []
-        for load in loads:
-            if load.force[0] != 0.0:
-                raise KinematicsError('the planar disk model takes forces in the y-z plane: load '
-                                      'at s = %g has fx = %g' % (load.s, load.force[0]))
-            k = int(np.clip(np.searchsorted(self.s, load.s, side='right') - 1, 0, self.k - 1))
-            if load.s <= self.s[k] + self.h[k] / 2:
-                station, lever = k, load.s - self.s[k]
-            else:
-                station, lever = k + 1, -(self.s[k + 1] - load.s)
-            if station == 0:
-                continue      # rigid with the clamped guide: it moves nothing
-            out.append((station, lever, np.asarray(load.force[1:], dtype=float)))
-        return out
-
-    def solve(self, loads=(), initial=None, max_iterations=60):
-        """The equilibrium under point loads (in the y-z plane, dsbeam_base) [N].
-
-        Parameters
-        ----------
-        loads : sequence of PointLoad or {"s": s, "force": [0, fy, fz]}
-        initial : DiskEquilibrium, optional
-            A solution to start from.
-
-        Raises
-        ------
-        StaticsError
-            When Newton's method does not converge even in load steps, or the solution folds.
-        """
-        loads = parse_loads(loads, self.design.length)
-        points = self._load_points(loads)
-        held = self.held_lengths()
-        x = initial.unknowns.copy() if initial is not None else self.initial_guess()
-        springs = self._springs(0.0 if self.gap else 1.0)
-        try:
-            x_load, used = self._loaded(x, held, points, springs, max_iterations)
-        except StaticsError:
-            if initial is not None or self._held_given or not any(
-                    self.design.a + self.design.b):
-                raise
-            # Few disks hold the continuous model's bent shape only far from it: reach it from
-            # the straight arm, the held lengths moved there step by step.
-            x_load, used = self._bent_from_straight(held, points, springs, max_iterations)
-        if self.gap == 0:
-            return self._result(x_load, used, loads)
-        try:
-            x_load, more = self._path(x_load, lambda t: (held, points, self._springs(t)),
-                                      max_iterations, 'the rods could be brought to the walls '
-                                      'of their holes only up to %.3g of the way (the '
-                                      'clearance continuation)')
-        except StaticsError:
-            if not points:
-                raise
-            # Stiffening the walls under the full load failed: load and walls together, from
-            # the unloaded arm in the soft stage.
-            x_rest, more = self._newton(x, held, [], springs, max_iterations)
-            x_load, again = self._path(
-                x_rest, lambda t: (held, _scaled(points, t), self._springs(t)), max_iterations,
-                'the load and the hole walls could be brought in only up to %.3g of the way '
-                '(the clearance continuation)')
-            more += again
-        return self._result(x_load, used + more, loads)
-
-    def _springs(self, t):
-        """(wall, centring) stiffness at the clearance continuation's parameter t in [0, 1].
-
-        t = 0: walls 1e-3 and a centring spring 1e4 times their final values (a well-posed
-        start); t = 1: the final values.
-        """
-        return (self.contact_stiffness * 1e-3 ** (1 - t),
-                self.free_play_stiffness * 1e4 ** (1 - t))
-
-    def _path(self, x, problem, max_iterations, failure):
-        """Follow ``problem(t)`` -> (held, points, springs) from t = 0 (solved at x) to 1.
-
-        The step in t halves where Newton fails and doubles after a success; below 1e-3 the
-        path is refused with ``failure % t``.
-        """
-        used, t, step = 0, 0.0, 0.25
-        while t < 1.0:
-            trial = min(1.0, t + step)
-            try:
-                x_new, n = self._newton(x, *problem(trial), max_iterations)
-            except StaticsError:
-                step /= 2
-                if step < 1e-3:
-                    raise StaticsError('the disk statics did not converge: ' + failure % t
-                                       ) from None
-                continue
-            x, t, used = x_new, trial, used + n
-            step = min(step * 2, 1.0)
-        return x, used
-
-    def _loaded(self, x, held, points, springs, max_iterations):
-        """Newton at the full load; on failure, the load in growing fractions from x."""
-        try:
-            return self._newton(x, held, points, springs, max_iterations)
-        except StaticsError:
-            if not points:
-                raise
-        return self._path(x, lambda t: (held, _scaled(points, t), springs), max_iterations,
-                          'the load could be applied only up to %.3g of its value (a buckling '
-                          'or folding load?)')
-
-    def _bent_from_straight(self, held, points, springs, max_iterations):
-        """Continue from the straight arm's held lengths to ``held``, then apply the loads."""
-        straight = PlanarDiskModel(dataclasses.replace(self.design, a=(0.0, 0.0),
-                                                       b=(0.0, 0.0)))
-        start = straight.held_lengths()
-        x, used = self._path(straight.initial_guess(),
-                             lambda t: (start + t * (held - start), [], springs),
-                             max_iterations, 'no equilibrium of this design holds the bent '
-                             'shape beyond %.3g of the way from straight')
-        x, more = self._loaded(x, held, points, springs, max_iterations)
-        return x, used + more
-
-    def _newton(self, x, held, points, springs, max_iterations):
-        x = x.copy()
-        limit, converged = self._step_scales()
         holes = self.i_delta[self.i_delta >= 0]
-        for iteration in range(1, max_iterations + 1):
-            grad, matrix = self._assemble(x, held, points, springs)
-            try:
-                lu = scipy.sparse.linalg.splu(matrix)
-            except RuntimeError:
-                raise StaticsError('the disk statics is singular at this state (a mechanism: '
-                                   'nothing holds some disk or rod)') from None
-            step = lu.solve(-grad)
-            if not np.all(np.isfinite(step)):
-                raise StaticsError('the disk statics produced a non-finite step')
-            biggest = np.max(np.abs(step[self.geometric]) / limit, initial=0.0)
-            if biggest > 1.0:          # keep Newton in its basin (and inside the holes)
-                step *= 1.0 / biggest
-            x += step
-            if self.gap > 0:
-                # A rod never goes through its hole's wall: Newton's step would otherwise jump
-                # across the rounded wall into a deep penetration and back.
-                bound = self.gap * 1.1
-                clipped = np.clip(x[holes], -bound, bound)
-                step[holes] -= x[holes] - clipped
-                x[holes] = clipped
-            if np.max(np.abs(step[self.geometric]) / converged, initial=0.0) < 1e-11:
-                self._check(x)
-                # The factorisation one step of 1e-11 before: the tangent of the solution.
-                self._factor = (x.copy(), points, springs, lu)
-                return x, iteration
-        raise StaticsError('the disk statics did not converge in %d Newton iterations'
-                           % max_iterations)
+        bound = self.gap * 1.1
+        clipped = np.clip(x[holes], -bound, bound)
+        step[holes] -= x[holes] - clipped
+        x[holes] = clipped
 
     def _step_scales(self):
         """Per geometric unknown: the largest Newton step and the convergence unit.
@@ -596,30 +361,12 @@ class PlanarDiskModel:
                                x.copy(), tuple(loads))
 
     # ------------------------------------------------------------------ tangent quantities
-    def tangent(self, state):
-        """The factorised tangent system at a state (that of its solve when it is the last)."""
-        points = self._load_points(state.loads)
-        springs = self._springs(1.0)
-        if self._factor is not None:
-            x, done_points, done_springs, lu = self._factor
-            same_loads = len(points) == len(done_points) and all(
-                a[0] == b[0] and a[1] == b[1] and np.array_equal(a[2], b[2])
-                for a, b in zip(points, done_points, strict=True))
-            if same_loads and done_springs == springs and np.array_equal(x, state.unknowns):
-                return lu
-        _, matrix = self._assemble(state.unknowns, self.held_lengths(), points, springs)
-        return scipy.sparse.linalg.splu(matrix)
-
     def _point_map(self, state, s_values):
         """(len(s) * 3, size) map from unknowns to (y, z, theta) of backbone points at s."""
         rows = np.zeros((3 * len(s_values), self.size))
         x = state.unknowns
         for i, s in enumerate(s_values):
-            k = int(np.clip(np.searchsorted(self.s, s, side='right') - 1, 0, self.k - 1))
-            if s <= self.s[k] + self.h[k] / 2:
-                station, lever = k, s - self.s[k]
-            else:
-                station, lever = k + 1, -(self.s[k + 1] - s)
+            station, lever = self._station_lever(s)
             if station == 0:
                 continue
             th = x[self.i_theta[station]]
