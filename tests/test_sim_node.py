@@ -154,5 +154,41 @@ def test_scenes_load_and_a_malformed_one_is_refused(sim):
     assert client.fresh_state().valid
 
 
+
+DISK_SCENE = """name: twisting disks
+loads: [{s: 0.1, force: [0.0, 0.5, 0.0]}]
+racks: elastic
+disks: {joint_torsion_stiffness: 0.5, bay_buckling: true, disk_count: 15}
+"""
+
+
+@pytest.mark.ros
+def test_a_disks_scene_resolves_the_disks_and_says_why(sim):
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    client, _ = sim
+    g = ArmGeometry.default()
+    free = client.fresh_state()
+    response = client.call(client.load_scene, client.LoadScene.Request(scene_yaml=DISK_SCENE))
+    assert response.success and response.tier == 'disks', response.message
+    assert 'joint twist, bay buckling need disks' in response.tier_reason, response.tier_reason
+    state = client.fresh_state()
+    assert state.tier == 'disks' and state.valid
+    # The push compresses a rack, far below the Euler load of its bays between two disks.
+    assert state.bay_buckling_factor > 1.0
+    # The push at s = 0.1 m towards +y moves the tip towards +y a little (the racks stretch).
+    assert state.tip_pose.position.y > free.tip_pose.position.y + 1e-5
+    assert max(abs(e) for e in state.rack_strain) > 0
+    # Moving under the disks physics: the state follows the racks (each evaluation a 3D solve
+    # off the servo loop), and the servos reach their target.
+    assert client.command('enable').success
+    target = rack_lengths_exact(g, [0.21, 0.0, 1.0, 0.0, 0.0])
+    client.stream(target, 1.5)
+    np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
+    client.spin_for(0.5)
+    state = client.fresh_state()
+    assert state.tier == 'disks' and state.valid
+    np.testing.assert_allclose(state.rack_position, client.racks(), atol=2 * g.encoder_step)
+
+
 if __name__ == '__main__':
     sys.exit(pytest.main([__file__]))

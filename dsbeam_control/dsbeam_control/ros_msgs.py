@@ -60,7 +60,8 @@ def arm_state_msg(snapshot, stamp):
         validity_message='' if snapshot.valid else snapshot.message,
         tier=snapshot.tier,
         tier_reason=snapshot.tier_reason,
-        ignored=list(snapshot.ignored))
+        ignored=list(snapshot.ignored),
+        bay_buckling_factor=float(snapshot.bay_buckling))
 
 
 def path_msg(points, stamp):

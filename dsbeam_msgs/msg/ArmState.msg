@@ -21,6 +21,9 @@ string validity_message                   # why not, when valid is false
 string tier                               # what produced this state: from the controller its
                                           # model tier (first_order, planar, exact_3d, ...);
                                           # from the simulator its scene physics (kinematic,
-                                          # statics_rigid, statics_elastic), not a model tier
+                                          # statics_rigid, statics_elastic, disks), not a model tier
 string tier_reason                        # why that tier or physics (auto choice, request)
 string[] ignored                          # scene elements the physics does not model
+float64 bay_buckling_factor               # simulator, disks physics with bay_buckling asked:
+                                          # smallest P_cr / compression of a rack between two
+                                          # disks (inf: none compressed); NaN otherwise

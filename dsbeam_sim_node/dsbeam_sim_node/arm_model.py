@@ -6,6 +6,10 @@
   the rule is least squares with rigid racks, and what is left is reported as rack strain.
 - ``statics_rigid`` / ``statics_elastic``: the loaded statics of the model library with the
   scene's loads, gravity and obstacles (penalty contact).
+- ``disks``: the disk-resolved statics (:mod:`dsbeam_control.kinematics.disk_spatial`) of the
+  arm at the racks' unloaded configuration, holding the rack lengths of that shape, with the
+  scene's loads and gravity lumped at the disks; planar or 3D as the scene needs (a twist, an
+  out-of-plane bend or load), warm-started from the last solve while the disks stay the same.
 """
 
 import dataclasses
@@ -13,6 +17,9 @@ import dataclasses
 import numpy as np
 from dsbeam_control.kinematics import KinematicsError, make_tier
 from dsbeam_control.kinematics.configuration import check_configuration
+from dsbeam_control.kinematics.disk_design import DiskDesign
+from dsbeam_control.kinematics.disk_spatial import SpatialDiskEquilibrium, disk_model
+from dsbeam_control.kinematics.loads import PointLoad
 from dsbeam_control.kinematics.shape import tip_pose_planar
 from dsbeam_control.kinematics.snapshot import ArmSnapshot
 from dsbeam_control.kinematics.statics import solve_statics
@@ -46,6 +53,7 @@ class ArmModel:
         self._ignored = tuple(self.ignored)
         self.last_good = None
         self._statics = None   # last statics solution: the warm start of the next
+        self._disks = None     # (model, state) of the last disks solve: the next one's start
         # The kinematic physics' configuration.
         self._stream = (RackStream(self.geometry, reanchor_step=TRACK_REANCHOR) if self.tracking
                         else RackStream(self.geometry))
@@ -89,6 +97,8 @@ class ArmModel:
             return ArmSnapshot(racks, x, tip_p, tip_r, None, None, residual, vector / racks,
                                _NO_TENSIONS, self.physics, self.physics_reason, self._ignored, True,
                                'ok')
+        if self.physics == 'disks':
+            return self._evaluate_disks(racks, x, residual)
         s = np.linspace(0.0, x[0], BACKBONE_SAMPLES)
         scene = self.scene
         model = 'elastic' if self.physics == 'statics_elastic' else 'rigid'
@@ -109,3 +119,76 @@ class ArmModel:
                            result.rack_strain, result.tensions, self.physics,
                            self.physics_reason, tuple(self.ignored) + beyond, True, 'ok',
                            penetration)
+
+    # ---------------------------------------------------------------------- disks physics
+    def _disk_design(self, x):
+        scene = self.scene
+        settings = scene.disk_settings()
+        settings.pop('bay_buckling', None)
+        bend = np.array(x[1:], dtype=float)
+        if scene.planar:
+            bend[[1, 3]] = 0.0
+        # The estimate's rounding out of the y-z plane is not a bend out of it.
+        bend[np.abs(bend) < 1e-9] = 0.0
+        return DiskDesign.from_geometry(
+            self.geometry, length=float(x[0]), a=[bend[0], bend[1]], b=[bend[2], bend[3]],
+            racks='elastic' if 'elastic racks' not in self.ignored and scene.racks == 'elastic'
+            else 'rigid', **settings)
+
+    def _disk_loads(self, design):
+        """The scene's point loads on the exposed arm and gravity lumped at the disks."""
+        loads = [] if 'loads' in self.ignored else [
+            PointLoad(ld['s'], np.asarray(ld['force'], dtype=float))
+            for ld in self.scene.loads if ld['s'] <= design.length]
+        weight = None if 'gravity' in self.ignored else self.scene.distributed_load()
+        if weight is not None and np.any(weight):
+            s = design.stations
+            # Each disk carries half of each segment beside it (the guide's half is the guide's).
+            share = np.zeros(len(s))
+            share[:-1] += np.diff(s) / 2
+            share[1:] += np.diff(s) / 2
+            loads += [PointLoad(float(sk), weight * w) for sk, w in zip(s[1:], share[1:],
+                                                                        strict=True)]
+        return loads
+
+    def _evaluate_disks(self, racks, x, residual):
+        design = self._disk_design(x)
+        loads = self._disk_loads(design)
+        model, _ = disk_model(design, loads)
+        last = self._disks
+        initial = None
+        if last is not None and type(last[0]) is type(model) and last[0].size == model.size:
+            initial = last[1]
+        try:
+            state = model.solve(loads, initial=initial)
+        except KinematicsError:
+            if initial is None:
+                raise
+            state = model.solve(loads)       # too far from the last shape: from the unloaded one
+        self._disks = (model, state)
+        s = np.linspace(0.0, design.length, BACKBONE_SAMPLES)
+        positions = np.stack([np.interp(s, state.s, state.positions[:, k]) for k in range(3)],
+                             axis=1)
+        rotations = _station_rotations(state)
+        nearest = np.clip(np.searchsorted(state.s, s), 0, len(state.s) - 1)
+        strain = state.tensions / design.rod_ea if design.racks == 'elastic' else np.zeros(6)
+        smallest = float('nan')
+        if self.scene.disk_settings().get('bay_buckling'):
+            smallest = float(np.min(model.bay_buckling(state)))
+        return ArmSnapshot(racks, x, state.positions[-1], rotations[-1], positions,
+                           rotations[nearest], residual, strain, state.tensions, self.physics,
+                           self.physics_reason, self._ignored, True, 'ok',
+                           bay_buckling=smallest)
+
+
+def _station_rotations(state):
+    """Station rotations (K + 1, 3, 3) of a planar or 3D disk equilibrium."""
+    if isinstance(state, SpatialDiskEquilibrium):
+        return state.rotations
+    c, s = np.cos(state.angles), np.sin(state.angles)
+    out = np.zeros((len(c), 3, 3))
+    # The planar angle turns z towards +y: a rotation about -x.
+    out[:, 0, 0] = 1.0
+    out[:, 1, 1], out[:, 1, 2] = c, s
+    out[:, 2, 1], out[:, 2, 2] = -s, c
+    return out

@@ -15,14 +15,24 @@ A scene (all keys optional; SI units, frame dsbeam_base)::
     contact_stiffness: 100.0    # [N/m] gain of the contact iteration (speed, not the answer)
     arm_radius: 0.015           # backbone radius used for contact [m]
     racks: rigid                # rigid | elastic (elastic: finite stiffness, rack strain)
-    physics: auto               # auto | kinematic | statics_rigid | statics_elastic
+    disks:                      # the guide disks resolved (the disks physics), any of:
+      hole_clearance: 2.0e-4    #   hole diameter minus rack diameter [m]
+      joint_torsion_stiffness: 0.5   # each joint's twist [N m/rad] (absent: rigid)
+      bay_buckling: true        #   report the smallest bay buckling factor
+      #   disk_count or disk_pitch, joint_bending_stiffness, rolling_radius, bay_elements,
+      #   rod_poisson_ratio, statics (auto | planar | 3d): dsbeam_control's disk_design
+    physics: auto               # auto | kinematic | statics_rigid | statics_elastic | disks
 
 The scene's **physics** is what the simulator computes; it is not a model tier (the kinematics
 library's rack and tip models, :mod:`dsbeam_control.kinematics.tiers`). ``auto`` picks the
 cheapest physics that models every element: ``kinematic`` (the unloaded shape from the racks) for
 free space, ``statics_rigid`` once there are loads, gravity or obstacles, ``statics_elastic``
-when the scene asks for elastic racks. An explicit choice overrides; whatever it does not model
-is listed in ``ignored``. ``tier`` is the key's former name and is still read.
+when the scene asks for elastic racks, ``disks`` (each rack a beam between the guide disks,
+:mod:`dsbeam_control.kinematics.disk_statics`; tens to hundreds of milliseconds a solve, so the
+arm state comes at that rate) when the scene has a ``disks`` section: hole clearance, joint
+twist and bay buckling exist only there. The disks physics models loads, gravity (lumped at
+the disks) and elastic racks, not obstacles. An explicit choice overrides; whatever it does not
+model is listed in ``ignored``. ``tier`` is the key's former name and is still read.
 
 The obstacle types and their fields come from :data:`~dsbeam_control.kinematics.obstacles.
 OBSTACLE_TYPES`: a new type registered there is a scene type here without a change.
@@ -33,12 +43,21 @@ import dataclasses
 import numpy as np
 import yaml
 from dsbeam_control.kinematics.contact import PointContact
+from dsbeam_control.kinematics.disk_design import DesignError, DiskDesign
 from dsbeam_control.kinematics.obstacles import OBSTACLE_TYPES
 from dsbeam_control.safe_input import InputError, finite_number, load_yaml, number_list, read_text
 
-PHYSICS = ('kinematic', 'statics_rigid', 'statics_elastic')
+PHYSICS = ('kinematic', 'statics_rigid', 'statics_elastic', 'disks')
 _TOP_KEYS = {'name', 'planar', 'gravity', 'loads', 'obstacles', 'contact_stiffness',
-             'arm_radius', 'racks', 'physics', 'tier'}
+             'arm_radius', 'racks', 'physics', 'tier', 'disks'}
+# What a scene's disks section may set: the disks themselves. The racks' layout, diameter and
+# modulus are the arm's (its geometry), the shape is the racks', rigid or elastic the scene's.
+DISK_KEYS = ('disk_count', 'disk_pitch', 'hole_clearance', 'joint_bending_stiffness',
+             'joint_torsion_stiffness', 'rolling_radius', 'bay_elements', 'rod_poisson_ratio',
+             'statics', 'bay_buckling')
+_MODELLED = {'kinematic': set(), 'statics_rigid': {'loads', 'gravity', 'obstacles'},
+             'statics_elastic': {'loads', 'gravity', 'obstacles', 'elastic racks'},
+             'disks': {'loads', 'gravity', 'elastic racks', 'disks'}}
 
 
 class SceneError(ValueError):
@@ -60,6 +79,7 @@ class Scene:
     arm_radius: float = 0.015
     racks: str = 'rigid'
     physics_request: str = 'auto'
+    disks: tuple = None         # the disks section's (key, value) pairs; None: no section
 
     def elements(self):
         """Return what the scene contains: loads, gravity, obstacles, elastic racks."""
@@ -72,26 +92,42 @@ class Scene:
             out.append('obstacles')
         if self.racks == 'elastic':
             out.append('elastic racks')
+        if self.disks is not None:
+            out.append('disks')
         return out
+
+    def disk_settings(self):
+        """The disks section as a dict ({} without one)."""
+        return dict(self.disks or ())
+
+    def _disk_features(self):
+        settings = self.disk_settings()
+        features = [name for key, name in (('hole_clearance', 'hole clearance'),
+                                           ('joint_torsion_stiffness', 'joint twist'),
+                                           ('bay_buckling', 'bay buckling'))
+                    if settings.get(key)]
+        return ', '.join(features) or 'resolved disks'
 
     def choose_physics(self):
         """Return (physics, reason, ignored): what the simulator computes for this scene, why."""
         elements = self.elements()
+        if self.physics_request != 'auto':
+            physics = self.physics_request
+            return physics, 'requested by the scene', [
+                e for e in elements if e not in _MODELLED[physics]]
+        if self.disks is not None:
+            ignored = [e for e in elements if e not in _MODELLED['disks']]
+            return 'disks', 'auto: %s need disks%s' % (self._disk_features(), (
+                ' (they do not model %s)' % ', '.join(ignored)) if ignored else ''), ignored
         if self.racks == 'elastic':
             needed = 'statics_elastic'
         elif elements:
             needed = 'statics_rigid'
         else:
             needed = 'kinematic'
-        if self.physics_request == 'auto':
-            reason = ('auto: ' + ', '.join(elements) + ' need ' + needed) if elements else (
-                'auto: free space needs only the unloaded shape')
-            return needed, reason, []
-        physics = self.physics_request
-        models = {'kinematic': set(), 'statics_rigid': {'loads', 'gravity', 'obstacles'},
-                  'statics_elastic': {'loads', 'gravity', 'obstacles', 'elastic racks'}}[physics]
-        ignored = [e for e in elements if e not in models]
-        return physics, 'requested by the scene', ignored
+        reason = ('auto: ' + ', '.join(elements) + ' need ' + needed) if elements else (
+            'auto: free space needs only the unloaded shape')
+        return needed, reason, []
 
     def contact(self):
         """Return the obstacles as a point-contact model, or None without obstacles."""
@@ -275,7 +311,29 @@ def parse_scene(text, source='scene'):
     kwargs['obstacles'] = _obstacles(reader, data.get('obstacles', []))
     if 'physics' in data or 'tier' in data:
         kwargs['physics_request'] = _physics_request(reader, data)
+    if data.get('disks') is not None:
+        kwargs['disks'] = _disks(reader, data['disks'])
     return Scene(**kwargs)
+
+
+def _disks(reader, disks):
+    """The disks section: its keys checked as :class:`DiskDesign` checks them."""
+    if not isinstance(disks, dict):
+        reader.fail(['disks'], 'disks must be a mapping of %s' % ', '.join(DISK_KEYS))
+    unknown = sorted(set(disks) - set(DISK_KEYS))
+    if unknown:
+        reader.fail(['disks', unknown[0]], 'unknown disks key %r; allowed: %s'
+                    % (unknown[0], ', '.join(DISK_KEYS)))
+    if 'bay_buckling' in disks and not isinstance(disks['bay_buckling'], bool):
+        reader.fail(['disks', 'bay_buckling'], 'disks.bay_buckling must be true or false')
+    design = {k: v for k, v in disks.items() if k != 'bay_buckling'}
+    try:
+        # The default arm's rods: a clearance must fit below their diameter here too.
+        DiskDesign.from_mapping(design)
+    except DesignError as exc:
+        key = next((k for k in design if k in str(exc)), None)
+        reader.fail(['disks'] + ([key] if key else []), 'disks: %s' % exc)
+    return tuple(sorted(disks.items()))
 
 
 def load_scene_file(path):

@@ -239,12 +239,23 @@ class SimNode(GuardedNode):
         stamp = self.get_clock().now().to_msg()
         with self.callback_section():
             snapshot, msg = self._state
-            if snapshot is not self.snapshot or not np.array_equal(self.servos.rack,
-                                                                   snapshot.racks):
-                # The racks moved (or a scene was loaded): evaluate the model again.
-                self.snapshot = snapshot = self.model.evaluate(self.servos.rack.copy())
+            model, racks = self.model, None
+            if snapshot is not self.snapshot:
+                snapshot = self.snapshot                     # a scene was loaded
                 msg = arm_state_msg(snapshot, stamp)
                 self._state = snapshot, msg
+            elif not np.array_equal(self.servos.rack, snapshot.racks):
+                racks = self.servos.rack.copy()
+        if racks is not None:
+            # The racks moved: evaluate the model again, outside the servo loop's lock (a
+            # statics or disks solve takes milliseconds to seconds; the servos go on). Only
+            # this thread evaluates the running model.
+            fresh = model.evaluate(racks)
+            with self.callback_section():
+                if model is self.model and self._state[0] is snapshot:
+                    self.snapshot = fresh
+                    msg = arm_state_msg(fresh, stamp)
+                    self._state = fresh, msg
         msg.header.stamp = stamp
         self.state_pub.publish(msg)
 
@@ -314,18 +325,19 @@ class SimNode(GuardedNode):
         while self._calls:
             self._calls.popleft().run()
 
-    def apply_scene(self, scene):
-        """Make ``scene`` the running one (servo thread); (success, code, message)."""
-        previous = self.model.scene
-        self.model.set_scene(scene)
-        try:
-            self.snapshot = self.model.evaluate(self.servos.rack.copy())
-        except KinematicsError as exc:
-            self.model.set_scene(previous)
-            return False, ErrorCode.INVALID_SCENE, (
-                'scene cannot be simulated here: %s; the running scene "%s" stays'
-                % (exc, previous.name))
-        return True, ErrorCode.SUCCESS, 'scene "%s" loaded' % scene.name
+    def prepare_scene(self, scene):
+        """A model of ``scene`` evaluated at the racks now (any thread but the servo loop's).
+
+        Returns (model, snapshot); raises KinematicsError when the scene cannot be simulated
+        here. A slow physics (disks) is evaluated here, not on the servo loop.
+        """
+        racks = self.on_servo_thread(lambda: self.servos.rack.copy())
+        model = ArmModel(self.geometry, scene, tracking=self.model.tracking)
+        return model, model.evaluate(racks)
+
+    def install_scene(self, model, snapshot):
+        """Make a prepared scene the running one (servo thread)."""
+        self.model, self.snapshot = model, snapshot
 
     def scene_report(self):
         """(running scene name, physics, physics reason, ignored keys) (servo thread)."""
@@ -375,9 +387,14 @@ class SceneServices(GuardedNode):
                 raise SceneError('give exactly one of scene_yaml and scene_file')
             scene = (parse_scene(request.scene_yaml) if request.scene_yaml
                      else load_scene_file(request.scene_file))
-            ok, code, message = self.sim.on_servo_thread(lambda: self.sim.apply_scene(scene))
+            model, snapshot = self.sim.prepare_scene(scene)
+            self.sim.on_servo_thread(lambda: self.sim.install_scene(model, snapshot))
+            ok, code, message = True, ErrorCode.SUCCESS, 'scene "%s" loaded' % scene.name
         except SceneError as exc:
             ok, code, message = False, ErrorCode.INVALID_SCENE, str(exc)
+        except (KinematicsError, np.linalg.LinAlgError, FloatingPointError) as exc:
+            ok, code, message = False, ErrorCode.INVALID_SCENE, (
+                'scene cannot be simulated here: %s' % exc)
         except TimeoutError as exc:
             ok, code, message = False, ErrorCode.TIMEOUT, str(exc)
         try:

@@ -87,7 +87,8 @@ def test_load_beyond_the_exposed_length_is_reported_not_dropped():
     ('obstacles:\n  - {type: plane, point: [0, 0, 0], normal: [0, 0, 0]}\n', 2, 'non-zero'),
     ('racks: rubber\n', 1, 'rigid or elastic'),
     ('tier: fastest\n', 1, 'tier must be'),
-    ('physics: fastest\n', 1, 'physics must be auto, kinematic, statics_rigid or statics_'),
+    ('physics: fastest\n', 1,
+     'physics must be auto, kinematic, statics_rigid, statics_elastic or disks'),
     ('name: x\nphysics: auto\ntier: auto\n', 3, 'not both'),
     ('obstacles:\n  - {type: box, center: [0, 0, 0]}\n', 2, 'optional: rotation'),
     ('obstacles:\n  - {type: box, center: [0, 0, 0], size: [0.1, 0, 0.1]}\n', 2,
@@ -97,6 +98,11 @@ def test_load_beyond_the_exposed_length_is_reported_not_dropped():
     ('obstacles:\n  - {type: wall, point: [0, 0, 0]}\n', 2,
      'needs type box, cylinder, plane or sphere'),
     ('planar: maybe\n', 1, 'true or false'),
+    ('disks: [1]\n', 1, 'disks must be a mapping'),
+    ('disks:\n  rod_diameter: 0.002\n', 2, "unknown disks key 'rod_diameter'"),
+    ('disks:\n  hole_clearance: -1\n', 2, 'hole_clearance = -1.0 is outside'),
+    ('disks:\n  bay_buckling: 1\n', 2, 'true or false'),
+    ('disks:\n  statics: 2d\n', 2, 'statics must be one of'),
     ('loads: [\n', 2, 'not valid YAML'),
     ('- 1\n- 2\n', 1, 'mapping'),
 ])
@@ -172,3 +178,47 @@ def test_any_text_is_a_scene_or_a_scene_error(text):
         parse_scene(text)
     except SceneError as exc:
         assert str(exc)
+
+
+def test_a_disks_section_chooses_the_disks_physics_and_says_why():
+    physics, reason, ignored = parse_scene('disks: {hole_clearance: 2.0e-4}').choose_physics()
+    assert physics == 'disks' and reason == 'auto: hole clearance need disks' and not ignored
+    physics, reason, ignored = parse_scene(
+        'disks: {joint_torsion_stiffness: 1, bay_buckling: true}\n'
+        'obstacles: [{type: sphere, center: [0.1, 0, 0.1], radius: 0.01}]').choose_physics()
+    assert physics == 'disks' and 'joint twist, bay buckling need disks' in reason
+    assert ignored == ['obstacles'] and 'do not model obstacles' in reason
+    assert parse_scene('disks: {}').choose_physics()[:2] == ('disks',
+                                                             'auto: resolved disks need disks')
+    assert parse_scene('disks: {}\nphysics: statics_elastic').choose_physics()[2] == ['disks']
+    assert parse_scene('racks: elastic\nphysics: disks').choose_physics()[2] == []
+
+
+@pytest.mark.parametrize('text', ['loads: [{s: 0.1, force: [0.0, 0.5, 0.0]}]',
+                                  'gravity: {enabled: true, vector: [9.81, 0, 0]}'])
+def test_the_disks_physics_moves_the_arm_as_the_elastic_statics(text):
+    # Many disks, ideal holes: the disk-resolved arm is the continuous one (within 2 %).
+    racks = rack_lengths_exact(GEOMETRY, [0.2, 0, 0, 0, 0])
+    free = ArmModel(GEOMETRY, parse_scene('')).evaluate(racks)
+    moved = {}
+    for physics in ('statics_elastic', 'disks'):
+        snap = ArmModel(GEOMETRY, parse_scene(text + '\nracks: elastic\nphysics: ' + physics)
+                        ).evaluate(racks)
+        assert snap.valid and snap.tier == physics
+        moved[physics] = snap.backbone[10] - free_backbone(free)[10]
+    np.testing.assert_allclose(moved['disks'], moved['statics_elastic'],
+                               atol=0.02 * np.linalg.norm(moved['statics_elastic']))
+
+
+def test_the_disks_physics_follows_moving_racks_and_reports_buckling():
+    model = ArmModel(GEOMETRY, parse_scene(
+        'loads: [{s: 0.1, force: [0.0, 2.0, 0.0]}]\ndisks: {bay_buckling: true}'))
+    for length in (0.2, 0.203, 0.206):            # warm starts along an extension
+        snap = model.evaluate(rack_lengths_exact(GEOMETRY, [length, 0, 0, 0, 0]))
+        assert snap.valid and snap.tier == 'disks'
+        assert snap.tip_position[2] == pytest.approx(length, abs=1e-3)
+        assert 1.0 < snap.bay_buckling < np.inf        # a rack is compressed by the push
+
+
+def free_backbone(snapshot):
+    return ArmModel(GEOMETRY, parse_scene('')).backbone(snapshot)[0]

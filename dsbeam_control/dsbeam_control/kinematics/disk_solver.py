@@ -186,6 +186,14 @@ class DiskSolver:
         points = self._load_points(loads)
         held = self.held_lengths()
         x = initial.unknowns.copy() if initial is not None else self.initial_guess()
+        if initial is not None and self.gap > 0:
+            # From a solution with the walls in place, the nearby equilibrium directly (a stream
+            # of solves); the continuation below only when that fails.
+            try:
+                x_load, used = self._newton(x, held, points, self._springs(1.0), max_iterations)
+                return self._result(x_load, used, loads)
+            except StaticsError:
+                pass
         springs = self._springs(0.0 if self.gap else 1.0)
         try:
             x_load, used = self._loaded(x, held, points, springs, max_iterations)

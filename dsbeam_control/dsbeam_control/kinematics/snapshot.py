@@ -27,6 +27,7 @@ class ArmSnapshot:
     valid: bool
     message: str
     penetration: float = 0.0       # deepest contact penetration [m]
+    bay_buckling: float = float('nan')   # disks physics: smallest bay buckling factor
 
     def tip_angle(self):
         """U = int u ds, body (x, y) [rad] (of the linear part under load)."""
