@@ -14,8 +14,9 @@ Measured side by side in one run, medians of repeated calls:
 - the 3D model at N = 30: solve and 6x6 tip compliance with ideal holes; nonlinear with
   clearance 0.1 mm, the rest solve and a 0.1 N load out of every symmetry plane from it;
 - the simulator's scene physics per evaluation (dsbeam_sim_node's ArmModel, the racks moving
-  a little between evaluations as they do at the state rate): statics_elastic, disks (planar,
-  warm), disks with clearance (planar, warm) and disks with twisting joints (3D, warm);
+  a little between evaluations as they do at the state rate): statics_elastic, disks in a
+  planar scene, with clearance in a planar scene, in a 3D scene (the triangle layout's motion
+  out of the plane needs the 3D model) and with twisting joints, all warm;
 - a sweep of 1,000 linear designs (the prototype layout over disk count, rod diameter and rod
   offset) on the local Dask cluster with 2 workers and with 1 worker, its speed-up, and that
   both runs wrote the same results.
@@ -108,8 +109,10 @@ def solve_costs(repeats):
 
 SCENES = [
     ('statics_elastic', 'racks: elastic\nphysics: statics_elastic'),
-    ('disks, planar', 'racks: elastic\ndisks: {}'),
-    ('disks with clearance 0.2 mm, planar', 'racks: elastic\ndisks: {hole_clearance: 2.0e-4}'),
+    ('disks, planar scene', 'planar: true\nracks: elastic\ndisks: {}'),
+    ('disks with clearance 0.2 mm, planar scene',
+     'planar: true\nracks: elastic\ndisks: {hole_clearance: 2.0e-4}'),
+    ('disks, 3D scene (the triangle moves out of its plane too)', 'racks: elastic\ndisks: {}'),
     ('disks with twisting joints, 3D', 'racks: elastic\ndisks: {joint_torsion_stiffness: 0.5}'),
 ]
 
@@ -119,7 +122,7 @@ def scene_costs(evaluations):
     from dsbeam_sim_node.arm_model import ArmModel
     from dsbeam_sim_node.scene import parse_scene
     geometry = ArmGeometry.default()
-    racks = [rack_lengths_exact(geometry, [0.2 + 1e-4 * k, 0.0, 0.05 * k, 0.0, 0.0])
+    racks = [rack_lengths_exact(geometry, [0.2 + 1e-4 * k, 0.05 * k, 0.0, 0.0, 0.0])
              for k in range(evaluations + 1)]
     rows = []
     for name, text in SCENES:

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""The paper's open question: what sets the tip / centre stiffness ratio (planar disk model).
+"""The paper's open question: what sets the tip / centre stiffness ratio (the disk models).
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/stiffness_study.py [--quick]``.
 Writes ``results/stiffness_study.md``, ``results/stiffness_study.csv`` and the figure
@@ -15,8 +15,14 @@ Studies (in-plane stiffness at the tip and at s = L / 2; the paper measured 2.13
 2. disk count N = 2 to 100 at the prototype's a0 = 10 mm, d = 1 mm;
 3. hole clearance 0 to 0.5 d: the secant stiffness under 0.1 N and under 1 N;
 4. joint bending stiffness (the rolling joints' own, per joint);
-5. the prototype families: L, d and a0 that give the measured ratio, and the centre stiffness
+5. joint torsional stiffness (3D model: the joints free to twist against it, the paper's
+   "torsionally rigid coupling" as its limit), the prototype and the triangle: the in-plane
+   ratio and the twist stiffness at the tip;
+6. the prototype families: L, d and a0 that give the measured ratio, and the centre stiffness
    they then have (NiTi at 75 GPa), against the measured 180 N/m.
+
+Studies 1 to 4 and 6 are planar (exact for these in-plane questions, and cheaper); study 5
+needs twist, which only the 3D model has (``dsbeam design`` chooses it by itself).
 """
 
 import argparse
@@ -68,7 +74,8 @@ def ratio_rows(lines, name, x_of):
         if 'error' in line:
             row['error'] = line['error']
         else:
-            row.update({k: line[k] for k in ('tip_stiffness', 'centre_stiffness', 'ratio')})
+            row.update({k: line[k] for k in ('tip_stiffness', 'centre_stiffness', 'ratio',
+                                             'twist_stiffness') if k in line})
         rows.append(row)
     return rows
 
@@ -104,7 +111,7 @@ def plot(studies, family, path):
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4.0))
+    fig, axes = plt.subplots(1, 5, figsize=(22, 4.0))
     for (title, xlabel, series), ax in zip(studies, axes, strict=False):
         for label, rows in series:
             good = [r for r in rows if 'ratio' in r]
@@ -113,12 +120,14 @@ def plot(studies, family, path):
         ax.axhline(PAPER_RATIO, color='tab:red', ls='--', lw=1, label='paper (11.8)')
         ax.axhline(CANTILEVER_RATIO, color='tab:gray', ls=':', lw=1, label='cantilever (1/8)')
         ax.set_yscale('log')
+        if 'torsional' in title:
+            ax.set_xscale('log')
         ax.set_title(title, fontsize=10)
         ax.set_xlabel(xlabel)
         ax.set_ylabel('tip / centre stiffness')
         ax.grid(True, which='both', alpha=0.3)
         ax.legend(fontsize=7)
-    ax = axes[3]
+    ax = axes[4]
     for diameter in sorted({f['diameter'] for f in family}):
         pts = [f for f in family if f['diameter'] == diameter and f['offset'] is not None]
         ax.plot([f['length'] for f in pts], [f['centre'] for f in pts], 'o-', ms=3,
@@ -161,6 +170,12 @@ def main(argv=None):
                            probe_force=1.0)
         joints = [0.0] + list(np.geomspace(1e-4, 1.0, n - 1))
         joint = sweep('joint stiffness', PROTOTYPE, 'joint_bending_stiffness', joints, address)
+        torsions = list(np.geomspace(1e-4, 10.0, n - 1)) + [None]
+        # All in 3D (the rigid joints too), so that the sweep compares one model with itself.
+        twist_proto = sweep('joint torsion (prototype)', {**PROTOTYPE, 'statics': '3d'},
+                            'joint_torsion_stiffness', torsions, address)
+        twist_tri = sweep('joint torsion (triangle)', {**TRIANGLE, 'statics': '3d'},
+                          'joint_torsion_stiffness', torsions, address)
         grid = [(length, d, a0) for length in np.linspace(0.15, 0.35, 5)
                 for d in (0.5e-3, 0.8e-3, 1.0e-3, 1.2e-3, 1.5e-3)
                 for a0 in np.geomspace(2e-3, 5e-2, 10 if args.quick else 16)]
@@ -177,7 +192,9 @@ def main(argv=None):
             + ratio_rows(clear_high, 'clearance/d at 1 N',
                          lambda d: d['hole_clearance'] / d['rod_diameter'])
             + ratio_rows(joint, 'joint stiffness [N m/rad]',
-                         lambda d: d['joint_bending_stiffness']))
+                         lambda d: d['joint_bending_stiffness'])
+            + ratio_rows(twist_proto, 'joint torsion prototype', _torsion)
+            + ratio_rows(twist_tri, 'joint torsion triangle', _torsion))
     family = families(family_lines)
     text = report(rows, family)
     print(text)
@@ -192,12 +209,41 @@ def main(argv=None):
                    ('disk count (prototype, a0 = 10 d)', 'exposed disks N',
                     [('ideal holes', of('disk count'))]),
                    ('hole clearance (secant)', 'clearance / rod diameter',
-                    [('0.1 N', of('clearance/d at 0.1 N')), ('1 N', of('clearance/d at 1 N'))])]
+                    [('0.1 N', of('clearance/d at 0.1 N')), ('1 N', of('clearance/d at 1 N'))]),
+                   ('joint torsional stiffness (3D; right: rigid)', 'per joint [N m/rad]',
+                    [('prototype', of('joint torsion prototype')),
+                     ('triangle', of('joint torsion triangle'))])]
         plot(studies, family, FIGURE)
         page = update_readme_section('stiffness-study', text)
         print('stiffness study: the tables are in %s, the figure %s' % (page, FIGURE),
               file=sys.stderr)
     return 0
+
+
+def _torsion(design):
+    """The x of a torsion study: the joint's torsional stiffness, 1e3 standing for rigid."""
+    value = design.get('joint_torsion_stiffness')
+    return RIGID_SHOWN if value is None else value
+
+
+RIGID_SHOWN = 1e3       # where the plot and the table put the torsionally rigid joints
+
+
+def _twist_table(rows, study, header):
+    lines = ['| %s | tip [N/m] | centre [N/m] | ratio | twist at the tip [N m/rad] |' % header,
+             '| ---: | ---: | ---: | ---: | ---: |']
+    for r in rows:
+        if r['study'] != study:
+            continue
+        shown = 'rigid' if r['x'] == RIGID_SHOWN else '%.3g' % r['x']
+        if 'error' in r:
+            lines.append('| %s | refused: %s | | | |' % (shown, r['error'][:60]))
+            continue
+        twist = r.get('twist_stiffness')
+        lines.append('| %s | %.4g | %.4g | %.4g | %s |' % (
+            shown, r['tip_stiffness'], r['centre_stiffness'], r['ratio'],
+            'rigid' if twist is None else '%.4g' % twist))
+    return lines
 
 
 def _table(rows, study, header):
@@ -223,6 +269,9 @@ def report(rows, family):
                           ('clearance/d at 1 N', 'clearance / d, 1 N'),
                           ('joint stiffness [N m/rad]', 'joint stiffness [N m/rad]')):
         out += _table(rows, study, header) + ['']
+    for study, header in (('joint torsion prototype', 'joint torsion, prototype'),
+                          ('joint torsion triangle', 'joint torsion, triangle')):
+        out += _twist_table(rows, study, header) + ['']
     out += ['Prototype designs with the measured ratio (%.1f): the rod offset a0 that gives it '
             'and the stiffness the design then has (measured: centre 180, tip 2130 N/m).'
             % PAPER_RATIO, '', '| L [m] | d [mm] | a0 [mm] | a0 / d | centre [N/m] | '

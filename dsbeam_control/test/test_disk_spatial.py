@@ -199,6 +199,10 @@ def test_what_needs_3d_is_said_and_bad_inputs_are_refused():
     assert 'out-of-plane force' in needs_3d(DiskDesign.from_mapping(BASE),
                                             [PointLoad(L, np.array([1.0, 0, 0]))])
     assert 'asked for' in needs_3d(DiskDesign.from_mapping(BASE, statics='3d'))
+    # The triangle's convergent racks turn about the axis: its whole motion needs 3D, the
+    # prototype's mirror-symmetric layout stays in its plane.
+    assert 'not mirror-symmetric' in needs_3d(DiskDesign.from_mapping(BASE), whole_motion=True)
+    assert needs_3d(DiskDesign.from_mapping(BASE, layout='prototype'), whole_motion=True) is None
     model, state = solved(DiskDesign.from_mapping(BASE, disk_count=3))
     with pytest.raises(KinematicsError, match='compliance points'):
         model.compliance(state, [-0.1])

@@ -8,8 +8,9 @@
   scene's loads, gravity and obstacles (penalty contact).
 - ``disks``: the disk-resolved statics (:mod:`dsbeam_control.kinematics.disk_spatial`) of the
   arm at the racks' unloaded configuration, holding the rack lengths of that shape, with the
-  scene's loads and gravity lumped at the disks; planar or 3D as the scene needs (a twist, an
-  out-of-plane bend or load), warm-started from the last solve while the disks stay the same.
+  scene's loads and gravity lumped at the disks; planar only for a planar scene or a layout
+  mirror-symmetric about the bending plane that stays in it, else 3D (twist, an out-of-plane
+  bend, load or motion), warm-started from the last solve while the disks stay the same.
 """
 
 import dataclasses
@@ -154,7 +155,9 @@ class ArmModel:
     def _evaluate_disks(self, racks, x, residual):
         design = self._disk_design(x)
         loads = self._disk_loads(design)
-        model, _ = disk_model(design, loads)
+        # The simulator's shape is the whole motion: a layout that is not mirror-symmetric
+        # (the default triangle) moves out of the bending plane too, which only 3D has.
+        model, _ = disk_model(design, loads, whole_motion=not self.scene.planar)
         last = self._disks
         initial = None
         if last is not None and type(last[0]) is type(model) and last[0].size == model.size:

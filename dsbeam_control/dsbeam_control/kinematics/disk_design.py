@@ -225,11 +225,24 @@ class DiskDesign:
         return out
 
 
-def needs_3d(design, loads=()):
+def mirror_symmetric(design):
+    """Whether the rods are their own mirror image across the y-z plane (x -> -x)."""
+    def key(rod, sign):
+        return (round(sign * rod.proximal[0], 12), round(rod.proximal[1], 12),
+                round(sign * rod.distal[0], 12), round(rod.distal[1], 12), rod.held)
+    return (sorted(key(r, 1.0) for r in design.rods)
+            == sorted(key(r, -1.0) for r in design.rods))
+
+
+def needs_3d(design, loads=(), whole_motion=False):
     """Why this design (under these loads) needs the 3D disk model: a reason, or None.
 
-    The planar model is exact for a design that bends in the y-z plane, its joints torsionally
-    rigid, loaded in that plane, and cheaper; ``statics: 3d`` asks for 3D regardless.
+    The planar model is exact in the y-z plane for a design that bends in it, its joints
+    torsionally rigid, loaded in that plane, and cheaper; ``statics: 3d`` asks for 3D
+    regardless. Its in-plane figures hold for any layout (the out-of-plane bending is condensed
+    into the rods' compliance), but a layout that is not mirror-symmetric about the plane (the
+    triangle's convergent racks turn about the axis) also moves out of it under an in-plane
+    load: ``whole_motion`` asks for that motion too (a simulator's shape).
     """
     reasons = []
     if design.statics == '3d':
@@ -245,6 +258,9 @@ def needs_3d(design, loads=()):
         if float(force[0]) != 0.0:
             reasons.append('a load has an out-of-plane force (fx = %g N)' % float(force[0]))
             break
+    if whole_motion and not mirror_symmetric(design):
+        reasons.append('the rack layout is not mirror-symmetric about the y-z plane: an '
+                       'in-plane load moves it out of the plane too')
     return '; '.join(reasons) or None
 
 
@@ -330,4 +346,4 @@ def _rods(layout, held, rho, offset, gap):
 
 
 __all__ = ['DesignError', 'DiskDesign', 'RACK_MODES', 'ROD_ENDS', 'Rod', 'STATICS',
-           'needs_3d']
+           'mirror_symmetric', 'needs_3d']

@@ -437,13 +437,14 @@ class SpatialDiskModel(DiskSolver):
                         critical / np.maximum(compression, 1e-300), np.inf)
 
 
-def disk_model(design, loads=()):
+def disk_model(design, loads=(), whole_motion=False):
     """The disk model a design (and its loads) needs: (model, why 3D or None).
 
     ``statics: planar`` or ``3d`` in the design chooses; ``auto`` takes the planar model (exact
-    in its plane and cheaper) unless :func:`.disk_design.needs_3d` gives a reason.
+    in its plane and cheaper) unless :func:`.disk_design.needs_3d` gives a reason (with
+    ``whole_motion``, also the out-of-plane motion of a layout that is not mirror-symmetric).
     """
-    reason = needs_3d(design, loads)
+    reason = needs_3d(design, loads, whole_motion)
     if design.statics == 'planar' and reason:
         raise KinematicsError('statics: planar was asked for, but the planar model cannot take '
                               'this: %s' % reason)
