@@ -22,3 +22,17 @@ def random_configurations(geometry, rng, count, bend=1.0, planar=False):
     scale = np.minimum(1.0, geometry.bend_limit * bend / np.maximum(peak, 1e-300))
     xs[:, 1:] *= scale[:, None]
     return xs
+
+
+def rods_on_a_circle(radius, angles):
+    """A disk design's layout: parallel rods at ``radius`` [m] and these angles [rad]."""
+    return [{'proximal': [radius * np.cos(p), radius * np.sin(p)],
+             'distal': [radius * np.cos(p), radius * np.sin(p)]} for p in angles]
+
+
+# The disk-resolved tests' arm: L = 0.3 m of a 0.4 m body, 30 disks; the three parallel racks
+# of the default triangle (rho = 12 mm) as a layout of their own.
+DISK_L = 0.3
+DISK_BASE = {'length': DISK_L, 'body_length': 0.4, 'disk_count': 30}
+PARALLEL_ANGLES = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
+PARALLEL = rods_on_a_circle(0.012, PARALLEL_ANGLES)

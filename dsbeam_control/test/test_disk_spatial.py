@@ -14,13 +14,10 @@ from dsbeam_control.kinematics.loads import PointLoad
 from dsbeam_control.kinematics.statics import solve_statics
 from dsbeam_control.kinematics.statics import stiffness as elastic_stiffness
 from dsbeam_control.kinematics.validation import KinematicsError
+from kin_helpers import DISK_BASE, DISK_L, PARALLEL, PARALLEL_ANGLES, rods_on_a_circle
 
-L = 0.3
-BASE = {'length': L, 'body_length': 0.4, 'disk_count': 30}
-RHO = 0.012
-PHI = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
-PARALLEL = [{'proximal': [RHO * math.cos(p), RHO * math.sin(p)],
-             'distal': [RHO * math.cos(p), RHO * math.sin(p)]} for p in PHI]
+L = DISK_L
+BASE = DISK_BASE
 X, Y = [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]
 
 
@@ -132,8 +129,7 @@ def test_the_rods_torsion_adds_to_the_joints():
     # Three stiff rods close to the axis: they twist with the backbone, and bend too little
     # (their offset squared) to add anything else.
     count, kt = 10, 0.05
-    near = [{'proximal': [2e-4 * math.cos(p), 2e-4 * math.sin(p)],
-             'distal': [2e-4 * math.cos(p), 2e-4 * math.sin(p)]} for p in PHI]
+    near = rods_on_a_circle(2e-4, PARALLEL_ANGLES)
     design = DiskDesign.from_mapping(BASE, disk_count=count, rod_diameter=1e-4, layout=near,
                                      joint_torsion_stiffness=kt, rod_modulus=1e13)
     model, state = solved(design)

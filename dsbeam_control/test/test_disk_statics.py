@@ -17,13 +17,10 @@ from dsbeam_control.kinematics.statics import stiffness as elastic_stiffness
 from dsbeam_control.kinematics.validation import KinematicsError
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from kin_helpers import DISK_BASE, DISK_L, PARALLEL
 
-L = 0.3
-BASE = {'length': L, 'body_length': 0.4, 'disk_count': 30}
-RHO = 0.012
-PHI = np.pi / 2 + 2 * np.pi * np.arange(3) / 3
-PARALLEL = [{'proximal': [RHO * math.cos(p), RHO * math.sin(p)],
-             'distal': [RHO * math.cos(p), RHO * math.sin(p)]} for p in PHI]
+L = DISK_L
+BASE = DISK_BASE
 
 
 def tip_and_centre(design):

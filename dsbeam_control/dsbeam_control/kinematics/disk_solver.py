@@ -12,22 +12,44 @@ and ``_result(x, iterations, loads)``.
 
 import dataclasses
 import functools
+import math
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
 
+from .disk_terms import pinned_bay_factor
 from .loads import StaticsError, parse_loads
 from .validation import KinematicsError, finite_array
 
 RIGID_FACTOR = 1e6          # ``rigid`` racks: EA times this (the tension stays determinate)
 CONTACT_FACTOR = 1e3        # hole wall stiffness, in units of one bay's 12 EI / p^3
 FREE_PLAY_FACTOR = 1e-5     # centring spring inside the clearance, in one bay's 12 EI / p^3
+# Newton has stalled when, once a step has come within its limit (the basin), its scaled step
+# has not shrunk to 0.7 of its smallest yet for this many iterations: it cycles (the hole
+# walls' contact pattern flipping back and forth), and the continuation's smaller step is the
+# way on, not the rest of max_iterations. (Before the basin, a long walk of limited steps, the
+# elastica under a large load, is progress however erratic its steps.)
+STALL_ITERATIONS = 10
 
 
 def _scaled(points, t):
     """Load points with their forces times t."""
     return [(station, lever, force * t) for station, lever, force in points]
+
+
+class UnknownCounter:
+    """Hands out consecutive indices of the unknowns, block by block."""
+
+    def __init__(self):
+        self.count = 0
+
+    def take(self, shape):
+        """The next ``prod(shape)`` indices, in that shape."""
+        size = int(np.prod(shape))
+        out = np.arange(self.count, self.count + size).reshape(shape)
+        self.count += size
+        return out
 
 
 class SparseSystem:
@@ -134,6 +156,42 @@ class DiskSolver:
         if self._held is None:
             self._held = self._rest_lengths - self._compliance() * self.unloaded_tensions()
         return self._held
+
+    # ---------------------------------------------------------------------- shared checks
+    def _refuse_folds(self, turn):
+        """Refuse joint turns (K,) [rad] at which neighbouring disks would pass each other.
+
+        Two disks of radius r (the farthest hole and its rod) a segment h apart touch at their
+        rims once the joint between them turns 2 atan(h / 2r).
+        """
+        offsets = self.design.offsets(self.s)
+        radius = np.max(np.hypot(offsets[:, :, 0], offsets[:, :, 1]), axis=0)
+        radius = np.maximum(radius, 1e-9) + self.design.rod_diameter / 2
+        limit = np.minimum(2 * np.arctan(self.h / (radius[:-1] + radius[1:])), np.pi / 2)
+        worst = int(np.argmax(turn / limit))
+        if turn[worst] >= limit[worst]:
+            raise StaticsError('the solution folds the arm: the joint at s = %.4g m turns %.3g '
+                               'rad, past %.3g rad where its disks touch; reduce the load'
+                               % (self.s[worst] + self.h[worst] / 2, turn[worst], limit[worst]))
+
+    def _check_points(self, s_values):
+        """Arc lengths (n,) for the compliance, checked to lie on the arm."""
+        s_values = np.atleast_1d(np.asarray(s_values, dtype=float))
+        if np.any(s_values < 0) or np.any(s_values > self.design.length * (1 + 1e-12)):
+            raise KinematicsError('compliance points must lie in [0, L = %g] m, got %s'
+                                  % (self.design.length, s_values))
+        return s_values
+
+    def _buckling_factors(self, chord, tensions):
+        """P_cr / compression (R, K) of bays of chords (R, K) [m] pinned in their holes.
+
+        P_cr = f_m EI / c^2 with the solve's own elements (f_m -> pi^2); inf in tension.
+        """
+        critical = pinned_bay_factor(self.m) * self.ei / chord ** 2
+        compression = -tensions[:, None]
+        # A compression below 1e-9 of the bay's critical load is the solver's rounding.
+        return np.where(compression > 1e-9 * critical,
+                        critical / np.maximum(compression, 1e-300), np.inf)
 
     # ------------------------------------------------------------------------------ loads
     def _station_lever(self, s):
@@ -279,6 +337,7 @@ class DiskSolver:
     def _newton(self, x, held, points, springs, max_iterations):
         x = x.copy()
         limit, converged = self._step_scales()
+        smallest, since = math.inf, 0
         for iteration in range(1, max_iterations + 1):
             grad, matrix = self._assemble(x, held, points, springs)
             try:
@@ -290,6 +349,11 @@ class DiskSolver:
             if not np.all(np.isfinite(step)):
                 raise StaticsError('the disk statics produced a non-finite step')
             biggest = np.max(np.abs(step[self.geometric]) / limit, initial=0.0)
+            if biggest <= 1.0 and biggest < 0.7 * smallest:
+                smallest, since = biggest, iteration
+            elif smallest < math.inf and iteration - since >= STALL_ITERATIONS:
+                raise StaticsError('the disk statics stalled: Newton\'s steps stopped shrinking '
+                                   'for %d iterations' % STALL_ITERATIONS)
             if biggest > 1.0:          # keep Newton in its basin (and inside the holes)
                 step *= 1.0 / biggest
             self._advance(x, step)

@@ -36,9 +36,9 @@ import math
 import numpy as np
 
 from .disk_design import needs_3d
-from .disk_solver import DiskSolver, SparseSystem
+from .disk_solver import DiskSolver, SparseSystem, UnknownCounter
 from .disk_statics import PlanarDiskModel
-from .disk_terms import pinned_bay_factor, smooth_ramp
+from .disk_terms import smooth_ramp
 from .disk_terms3d import (
     SERIES_LIMIT,
     TermFunctions,
@@ -115,14 +115,8 @@ class SpatialDiskModel(DiskSolver):
     # ------------------------------------------------------------------------------ indexing
     def _index(self):
         k, r, m = self.k, self.r, self.m
-        count = 0
-
-        def take(shape):
-            nonlocal count
-            size = int(np.prod(shape))
-            out = np.arange(count, count + size).reshape(shape)
-            count += size
-            return out
+        counter = UnknownCounter()
+        take = counter.take
         fixed = np.full((1, 3), -1)
         self.i_p = np.concatenate([fixed, take((k, 3))])
         self.i_phi = np.concatenate([fixed, take((k, 3))])
@@ -144,7 +138,7 @@ class SpatialDiskModel(DiskSolver):
         tension[self.held] = take((int(self.held.sum()),))
         self.i_t = tension
         self.i_lambda = take((k, 6))
-        self.size = count
+        self.size = count = counter.count
         geometric = np.ones(count, dtype=bool)
         geometric[self.i_lambda.ravel()] = False
         geometric[tension[tension >= 0]] = False
@@ -303,15 +297,7 @@ class SpatialDiskModel(DiskSolver):
     def _check(self, x):
         """Refuse a solution whose neighbouring disks would pass through each other."""
         w = np.where(self.i_w >= 0, np.append(x[:self.size], 0.0)[self.i_w], 0.0)
-        turn = np.linalg.norm(w[:, :2], axis=1)
-        radius = np.max(np.linalg.norm(self.offsets, axis=2), axis=0)
-        radius = np.maximum(radius, 1e-9) + self.design.rod_diameter / 2
-        limit = np.minimum(2 * np.arctan(self.h / (radius[:-1] + radius[1:])), np.pi / 2)
-        worst = int(np.argmax(turn / limit))
-        if turn[worst] >= limit[worst]:
-            raise StaticsError('the solution folds the arm: the joint at s = %.4g m turns %.3g '
-                               'rad, past %.3g rad where its disks touch; reduce the load'
-                               % (self.s[worst] + self.h[worst] / 2, turn[worst], limit[worst]))
+        self._refuse_folds(np.linalg.norm(w[:, :2], axis=1))
         if np.any(np.abs(w) > SERIES_LIMIT):
             raise StaticsError('a joint turns more than %g rad' % SERIES_LIMIT)
 
@@ -383,10 +369,7 @@ class SpatialDiskModel(DiskSolver):
         In (x, y, z, rotation x, y, z) of dsbeam_base: entry [i, a, b] is the displacement (or
         rotation) a of point i per unit force (or moment) b at point i.
         """
-        s_values = np.atleast_1d(np.asarray(s_values, dtype=float))
-        if np.any(s_values < 0) or np.any(s_values > self.design.length * (1 + 1e-12)):
-            raise KinematicsError('compliance points must lie in [0, L = %g] m, got %s'
-                                  % (self.design.length, s_values))
+        s_values = self._check_points(s_values)
         lu = lu or self.tangent(state)
         rows = self._point_map(state, s_values)
         full = rows @ lu.solve(rows.T.copy())
@@ -431,10 +414,7 @@ class SpatialDiskModel(DiskSolver):
         points = state.positions[None] + np.einsum('kij,rkj->rki', rot, holes)
         points[:, 0, :2] -= self.slopes * state.slide
         chord = np.linalg.norm(np.diff(points, axis=1), axis=2)
-        critical = pinned_bay_factor(self.m) * self.ei / chord ** 2
-        compression = -state.tensions[:, None]
-        return np.where(compression > 1e-9 * critical,
-                        critical / np.maximum(compression, 1e-300), np.inf)
+        return self._buckling_factors(chord, state.tensions)
 
 
 def disk_model(design, loads=(), whole_motion=False):

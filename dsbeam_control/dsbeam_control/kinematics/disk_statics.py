@@ -40,7 +40,7 @@ import math
 import numpy as np
 
 from .disk_design import needs_3d
-from .disk_solver import DiskSolver, SparseSystem
+from .disk_solver import DiskSolver, SparseSystem, UnknownCounter
 from .disk_terms import (
     BayConstants,
     bay_matrices,
@@ -123,14 +123,8 @@ class PlanarDiskModel(DiskSolver):
     # ------------------------------------------------------------------------------ indexing
     def _index(self):
         k, r, m = self.k, self.r, self.m
-        count = 0
-
-        def take(shape):
-            nonlocal count
-            size = int(np.prod(shape))
-            out = np.arange(count, count + size).reshape(shape)
-            count += size
-            return out
+        counter = UnknownCounter()
+        take = counter.take
         self.i_theta = np.concatenate([[-1], take((k,))])                   # (K+1,)
         self.i_p = np.concatenate([[[-1, -1]], take((k, 2))])               # (K+1, 2)
         self.i_e = take(()) if self.held.any() else -1
@@ -146,7 +140,7 @@ class PlanarDiskModel(DiskSolver):
         tension[self.held] = take((int(self.held.sum()),))
         self.i_t = tension
         self.i_lambda = take((k, 2))
-        self.size = count
+        self.size = count = counter.count
         # Geometric unknowns (not the tensions and multipliers): Newton's step is judged on them.
         geometric = np.ones(count, dtype=bool)
         geometric[self.i_lambda.ravel()] = False
@@ -336,18 +330,7 @@ class PlanarDiskModel(DiskSolver):
     def _check(self, x):
         """Refuse a solution whose neighbouring disks would pass through each other."""
         theta = x[self.i_theta[1:]]
-        turn = np.abs(np.diff(np.concatenate([[0.0], theta])))
-        # Two disks of radius r (the farthest hole and its rod) a segment h apart touch at
-        # their rims once the joint between them turns 2 atan(h / 2r).
-        offsets = self.design.offsets(self.s)
-        radius = np.max(np.hypot(offsets[:, :, 0], offsets[:, :, 1]), axis=0)
-        radius = np.maximum(radius, 1e-9) + self.design.rod_diameter / 2
-        limit = np.minimum(2 * np.arctan(self.h / (radius[:-1] + radius[1:])), np.pi / 2)
-        worst = int(np.argmax(turn / limit))
-        if turn[worst] >= limit[worst]:
-            raise StaticsError('the solution folds the arm: the joint at s = %.4g m turns %.3g '
-                               'rad, past %.3g rad where its disks touch; reduce the load'
-                               % (self.s[worst] + self.h[worst] / 2, turn[worst], limit[worst]))
+        self._refuse_folds(np.abs(np.diff(np.concatenate([[0.0], theta]))))
 
     def _result(self, x, iterations, loads):
         theta = np.concatenate([[0.0], x[self.i_theta[1:]]])
@@ -382,10 +365,7 @@ class PlanarDiskModel(DiskSolver):
 
         Entry [i, a, b]: the displacement a of point i per unit force (or moment) b at point i.
         """
-        s_values = np.atleast_1d(np.asarray(s_values, dtype=float))
-        if np.any(s_values < 0) or np.any(s_values > self.design.length * (1 + 1e-12)):
-            raise KinematicsError('compliance points must lie in [0, L = %g] m, got %s'
-                                  % (self.design.length, s_values))
+        s_values = self._check_points(s_values)
         lu = lu or self.tangent(state)
         rows = self._point_map(state, s_values)
         response = lu.solve(rows.T.copy())           # (size, 3n)
@@ -429,11 +409,7 @@ class PlanarDiskModel(DiskSolver):
         nbv = np.stack([np.cos(v[:, 6]), -np.sin(v[:, 6])], 1)
         dvec = v[:, 4:6] + ob[:, None] * nbv - v[:, 0:2] - oa[:, None] * na
         chord = np.hypot(dvec[:, 0], dvec[:, 1]).reshape(self.r, self.k)
-        critical = pinned_bay_factor(self.m) * self.ei / chord ** 2
-        compression = -state.tensions[:, None]
-        # A compression below 1e-9 of the bay's critical load is the solver's rounding.
-        return np.where(compression > 1e-9 * critical,
-                        critical / np.maximum(compression, 1e-300), np.inf)
+        return self._buckling_factors(chord, state.tensions)
 
 
 __all__ = ['DiskEquilibrium', 'PlanarDiskModel', 'PointLoad', 'StaticsError', 'bay_matrices',
