@@ -16,8 +16,9 @@ Studies (in-plane stiffness at the tip and at s = L / 2; the paper measured 2.13
 3. hole clearance 0 to 0.5 d: the secant stiffness under 0.1 N and under 1 N;
 4. joint bending stiffness (the rolling joints' own, per joint);
 5. joint torsional stiffness (3D model: the joints free to twist against it, the paper's
-   "torsionally rigid coupling" as its limit), the prototype and the triangle: the in-plane
-   ratio and the twist stiffness at the tip;
+   "torsionally rigid coupling" as its limit), the prototype and the triangle: straight, the
+   in-plane ratio and the twist stiffness at the tip; bent in the y-z plane (a = -5 1/m), the
+   stiffness across the bending plane (along x) at the tip and the centre, and their ratio;
 6. the prototype families: L, d and a0 that give the measured ratio, and the centre stiffness
    they then have (NiTi at 75 GPa), against the measured 180 N/m.
 
@@ -176,6 +177,12 @@ def main(argv=None):
                             'joint_torsion_stiffness', torsions, address)
         twist_tri = sweep('joint torsion (triangle)', {**TRIANGLE, 'statics': '3d'},
                           'joint_torsion_stiffness', torsions, address)
+        bent_proto = sweep('joint torsion, bent (prototype)',
+                           {**PROTOTYPE, 'statics': '3d', 'a': [BENT, 0.0]},
+                           'joint_torsion_stiffness', torsions, address)
+        bent_tri = sweep('joint torsion, bent (triangle)',
+                         {**TRIANGLE, 'statics': '3d', 'a': [BENT, 0.0]},
+                         'joint_torsion_stiffness', torsions, address)
         grid = [(length, d, a0) for length in np.linspace(0.15, 0.35, 5)
                 for d in (0.5e-3, 0.8e-3, 1.0e-3, 1.2e-3, 1.5e-3)
                 for a0 in np.geomspace(2e-3, 5e-2, 10 if args.quick else 16)]
@@ -194,7 +201,9 @@ def main(argv=None):
             + ratio_rows(joint, 'joint stiffness [N m/rad]',
                          lambda d: d['joint_bending_stiffness'])
             + ratio_rows(twist_proto, 'joint torsion prototype', _torsion)
-            + ratio_rows(twist_tri, 'joint torsion triangle', _torsion))
+            + ratio_rows(twist_tri, 'joint torsion triangle', _torsion)
+            + across_rows(bent_proto, 'bent across, prototype')
+            + across_rows(bent_tri, 'bent across, triangle'))
     family = families(family_lines)
     text = report(rows, family)
     print(text)
@@ -211,13 +220,34 @@ def main(argv=None):
                    ('hole clearance (secant)', 'clearance / rod diameter',
                     [('0.1 N', of('clearance/d at 0.1 N')), ('1 N', of('clearance/d at 1 N'))]),
                    ('joint torsional stiffness (3D; right: rigid)', 'per joint [N m/rad]',
-                    [('prototype', of('joint torsion prototype')),
-                     ('triangle', of('joint torsion triangle'))])]
+                    [('prototype, straight, in plane', of('joint torsion prototype')),
+                     ('triangle, straight, in plane', of('joint torsion triangle')),
+                     ('prototype, bent, across', of('bent across, prototype')),
+                     ('triangle, bent, across', of('bent across, triangle'))])]
         plot(studies, family, FIGURE)
         page = update_readme_section('stiffness-study', text)
         print('stiffness study: the tables are in %s, the figure %s' % (page, FIGURE),
               file=sys.stderr)
     return 0
+
+
+BENT = -5.0             # [1/m] the bent arm of the torsion study: 1.5 rad at L = 0.3 m
+
+
+def across_rows(lines, name):
+    """Rows of a bent torsion sweep: the stiffness across the bending plane (x) as the ratio."""
+    rows = []
+    for line in lines:
+        row = {'study': name, 'x': _torsion(line['design'])}
+        if 'error' in line:
+            row['error'] = line['error']
+        else:
+            row.update({'tip_stiffness': line['out_of_plane_tip_stiffness'],
+                        'centre_stiffness': line['out_of_plane_centre_stiffness'],
+                        'ratio': line['out_of_plane_ratio'],
+                        'twist_stiffness': line['twist_stiffness']})
+        rows.append(row)
+    return rows
 
 
 def _torsion(design):
@@ -271,6 +301,11 @@ def report(rows, family):
         out += _table(rows, study, header) + ['']
     for study, header in (('joint torsion prototype', 'joint torsion, prototype'),
                           ('joint torsion triangle', 'joint torsion, triangle')):
+        out += _twist_table(rows, study, header) + ['']
+    out += ['Bent in the y-z plane (a = %g 1/m), loaded across it (along x): tip and centre '
+            'stiffness along x.' % BENT, '']
+    for study, header in (('bent across, prototype', 'joint torsion, prototype bent'),
+                          ('bent across, triangle', 'joint torsion, triangle bent')):
         out += _twist_table(rows, study, header) + ['']
     out += ['Prototype designs with the measured ratio (%.1f): the rod offset a0 that gives it '
             'and the stiffness the design then has (measured: centre 180, tip 2130 N/m).'

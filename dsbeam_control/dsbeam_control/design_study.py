@@ -49,8 +49,9 @@ def evaluate(mapping, probe_force=DEFAULT_PROBE_FORCE):
         tip_stiffness, centre_stiffness [N/m], ratio, stiffness ('tangent' or 'secant'),
         softest_mode_stiffness [N/m] and softest_mode_peak_s [m] (where that mode moves most),
         bay_buckling_factor (None: no rod compressed), tensions [N], disk_count, disk_pitch [m],
-        statics ('planar' or '3d'); with 3D also why_3d, out_of_plane_tip_stiffness [N/m]
-        (along x) and twist_stiffness [N m/rad] (None: torsionally rigid joints).
+        statics ('planar' or '3d'); with 3D also why_3d, out_of_plane_tip_stiffness and
+        out_of_plane_centre_stiffness [N/m] (along x, tangent), out_of_plane_ratio and
+        twist_stiffness [N m/rad] at the tip (None: torsionally rigid joints).
 
     Raises
     ------
@@ -83,6 +84,10 @@ def evaluate(mapping, probe_force=DEFAULT_PROBE_FORCE):
         tip6 = model.tip_compliance(rest, lu)
         out['why_3d'] = why_3d
         out['out_of_plane_tip_stiffness'] = 1.0 / tip6[0, 0]
+        out['out_of_plane_centre_stiffness'] = model.stiffness(rest, length / 2,
+                                                               [1.0, 0.0, 0.0], lu)
+        out['out_of_plane_ratio'] = (out['out_of_plane_tip_stiffness']
+                                     / out['out_of_plane_centre_stiffness'])
         out['twist_stiffness'] = (None if design.joint_torsion_stiffness is None
                                   else 1.0 / tip6[5, 5])
     return out
@@ -324,9 +329,15 @@ def plot_sweep(path, swept, png):
         raise StudyError('%s holds no solved design to plot' % path)
     fig, axes = plt.subplots(1, len(swept), figsize=(4.2 * len(swept), 3.6), squeeze=False)
     for ax, name in zip(axes[0], swept, strict=True):
-        x = [ln['design'][name] for ln in good]
-        y = [ln['ratio'] for ln in good]
-        ax.scatter(x, y, s=12)
+        # A value of None (the torsionally rigid joints) has no place on the axis.
+        placed = [ln for ln in good if ln['design'].get(name) is not None]
+        ax.scatter([ln['design'][name] for ln in placed], [ln['ratio'] for ln in placed], s=12,
+                   label='in the plane (y)')
+        across = [ln for ln in placed if 'out_of_plane_ratio' in ln]
+        if across:
+            ax.scatter([ln['design'][name] for ln in across],
+                       [ln['out_of_plane_ratio'] for ln in across], s=12, marker='x',
+                       label='across it (x, 3D)')
         ax.axhline(PAPER_RATIO, color='tab:red', ls='--', label='paper, measured (%.1f)'
                    % PAPER_RATIO)
         ax.axhline(CANTILEVER_RATIO, color='tab:gray', ls=':', label='cantilever (1/8)')

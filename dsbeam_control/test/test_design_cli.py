@@ -134,6 +134,22 @@ def test_a_design_without_equilibrium_is_a_result_line_with_the_reason(tmp_path)
     assert 'ratio' not in line
 
 
+def test_a_torsion_sweep_of_a_bent_arm_plots_both_ratios(tmp_path):
+    # Bent in the y-z plane, the stiffness across it needs the joints' torsional rigidity.
+    sweep = _write(tmp_path / 't.yaml',
+                   'base: {length: 0.3, body_length: 0.4, disk_count: 6, a: [-5, 0], '
+                   'statics: 3d}\nsweep: {joint_torsion_stiffness: [0.01, 1.0, null]}\n')
+    out, png = tmp_path / 't.jsonl', tmp_path / 't.png'
+    proc = dsbeam('design', sweep, '--out', str(out), '--serial', '--plot', str(png))
+    assert proc.returncode == 0, proc.stderr
+    lines = lines_of(out)
+    assert [ln['statics'] for ln in lines] == ['3d'] * 3
+    across = [ln['out_of_plane_tip_stiffness'] for ln in lines]
+    assert across[0] < across[1] < across[2]          # stiffer with stiffer joints, rigid most
+    assert lines[2]['twist_stiffness'] is None
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+
+
 def test_a_design_that_twists_is_evaluated_in_3d():
     base = {'length': 0.3, 'body_length': 0.4, 'disk_count': 10}
     planar = evaluate(base)
