@@ -317,8 +317,41 @@ class Progress:
 
 
 # ------------------------------------------------------------------------------------ plots
+# What a panel of --plot puts on its axis for a swept parameter: the dimensionless group the
+# study found (offset and clearance over the rod diameter), else the parameter itself.
+_AXES = {
+    'hole_clearance': ('clearance / rod diameter',
+                       lambda d, m: d.hole_clearance / d.rod_diameter),
+    'rod_offset': ('offset / rod diameter', lambda d, m: _offset(d, m) / d.rod_diameter),
+    'rack_circumradius': ('offset / rod diameter', lambda d, m: _offset(d, m) / d.rod_diameter),
+    'rod_diameter': ('offset / rod diameter', lambda d, m: _offset(d, m) / d.rod_diameter),
+    'disk_pitch': ('exposed disks N', lambda d, m: d.disk_count),
+    'joint_torsion_stiffness': ('joint torsional stiffness [N m/rad] (rigid: not drawn)',
+                                lambda d, m: d.joint_torsion_stiffness),
+}
+
+
+def _offset(design, mapping):
+    """The study's offset [m]: the prototype's a0, the triangle's 2 rho, else the rods' spread.
+
+    The spread of a layout given as a list: the largest distance between two rods in the
+    bending plane (y) at the guide.
+    """
+    layout = mapping.get('layout', 'triangle')
+    if layout == 'prototype':
+        return mapping.get('rod_offset', 0.01)
+    if layout == 'triangle':
+        return 2 * mapping.get('rack_circumradius', 0.012)
+    y = design.offsets([0.0])[:, 0, 1]
+    return float(np.max(y) - np.min(y))
+
+
 def plot_sweep(path, swept, png):
-    """Ratio against each swept parameter (one panel each), the paper's 12 and the 1/8 drawn."""
+    """Ratio against each swept parameter (one panel each), the paper's 12 and the 1/8 drawn.
+
+    Offsets and clearance are drawn over the rod diameter, the pitch as the disk count, as
+    the study found the ratio to depend on them.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -329,20 +362,23 @@ def plot_sweep(path, swept, png):
         raise StudyError('%s holds no solved design to plot' % path)
     fig, axes = plt.subplots(1, len(swept), figsize=(4.2 * len(swept), 3.6), squeeze=False)
     for ax, name in zip(axes[0], swept, strict=True):
+        label, of = _AXES.get(name, (name, lambda d, m, name=name: m[name]))
         # A value of None (the torsionally rigid joints) has no place on the axis.
-        placed = [ln for ln in good if ln['design'].get(name) is not None]
-        ax.scatter([ln['design'][name] for ln in placed], [ln['ratio'] for ln in placed], s=12,
+        placed = [(of(DiskDesign.from_mapping(ln['design']), ln['design']), ln) for ln in good
+                  if ln['design'].get(name) is not None]
+        ax.scatter([x for x, _ in placed], [ln['ratio'] for _, ln in placed], s=12,
                    label='in the plane (y)')
-        across = [ln for ln in placed if 'out_of_plane_ratio' in ln]
+        across = [(x, ln) for x, ln in placed if 'out_of_plane_ratio' in ln]
         if across:
-            ax.scatter([ln['design'][name] for ln in across],
-                       [ln['out_of_plane_ratio'] for ln in across], s=12, marker='x',
-                       label='across it (x, 3D)')
+            ax.scatter([x for x, _ in across], [ln['out_of_plane_ratio'] for _, ln in across],
+                       s=12, marker='x', label='across it (x, 3D)')
+        if name == 'joint_torsion_stiffness':
+            ax.set_xscale('log')
         ax.axhline(PAPER_RATIO, color='tab:red', ls='--', label='paper, measured (%.1f)'
                    % PAPER_RATIO)
         ax.axhline(CANTILEVER_RATIO, color='tab:gray', ls=':', label='cantilever (1/8)')
         ax.set_yscale('log')
-        ax.set_xlabel(name)
+        ax.set_xlabel(label)
         ax.set_ylabel('tip / centre stiffness')
         ax.grid(True, which='both', alpha=0.3)
     axes[0][0].legend(fontsize=8)
