@@ -73,6 +73,18 @@ def test_in_its_plane_it_is_the_planar_model(bend):
         np.testing.assert_allclose(mapped, c2, rtol=1e-6, atol=1e-9 * np.abs(c2).max())
 
 
+@pytest.mark.parametrize('count', [2, 5, 30])
+def test_the_planar_model_condenses_the_triangles_out_of_plane_bending_well(count):
+    # The triangle's convergent racks bend it out of its plane; the planar model condenses that
+    # bending as the continuous arm's, which holds from two disks on.
+    design = DiskDesign.from_mapping(BASE, disk_count=count)
+    planar, spatial = PlanarDiskModel(design), SpatialDiskModel(design)
+    two, three = planar.solve(), spatial.solve()
+    for s in (L, L / 2):
+        assert planar.stiffness(two, s, [1, 0]) == pytest.approx(
+            spatial.stiffness(three, s, Y), rel=0.002)
+
+
 @pytest.mark.parametrize('a, b', [((0.0, 0.0), (0.0, 0.0)), ((-3.0, 4.0), (0.0, -10.0))])
 def test_many_disks_agree_with_the_elastic_tier_in_both_planes(geometry, a, b):
     design = DiskDesign.from_geometry(geometry, length=L, disk_count=30, a=list(a), b=list(b))
@@ -168,7 +180,7 @@ def test_clearance_lets_the_middle_yield_in_3d():
     assert stiffness[0.5e-3, L] > 0.5 * stiffness[0.0, L]
 
 
-@pytest.mark.parametrize('count', [2, 3, 100])
+@pytest.mark.parametrize('count', [1, 2, 3, 100])
 def test_every_disk_count_solves_in_3d(count):
     model, state = solved(DiskDesign.from_mapping(BASE, disk_count=count, a=[-4, 3]))
     for direction in (X, Y):
@@ -199,6 +211,9 @@ def test_what_needs_3d_is_said_and_bad_inputs_are_refused():
     # prototype's mirror-symmetric layout stays in its plane.
     assert 'not mirror-symmetric' in needs_3d(DiskDesign.from_mapping(BASE), whole_motion=True)
     assert needs_3d(DiskDesign.from_mapping(BASE, layout='prototype'), whole_motion=True) is None
+    # One disk: the planar model's continuous out-of-plane condensation is not the one joint's.
+    assert 'one disk' in needs_3d(DiskDesign.from_mapping(BASE, disk_count=1))
+    assert needs_3d(DiskDesign.from_mapping(BASE, disk_count=1, layout='prototype')) is None
     model, state = solved(DiskDesign.from_mapping(BASE, disk_count=3))
     with pytest.raises(KinematicsError, match='compliance points'):
         model.compliance(state, [-0.1])

@@ -258,6 +258,12 @@ def needs_3d(design, loads=(), whole_motion=False):
         if float(force[0]) != 0.0:
             reasons.append('a load has an out-of-plane force (fx = %g N)' % float(force[0]))
             break
+    if design.disk_count < 2 and not mirror_symmetric(design):
+        # The planar model condenses the out-of-plane bending as the continuous arm's; one
+        # joint is not that (the default triangle: 20 % off in the tip stiffness, against
+        # 0.03 % from two disks on).
+        reasons.append('one disk and a layout that is not mirror-symmetric about the y-z '
+                       'plane: its out-of-plane bending is the single joint\'s')
     if whole_motion and not mirror_symmetric(design):
         reasons.append('the rack layout is not mirror-symmetric about the y-z plane: an '
                        'in-plane load moves it out of the plane too')
