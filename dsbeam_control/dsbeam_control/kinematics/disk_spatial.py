@@ -298,8 +298,10 @@ class SpatialDiskModel(DiskSolver):
         """Refuse a solution whose neighbouring disks would pass through each other."""
         w = np.where(self.i_w >= 0, np.append(x[:self.size], 0.0)[self.i_w], 0.0)
         self._refuse_folds(np.linalg.norm(w[:, :2], axis=1))
-        if np.any(np.abs(w) > SERIES_LIMIT):
-            raise StaticsError('a joint turns more than %g rad' % SERIES_LIMIT)
+        if np.any(np.linalg.norm(w, axis=1) > SERIES_LIMIT):
+            # Beyond it the rotation's series (disk_terms3d) would not be exact.
+            raise StaticsError('a joint turns (and twists) by more than %g rad in all: no '
+                               'equilibrium of this design within the model' % SERIES_LIMIT)
 
     def initial_guess(self):
         """The state (unknowns and rotations) of the unloaded continuous shape at the stations.
