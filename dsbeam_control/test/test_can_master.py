@@ -75,7 +75,7 @@ def test_csp_streaming_follows_the_commands(rig, geometry):
         rig.drive.command(rig.drive.now, RACK_NAMES, next(it, goal))   # then hold the goal
         each_with_error()
     rig.run(1.3, each, lockstep=True)
-    assert rig.drive.state.state == DriveState.ENABLED
+    assert rig.drive.state.state == DriveState.ENABLED, rig.drive.state.message
     # Feedback lags the command by the SYNC round trip and the drive's 2 ms lag only.
     peak_step = np.max(np.abs(np.diff(targets, axis=0)))
     assert max(errors[5:]) < 4 * peak_step + 2 * rig.scaling.metres_per_count
@@ -167,7 +167,9 @@ def test_drive_fault_with_emcy_stops_all_racks_and_recover_brings_them_back(rig,
         if len(injected) == 0 and rig.drive.cycles > 120:
             rig.emulation.inject_fault(3, 0x2310)
             injected.append(rig.positions().copy())
-    rig.run(0.8, each)
+    # SYNC by SYNC: the feedback read at the fault is that SYNC's, and the stop is counted in
+    # SYNCs, not in how late this thread ran on a loaded machine.
+    rig.run(0.8, each, lockstep=True)
     d = rig.drive
     assert d.state.state == DriveState.FAULT
     assert 'drive 3 fault: EMCY 0x2310 (continuous over-current)' in d.state.message
