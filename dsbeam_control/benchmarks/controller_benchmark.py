@@ -232,7 +232,7 @@ def node_run(rate, targets, speed=1.0, ik_tier='exact_3d', sim_scene=None):
             msg = client.latest(ArmState, 'sim_node/arm_state', 5.0)
             p = msg.tip_pose.position
             errors.append(float(np.linalg.norm(np.array([p.x, p.y, p.z]) - position)))
-        dynamic = _dynamic_error(commands, truth)
+        dynamic = dynamic_tip_error(commands, truth)
         diag = client.latest(DiagnosticArray, 'diagnostics', 3.0)
         values = {v.key: v.value for v in diag.status[0].values} if diag else {}
     finally:
@@ -328,7 +328,7 @@ def _ceiling_row(rate, name, r, ratio):
         figure('%.3g', 'busy_ms'), figure('%.3g / %.3g', 'late_p99_ms', 'lock_wait_p99_ms'))
 
 
-def _dynamic_error(commands, truth):
+def dynamic_tip_error(commands, truth):
     """Max distance, while moving, of the simulated tip from the commanded tip at the same time.
 
     Both streams carry header stamps of the same clock; each ground-truth sample is compared

@@ -21,7 +21,11 @@ files, each stack in a namespace of its own.
    dispatch, and rclpy's message conversion of what it takes); "the rest" is the process's CPU
    outside every named function (middleware threads, the loop threads' wake-ups, the
    interpreter). The profiler's own cost is in the figures.
-3. **Two arms** (``/left`` and ``/right``) moving at once, M moves each: each move's duration
+3. **Goal latency**: tip goals (the controller benchmark's targets, twice each) to one arm of
+   each version, R rounds alternating: from sending the MoveTo request to its response
+   (inverse kinematics and the path check in the controller's worker) and to the first
+   command that moves, seen by this process.
+4. **Two arms** (``/left`` and ``/right``) moving at once, M moves each: each move's duration
    from the arm's own command stream (the stamp of the first moving command to that of the
    first at the target at rest) against its planned duration, and the longest gap between two
    commands of a stream, in control periods: while the moves ran (first goal to last
@@ -282,6 +286,84 @@ def one_arm(client, paths, namespace, seconds, profile_dir=None):
         arm.stop()
 
 
+def goal_latency(client, paths, namespace, repeats=2):
+    """Tip goals to a fresh arm: the latencies and the tip's lag.
+
+    Returns [(request to response, request to first moving command)] [s] and the largest
+    distance while moving of the simulated tip from the commanded one at the same time [m]
+    (the controller benchmark's dynamic tip error).
+    """
+    from controller_benchmark import TARGETS, dynamic_tip_error
+
+    from dsbeam_msgs.msg import ArmState, RackCommand
+    from dsbeam_msgs.srv import MoveTo
+    seen, commands, truth = [], [], []   # (arrival [s], positions); (stamp [s], ...) both
+
+    def on_command(msg):
+        seen.append((time.monotonic(), np.array(msg.position)))
+        commands.append((_stamp(msg), seen[-1][1]))
+
+    def on_truth(msg):
+        p = msg.tip_pose.position
+        truth.append((_stamp(msg), np.array([p.x, p.y, p.z])))
+    subscriptions = [client.ros.node.create_subscription(
+        RackCommand, namespace + '/rack_command', on_command, 1000),
+        client.ros.node.create_subscription(ArmState, namespace + '/sim_node/arm_state',
+                                            on_truth, 100)]
+    arm = start_arm(client, paths, namespace)
+    out = []
+    try:
+        client.ros.spin_until(lambda: False, 2.0)
+        # Discovery first, so that the latency is the controller's, not DDS matching.
+        client.ros.call(MoveTo, namespace + '/controller/move_to', MoveTo.Request(), 15.0)
+        for position, direction in TARGETS * repeats:
+            request = MoveTo.Request()
+            request.goal.type = 1
+            tip = request.goal.tip_target
+            tip.position.x, tip.position.y, tip.position.z = (float(v) for v in position)
+            tip.direction.x, tip.direction.y, tip.direction.z = (float(v) for v in direction)
+            held, sent = len(seen), time.monotonic()
+            answer, _ = client.ros.call(MoveTo, namespace + '/controller/move_to', request, 15.0)
+            answered = time.monotonic()
+            if answer is None or not answer.success or not held:
+                out.append((float('nan'), float('nan')))
+                continue
+
+            def first_move(start=held):
+                return next((seen[k][0] for k in range(start, len(seen))
+                             if np.any(seen[k][1] != seen[start - 1][1])), None)
+            client.ros.spin_until(lambda: first_move() is not None, 2.0)
+            out.append((answered - sent, (first_move() or float('nan')) - sent))
+            client.ros.spin_until(lambda: False, answer.planned_duration + 0.4)
+    finally:
+        arm.stop()
+        for subscription in subscriptions:
+            client.ros.node.destroy_subscription(subscription)
+    return out, dynamic_tip_error(commands, truth)
+
+
+def _stamp(msg):
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+def latency_phase(client, versions, rounds, rows):
+    """Goal latencies of each version, the rounds alternating; appended to ``rows`` too."""
+    latency = {v: ([], []) for v in versions}      # (latencies, tip errors of the rounds)
+    for k in range(rounds):
+        for v, paths in versions.items():
+            print('goal latency, %s, round %d/%d' % (v, k + 1, rounds), flush=True)
+            values, tip_error = goal_latency(client, paths, '/lat_%s_%d' % (v[0], k))
+            latency[v][0].extend(values)
+            latency[v][1].append(tip_error)
+            rows.append({'part': 'tip error while moving', 'version': v, 'round': k + 1,
+                         'max_tip_error_m': tip_error})
+    for v, (values, _) in latency.items():
+        for answered, moved in values:
+            rows.append({'part': 'goal latency', 'version': v, 'response_s': answered,
+                         'first_moving_command_s': moved})
+    return latency
+
+
 def profile_table(profiles):
     """Rows (phase, process, row label) -> core fraction, from the three dumps of one run."""
     table = {}
@@ -386,11 +468,13 @@ def main(argv=None):
     parser.add_argument('--rounds', type=int, default=3, help='one-arm rounds per version')
     parser.add_argument('--seconds', type=float, default=10.0, help='seconds per phase')
     parser.add_argument('--two-arm-moves', type=int, default=30, help='moves per arm')
+    parser.add_argument('--latency-rounds', type=int, default=2,
+                        help='goal-latency rounds per version')
     parser.add_argument('--quick', action='store_true', help='one round, 3 s, 4 moves '
                         '(a check of the script; nothing is written)')
     args = parser.parse_args(argv)
     if args.quick:
-        args.rounds, args.seconds, args.two_arm_moves = 1, 3.0, 4
+        args.rounds, args.seconds, args.two_arm_moves, args.latency_rounds = 1, 3.0, 4, 1
     work = tempfile.mkdtemp(prefix='dsbeam_cpu_')
     client = None
     try:
@@ -415,6 +499,7 @@ def main(argv=None):
             for (phase, node, label), value in profiles[v].items():
                 rows.append({'part': 'profile', 'version': v, 'phase': phase, 'node': node,
                              'row': label, 'core': value})
+        latency = latency_phase(client, versions, args.latency_rounds, rows)
         two = {}
         for v, paths in versions.items():
             print('two arms, %s' % v, flush=True)
@@ -430,7 +515,7 @@ def main(argv=None):
         if client is not None:
             client.close()
         shutil.rmtree(work, ignore_errors=True)
-    text = report(args, cpu, profiles, two)
+    text = report(args, cpu, profiles, latency, two)
     print(text)
     if not args.quick:
         write_results(RESULTS, 'cpu', text, rows)
@@ -442,7 +527,7 @@ def _median(runs, key):
     return statistics.median(r[key] for r in runs)
 
 
-def report(args, cpu, profiles, two):
+def report(args, cpu, profiles, latency, two):
     """The results as the markdown text of results/cpu.md."""
     import platform
     base, now = cpu['baseline'], cpu['this tree']
@@ -475,6 +560,22 @@ def report(args, cpu, profiles, two):
                 continue
             lines.append('| %s | %s | %s |' % (node, label, ' | '.join(
                 '-' if c is None else '%.3f' % c for c in cells)))
+    lines += ['', 'Goal latency, tip goals (the controller benchmark\'s four targets, twice '
+              'each, %d rounds per version alternating; the arm moves to each, then the next '
+              'is sent), medians and worst, in ms:' % args.latency_rounds, '',
+              '| version | goals | request to response | worst | request to the first '
+              'moving command | worst | tip error while moving, each round [mm] |',
+              '|---|---|---|---|---|---|---|']
+    for v, (values, tip_errors) in latency.items():
+        figures = np.array(values, dtype=float).reshape(-1, 2) * 1e3
+        lines.append('| %s | %d | %.1f | %.1f | %.1f | %.1f | %s |' % (
+            v, int(np.isfinite(figures[:, 0]).sum()), np.nanmedian(figures[:, 0]),
+            np.nanmax(figures[:, 0]), np.nanmedian(figures[:, 1]), np.nanmax(figures[:, 1]),
+            ', '.join('%.2f' % (1e3 * e) for e in tip_errors)))
+    lines += ['', 'The tip error while moving: the largest distance of the simulated tip '
+              '(sim_node\'s arm state) from the tip of the last command stamped before it, '
+              'while the arm moves (the controller benchmark\'s figure: servo lag, transport '
+              'and scheduling).']
     lines += ['', 'Two arms in one domain, moving at once, %d moves each (the duration of '
               'each move from its own command stream against its planned duration; the '
               'longest gap between two commands in control periods of 4 ms, while the moves '

@@ -3,7 +3,7 @@
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/soak.py [--minutes 30] [--rate 500]``.
 Writes ``results/soak.md`` and ``results/soak.csv`` beside this script (the suite runs a
-two-minute version with ``--out`` elsewhere and checks it: tests/test_soak.py).
+one-minute version with ``--out`` elsewhere and checks it: tests/test_soak.py).
 
 Every few seconds a random action: a configuration goal at a random speed scaling, followed to
 the end (then "reached" is checked at the racks, within 3 encoder counts of the planned rack

@@ -10,11 +10,10 @@ from std_msgs.msg import Header
 
 from dsbeam_msgs.msg import ArmConfiguration, ArmState
 
+from .arm_state_codec import FRAME, arm_state_angles, quaternion_floats
 from .kinematics import RACK_NAMES
 from .kinematics.so3 import quaternion_from_matrix
 from .safe_input import MAX_ROS_SECONDS
-
-FRAME = 'dsbeam_base'
 
 
 def configuration_msg(x):
@@ -38,16 +37,21 @@ def pose_msg(position, rotation):
 
 
 def arm_state_msg(snapshot, stamp):
-    """ArmState from an arm snapshot (see dsbeam_sim_node.arm_model.ArmSnapshot)."""
-    tip_angle, mean_angle, direction, offset = snapshot.angles()
-    # Arrays as the generated setters take them without a check per element (float64 ndarray
-    # for float64[2], array.array('d') for float64[]): both nodes build one at 50 Hz.
+    """ArmState from an arm snapshot (see dsbeam_sim_node.arm_model.ArmSnapshot).
+
+    The typed form of what the nodes publish as bytes (arm_state_codec.py), with the same
+    float arithmetic: the two serialize to the same bytes (test_arm_state_codec.py).
+    """
+    tip_angle, mean_angle, direction, offset = arm_state_angles(snapshot.x,
+                                                                snapshot.tip_position)
+    p, q = snapshot.tip_position, quaternion_floats(snapshot.tip_rotation)
     return ArmState(
         header=Header(stamp=stamp, frame_id=FRAME),
         configuration=configuration_msg(snapshot.x),
         tip_angle=np.array(tip_angle, dtype=np.float64),
         mean_angle=np.array(mean_angle, dtype=np.float64),
-        tip_pose=pose_msg(snapshot.tip_position, snapshot.tip_rotation),
+        tip_pose=Pose(position=Point(x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                      orientation=Quaternion(x=q[0], y=q[1], z=q[2], w=q[3])),
         mean_angle_line=Vector3(x=float(direction[0]), y=float(direction[1]),
                                 z=float(direction[2])),
         tip_line_offset=offset,

@@ -214,6 +214,26 @@ def test_a_late_cycle_judges_no_timeout_and_the_next_one_does():
     assert c.mode == Mode.FEEDBACK_LOST and 'no joint_states' in c.message
 
 
+@pytest.mark.parametrize('end', [[G.length_max + 0.02, 2.0, 0.0, 1.0, 0.0],    # too long
+                                 [0.15, 0.0, 40.0, 0.0, 60.0]])               # bent too far
+def test_the_path_check_refuses_at_the_first_sample_outside_the_arm(end):
+    # Samples along a line of configurations from inside the arm to beyond a limit, as rack
+    # sets: the check names the time of the first one outside (each estimated from the two
+    # before, extrapolated) and passes the part inside.
+    from dsbeam_control.controller.core import path_problem
+    from dsbeam_control.kinematics.configuration import configuration_problem
+    from dsbeam_control.kinematics.racks import exact_lengths
+    start, end = np.array([0.2, 1.0, 0.0, 0.0, 0.0]), np.array(end)
+    times = np.linspace(0.0, 2.3, 24)
+    xs = start + (times / times[-1])[:, None] * (end - start)
+    samples = np.array([exact_lengths(G, x) for x in xs])
+    first = next(k for k, x in enumerate(xs) if configuration_problem(G, x))
+    assert 0 < first < len(xs) - 1
+    answer = path_problem(G, samples, times, start)
+    assert answer.startswith('leaves the arm at t = %.3g s: ' % times[first]), answer
+    assert path_problem(G, samples[:first], times[:first], start) == ''
+
+
 @pytest.mark.parametrize('seed', [0, 1, 2])
 def test_a_motion_takes_its_planned_time_whatever_rate_the_loop_achieves(seed):
     """Cycles at 0.5 to 2.5 periods (a loop that achieves less than its rate): on time."""

@@ -16,7 +16,14 @@ from dsbeam_control.kinematics.contact import SETTLE_ARC, PointContact
 from dsbeam_control.kinematics.obstacles import Cylinder
 from dsbeam_control.kinematics.racks import ExactRacksFloats, exact_lengths
 from dsbeam_control.kinematics.statics import solve_statics
-from dsbeam_control.kinematics.stream import TRACK_REANCHOR, RackStream
+from dsbeam_control.kinematics.stream import (
+    REFINE_STEPS,
+    REFRESH_RATIO,
+    TRACK_CONVERGE,
+    TRACK_REANCHOR,
+    TRACK_STEPS,
+    RackStream,
+)
 from kin_helpers import random_configurations
 
 
@@ -97,6 +104,44 @@ def test_rack_sets_a_state_rate_apart_converge_like_full_solves(geometry, rng):
             previous = x
         updates, anchors = updates + len(path), anchors + stream.anchors
     assert anchors <= 0.25 * updates, (anchors, updates)
+
+
+@pytest.mark.parametrize('step, converge, steps, bounded, reanchor, nodes, share', [
+    (1e-3, TRACK_CONVERGE, TRACK_STEPS, True, TRACK_REANCHOR, 4, 0.005),   # states at 50 Hz
+    (2e-4, 1e-7, REFINE_STEPS, False, 2e-3, 8, 0.0002)])                 # the drives' check
+def test_a_moving_stream_takes_its_jacobian_anew_instead_of_full_solves(
+        geometry, step, converge, steps, bounded, reanchor, nodes, share):
+    # Along a move the anchor's Jacobian grows stale and the chord steps contract ever more
+    # slowly: with the Jacobian taken anew at a converged estimate once they contract by more
+    # than REFRESH_RATIO, a moving stream needs a full solve only at its start; without
+    # (refresh_ratio inf) these paths take several times as many (30 and 9 here).
+    counts = {}
+    for ratio in (REFRESH_RATIO, float('inf')):
+        rng = np.random.default_rng(20261213)       # the same paths for both
+        updates = anchors = refreshes = 0
+        for _ in range(4):
+            stream = RackStream(geometry, nodes=nodes, reanchor_step=reanchor,
+                                reanchor_every=10 ** 6, refresh_ratio=ratio)
+            for x_true in _smooth_path(geometry, rng, step=step):
+                q = rack_lengths_exact(geometry, x_true)
+                if stream.propose(q, converge, steps, bounded) is None:
+                    stream.anchor(q)
+                else:
+                    stream.accept()
+                    np.testing.assert_allclose(exact_lengths(geometry, stream.x, nodes), q,
+                                               rtol=0, atol=5e-7)
+                updates += 1
+            anchors, refreshes = anchors + stream.anchors, refreshes + stream.refreshes
+        counts[ratio] = anchors, refreshes
+    (anchors, refreshes), (without, none) = counts[REFRESH_RATIO], counts[float('inf')]
+    assert anchors <= 4 + share * updates < without, (anchors, without, updates)
+    assert refreshes > 0 and none == 0
+
+
+def test_a_stream_refuses_a_refresh_ratio_that_is_not_positive(geometry):
+    for bad in (0.0, -1.0, float('nan')):
+        with pytest.raises(ValueError, match='refresh_ratio'):
+            RackStream(geometry, refresh_ratio=bad)
 
 
 def test_rack_stream_reanchors_on_a_jump_and_reports_inconsistency(geometry):

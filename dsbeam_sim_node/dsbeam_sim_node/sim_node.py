@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+from dsbeam_control.arm_state_codec import ArmStateEncoder
 from dsbeam_control.controller.loop import (
     MAX_PRIORITY,
     DeadlineLoop,
@@ -49,7 +50,7 @@ from dsbeam_control.node_tools import (
 )
 from dsbeam_control.parameters import Param, declare_table
 from dsbeam_control.polled import PolledSubscription
-from dsbeam_control.ros_msgs import arm_state_msg, path_msg
+from dsbeam_control.ros_msgs import path_msg
 from dsbeam_control.stream_codec import Decoder, Encoder
 from nav_msgs.msg import Path
 from sensor_msgs.msg import JointState
@@ -144,7 +145,8 @@ class SimNode(GuardedNode):
 
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
-        self._state = (None, None)       # (snapshot, its ArmState) last published
+        self._published = None           # the snapshot of the last ArmState published
+        self._state_encoder = ArmStateEncoder()
         self._visuals = (None, None, None)   # (snapshot, Path, MarkerArray) last published
         self._publish_loop = None
         self._joint_encoder = Encoder('', RACK_NAMES)
@@ -236,15 +238,13 @@ class SimNode(GuardedNode):
             self._publish_status()
 
     def _publish_state(self):
-        stamp = self.get_clock().now().to_msg()
+        # Stamped as joint_states are (the system clock is this node's ROS time).
+        sec, nanosec = divmod(time.time_ns(), 1_000_000_000)
         with self.callback_section():
-            snapshot, msg = self._state
-            model, racks = self.model, None
-            if snapshot is not self.snapshot:
-                snapshot = self.snapshot                     # a scene was loaded
-                msg = arm_state_msg(snapshot, stamp)
-                self._state = snapshot, msg
-            elif not np.array_equal(self.servos.rack, snapshot.racks):
+            snapshot, model, racks = self.snapshot, self.model, None
+            # A scene loaded since the last state is published as it was evaluated.
+            if snapshot is self._published and not np.array_equal(self.servos.rack,
+                                                                   snapshot.racks):
                 racks = self.servos.rack.copy()
         if racks is not None:
             # The racks moved: evaluate the model again, outside the servo loop's lock (a
@@ -252,12 +252,11 @@ class SimNode(GuardedNode):
             # this thread evaluates the running model.
             fresh = model.evaluate(racks)
             with self.callback_section():
-                if model is self.model and self._state[0] is snapshot:
-                    self.snapshot = fresh
-                    msg = arm_state_msg(fresh, stamp)
-                    self._state = fresh, msg
-        msg.header.stamp = stamp
-        self.state_pub.publish(msg)
+                if model is self.model and self.snapshot is snapshot:
+                    self.snapshot = snapshot = fresh
+        self._published = snapshot
+        # As bytes (arm_state_codec.py); an unchanged snapshot is only stamped again.
+        self.state_pub.publish(self._state_encoder.encode(snapshot, sec, nanosec))
 
     def _publish_visuals(self):
         # Outside the loop's lock: the snapshot is never mutated, only replaced, and the scene

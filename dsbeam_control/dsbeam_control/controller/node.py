@@ -30,6 +30,7 @@ from dsbeam_msgs.action import FollowTaskTrajectory
 from dsbeam_msgs.msg import ArmState, DriveStatus, ErrorCode, RackCommand, TaskGoal
 from dsbeam_msgs.srv import Command, ForwardKinematics, InverseKinematics, MoveTo
 
+from ..arm_state_codec import ArmStateEncoder
 from ..drive.sources import SourceMonitor, sequence_of
 from ..kinematics import (
     RACK_NAMES,
@@ -44,7 +45,7 @@ from ..kinematics.tiers import TIER_NAMES, tip_pose_streamed
 from ..node_tools import SERVICE_QOS, STREAM_DEPTH, GuardedNode, run_node
 from ..parameters import Param, declare_table
 from ..polled import PolledSubscription
-from ..ros_msgs import arm_state_msg, configuration_msg, configuration_vector, pose_msg
+from ..ros_msgs import configuration_msg, configuration_vector, pose_msg
 from ..stream_codec import Decoder, Encoder
 from .core import (
     STRATEGIES,
@@ -195,7 +196,7 @@ class ControllerNode(GuardedNode):
         self._tracker = RackStream(geometry, reanchor_step=TRACK_REANCHOR)
         self._streamed = None
         self._action = None
-        self._state_msg = None     # the last ArmState published (of latest_snapshot)
+        self._state_encoder = ArmStateEncoder()    # the ArmState of latest_snapshot, as bytes
 
         self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
         self.state_pub = self.create_publisher(ArmState, '~/arm_state', 10)
@@ -599,9 +600,9 @@ class ControllerNode(GuardedNode):
             mode, measured = self.core.mode, self.core.measured
         if mode == Mode.WAITING:
             return
-        stamp = self.get_clock().now().to_msg()
+        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
         snapshot = self.latest_snapshot
-        if self._state_msg is None or not np.array_equal(measured, snapshot.racks):
+        if snapshot is None or not np.array_equal(measured, snapshot.racks):
             # The racks moved: a new estimate (else the same one, stamped now).
             try:
                 x, residual, vector = self._tracker.track(measured)
@@ -614,9 +615,8 @@ class ControllerNode(GuardedNode):
             self.latest_snapshot = ArmSnapshot(
                 measured, x, p, rot, None, None, residual, vector / measured, np.zeros(0),
                 'exact_3d', 'estimate from joint_states', (), True, 'ok')
-            self._state_msg = arm_state_msg(self.latest_snapshot, stamp)
-        self._state_msg.header.stamp = stamp
-        self.state_pub.publish(self._state_msg)
+        # As bytes (arm_state_codec.py); an unchanged estimate is only stamped again.
+        self.state_pub.publish(self._state_encoder.encode(self.latest_snapshot, sec, nanosec))
 
     def destroy_node(self):
         """Stop the control and state loops and the solver before the node goes."""

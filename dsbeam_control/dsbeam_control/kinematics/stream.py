@@ -20,6 +20,11 @@ update (see its docstring for how close), where a full solve takes several Jacob
 The anchor (a full solve, its Jacobian, inverse and consistency direction) is renewed when the
 step moved any rack by more than ``reanchor_step`` (the chord is then too far from the
 Jacobian), or after ``reanchor_every`` updates; a full solve also checks the arm's limits.
+Between anchors, a converged update whose steps contracted by more than ``REFRESH_RATIO``
+each (the arm has moved on from the Jacobian's configuration) takes the Jacobian anew at its
+own converged estimate (:meth:`RackStream.accept`): no solve, and the next updates converge in
+as few steps as after an anchor, where a stale Jacobian let about one update in ten of a moving
+arm run out of steps and take a full solve.
 """
 
 
@@ -39,6 +44,12 @@ REFINE_STEPS = 2   # chord steps after the first one when an estimate must conve
 TRACK_CONVERGE = 1e-9
 TRACK_STEPS = 4
 TRACK_REANCHOR = 5e-3
+# A converged update whose chord steps contracted by more than this ratio each refreshes the
+# Jacobian at its estimate (a fiftieth: with it, the steps an update may take still converge
+# from a first step a hundred times the tolerance; convergence fails from about a tenth on).
+REFRESH_RATIO = 0.02
+# [m] Steps smaller than this say nothing of the contraction (rounding of the rack map).
+_RATIO_FLOOR = 1e-12
 
 
 class RackStream:
@@ -54,17 +65,26 @@ class RackStream:
         norm of the six moves).
     reanchor_every : int
         Renew the anchor at least this often (a full solve, with the limit check).
+    refresh_ratio : float
+        Take the Jacobian anew at a converged estimate whose steps contracted by more than
+        this each (``REFRESH_RATIO``; ``inf``: never, only anchors renew it).
     """
 
-    def __init__(self, geometry, nodes=4, reanchor_step=2e-4, reanchor_every=250):
+    def __init__(self, geometry, nodes=4, reanchor_step=2e-4, reanchor_every=250,
+                 refresh_ratio=REFRESH_RATIO):
+        if not refresh_ratio > 0:
+            raise ValueError('refresh_ratio must be > 0 (inf: never), got %r' % (refresh_ratio,))
         self.geometry, self.nodes = geometry, nodes
+        self.refresh_ratio = refresh_ratio
         self._racks = ExactRacksFloats(geometry, nodes)
         self.reanchor_step, self.reanchor_every = reanchor_step, reanchor_every
         self._reanchor_sq = reanchor_step ** 2     # on the rack move's Euclidean norm
         self.x = None
         self.anchors = 0          # full solves so far (for the benchmark)
+        self.refreshes = 0        # Jacobians taken anew at a converged estimate, no solve
         self._since = 0
         self._proposed = None
+        self._ratio = 0.0         # the last proposal's contraction per step
 
     def anchor(self, racks, initial=None):
         """Restart the stream at ``racks`` (6,) with a full solve; (residual, residual_vector).
@@ -76,13 +96,16 @@ class RackStream:
                                        initial=self.x if initial is None else initial)
         self._velocity = np.zeros(5)
         self.x = est.x
-        self._jac = exact_jacobian(self.geometry, self.x, self.nodes)
-        self._solve = np.linalg.pinv(self._jac * COLUMN_SCALE) * COLUMN_SCALE[:, None]
-        self._direction = consistency_direction(self._jac)
+        self._take_jacobian(self.x)
         self._since = 0
         self.anchors += 1
         self._proposed = None
         return est.residual, est.residual_vector
+
+    def _take_jacobian(self, x):
+        self._jac = exact_jacobian(self.geometry, x, self.nodes)
+        self._solve = np.linalg.pinv(self._jac * COLUMN_SCALE) * COLUMN_SCALE[:, None]
+        self._direction = consistency_direction(self._jac)
 
     def propose(self, racks, converge=None, steps=REFINE_STEPS, bounded=False):
         """One chord step towards ``racks`` (6,) [m], not yet taken (:meth:`accept` takes it).
@@ -99,7 +122,7 @@ class RackStream:
         a new anchor instead (the first rack set, a large move, ``reanchor_every`` steps, or
         no convergence). Raises KinematicsError for non-finite or wrongly shaped racks.
         """
-        self._proposed = None
+        self._proposed, self._ratio = None, 0.0
         q = np.asarray(racks, dtype=float)
         if q.shape != (6,) or not np.abs(q).max() < _FAR:      # NaN compares False
             finite_array('racks', racks, (6,))    # raises with the reason, or: finite but far
@@ -126,22 +149,32 @@ class RackStream:
                 size = float(np.abs(moved).max())
                 # With ``bounded``, what the steps still owe (a geometric series of ratio
                 # size / last) must be within ``converge``, not only the last step.
-                left = size if not bounded else (
+                # (A step within rounding owes nothing: a rack set already converged to.)
+                left = size if not bounded or size <= _RATIO_FLOOR else (
                     size * size / (last - size) if size < last else np.inf)
+                ratio = size / last if last > _RATIO_FLOOR else 0.0
                 if left <= converge:
                     break
                 last = size
             else:
                 return None
+            self._ratio = ratio
         self._proposed = x
         return x, float(self._direction @ vector), vector
 
     def accept(self):
-        """Take the step of the last :meth:`propose`."""
+        """Take the step of the last :meth:`propose`.
+
+        A converged proposal whose steps contracted slowly takes the Jacobian anew at its
+        estimate (the module docstring); the chord of the next update starts from there.
+        """
         x, self._proposed = self._proposed, None
         self._velocity = x - self.x
         self.x = x
         self._since += 1
+        if self._ratio > self.refresh_ratio:
+            self._take_jacobian(x)
+            self.refreshes += 1
 
     def update(self, racks):
         """Advance to rack set ``racks`` (6,) [m].
