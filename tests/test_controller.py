@@ -456,7 +456,15 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
                 pub.publish(goal)
                 s.spin_for(0.05)
         np.testing.assert_allclose(s.racks(), want, atol=7.7e-7)
+        # The stream has ended; a streamed target the controller takes after the home request
+        # (a loaded machine delays them) is newer and wins (PREEMPTED, as it should): home is
+        # asked once the stream's last target is planned and held, again if one still came.
+        assert s.controller_mode('HOLDING', 20.0)
+        s.spin_for(0.5)
         response = s.command('controller/home')
+        if response.error_code == -7:               # PREEMPTED by a late streamed target
+            assert s.controller_mode('HOLDING', 20.0)
+            response = s.command('controller/home')
         assert response.success, response.message
         s.spin_for(2.5)
         np.testing.assert_allclose(s.racks(), rack_lengths_exact(g, [0.2, 0, 0, 0, 0]),

@@ -126,6 +126,13 @@ def _move(stack, config):
     stack.commands.clear()
     requested = time.time_ns()
     response = stack.move(config=config)
+    if response.error_code == -10:
+        # FEEDBACK_LOST: a whole-machine stall (1.5 s seen here) left the controller without
+        # joint_states past its timeout when the goal came; it holds until they resume, as it
+        # should. These checks are about parameters: the goal is asked again once it holds.
+        assert stack.controller_mode('HOLDING', 20.0), response.message
+        requested = time.time_ns()
+        response = stack.move(config=config)
     assert response.success, response.message
     stack.spin_for(response.planned_duration)
     assert stack.controller_mode('HOLDING', 20.0), 'the move to %s did not end' % (config,)

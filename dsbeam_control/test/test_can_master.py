@@ -124,7 +124,7 @@ def test_cyclic_synchronous_velocity_follows_the_commands(geometry):
             lag.append(np.max(np.abs(rig.positions() - rig.scaling.to_metres(
                 rig.drive.commanded))))
         rig.run(1.6, each, lockstep=True)
-        assert rig.drive.state.state == DriveState.ENABLED
+        assert rig.drive.state.state == DriveState.ENABLED, rig.drive.state.message
         # With feed-forward the lag is a few cycles of motion, not the P loop's v / gain.
         peak_speed = np.max(np.abs(velocity))
         assert max(lag[10:250]) < 0.5 * peak_speed / (CSV_GAIN_PER_RATE * 250.0)
