@@ -588,10 +588,9 @@ def path_problem(geometry, samples, times, guess):
     """Why a planned rack path leaves the arm's limits, or ''.
 
     ``samples`` (N, 6) rack sets at ``times`` (N,) [s], each estimated from the two before,
-    extrapolated along the path (``guess`` for the first; a fifth fewer Gauss-Newton
-    iterations than from the one before alone). A module-level function of picklable
-    arguments: the controller node runs it in its worker process (about 20 ms for 24 samples
-    here).
+    extrapolated along the path (``guess`` for the first; fewer Gauss-Newton iterations than
+    from the one before alone). A module-level function of picklable arguments: the
+    controller node runs it in its worker process.
     """
     previous = None
     for t, q in zip(times, samples, strict=True):
