@@ -23,8 +23,9 @@ Jacobian), or after ``reanchor_every`` updates; a full solve also checks the arm
 Between anchors, a converged update whose steps contracted by more than ``REFRESH_RATIO``
 each (the arm has moved on from the Jacobian's configuration) takes the Jacobian anew at its
 own converged estimate (:meth:`RackStream.accept`): no solve, and the next updates converge in
-as few steps as after an anchor, where a stale Jacobian let about one update in ten of a moving
-arm run out of steps and take a full solve.
+as few steps as after an anchor, where a stale Jacobian let updates of a moving arm run out of
+steps and take a full solve (one state in 35 along the moves of
+``benchmarks/stream_refresh_benchmark.py``).
 """
 
 
