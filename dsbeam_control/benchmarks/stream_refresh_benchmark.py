@@ -25,6 +25,7 @@ from dsbeam_control.benchmarking import GOALS, write_results
 from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
 from dsbeam_control.kinematics.stream import (
     REFINE_STEPS,
+    REFRESH_RATIO,
     TRACK_CONVERGE,
     TRACK_REANCHOR,
     TRACK_STEPS,
@@ -82,13 +83,10 @@ def main(argv=None):
         paths += [list(reversed(p)) for p in paths]       # and back
         updates = sum(len(p) for p in paths)
         for k in range(args.rounds):
-            for label, ratio in (('refresh', stream_args.get('refresh_ratio')),
-                                 ('no refresh', float('inf'))):
-                kwargs = dict(stream_args)
-                ratio = RackStream(geometry).refresh_ratio if ratio is None else ratio
+            for label, ratio in (('refresh', REFRESH_RATIO), ('no refresh', float('inf'))):
                 solves = refreshes = cpu = 0
                 for racks in paths:
-                    a, r, c = follow(geometry, racks, propose_args, kwargs, ratio)
+                    a, r, c = follow(geometry, racks, propose_args, stream_args, ratio)
                     solves, refreshes, cpu = solves + a, refreshes + r, cpu + c
                 rows.append({'stream': name, 'version': label, 'round': k + 1,
                              'updates': updates, 'full_solves': solves,

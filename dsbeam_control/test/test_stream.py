@@ -108,12 +108,13 @@ def test_rack_sets_a_state_rate_apart_converge_like_full_solves(geometry, rng):
 
 @pytest.mark.parametrize('step, converge, steps, bounded, reanchor, nodes, share', [
     (1e-3, TRACK_CONVERGE, TRACK_STEPS, True, TRACK_REANCHOR, 4, 0.005),   # states at 50 Hz
-    (2e-4, 1e-7, REFINE_STEPS, False, 2e-3, 8, 0.0002)])                 # the drives' check
+    (2e-4, 1e-7, REFINE_STEPS, False, 2e-3, 8, 0.0005)])                 # the drives' check
 def test_a_moving_stream_takes_its_jacobian_anew_instead_of_full_solves(
         geometry, step, converge, steps, bounded, reanchor, nodes, share):
     # Along a move the anchor's Jacobian grows stale and the chord steps contract ever more
     # slowly: with the Jacobian taken anew at a converged estimate once they contract by more
-    # than REFRESH_RATIO, a moving stream needs a full solve only at its start; without
+    # than REFRESH_RATIO, a moving stream needs a full solve only at its start (5 and 4 here,
+    # the bounds leave room for a few more where another CPU rounds differently); without
     # (refresh_ratio inf) these paths take several times as many (30 and 9 here).
     counts = {}
     for ratio in (REFRESH_RATIO, float('inf')):
