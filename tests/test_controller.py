@@ -134,6 +134,47 @@ def test_move_to_tip_target_within_tolerance_in_the_planned_time(stack):
     assert np.linalg.norm(stack.tip() - target) < 1e-6
 
 
+def _ns(stamp):
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@pytest.mark.ros
+def test_arm_states_carry_the_stamp_of_the_racks_they_are_of(stack):
+    """While the arm moves, each ArmState is stamped as the joint_states of its racks were.
+
+    The simulator's ground truth with the stamp of the servo step it shows (joint_states of
+    that step: the same racks to within an encoder count), the controller's estimate with the
+    stamp of the feedback it was made from (exactly those racks), once per new feedback.
+    """
+    from dsbeam_control.kinematics import ArmGeometry
+    from sensor_msgs.msg import JointState
+
+    from dsbeam_msgs.msg import ArmState
+    joints, estimates = [], []
+    stack.node.create_subscription(JointState, 'joint_states', joints.append, 5000)
+    stack.node.create_subscription(ArmState, 'controller/arm_state', estimates.append, 1000)
+    stack.spin_for(0.5)
+    stack.truth.clear()
+    joints.clear()
+    estimates.clear()
+    response = stack.move(config=[0.26, 0.0, 6.0, 3.0, 0.0])
+    assert response.success, response.message
+    stack.spin_for(response.planned_duration + 0.3)
+    feedback = {_ns(m.header.stamp): np.array(m.position) for m in joints}
+    step = ArmGeometry.default().encoder_step
+    for states, tolerance in ((stack.truth, 0.5 * step + 1e-12), (estimates, 0.0)):
+        stamps = [_ns(s.header.stamp) for s in states]
+        racks = [np.array(s.rack_position) for s in states]
+        moving = [k for k in range(1, len(states)) if np.any(racks[k] != racks[k - 1])]
+        assert len(moving) > 20, (len(states), len(moving))   # 50 Hz over a move of > 0.5 s
+        # A state of the racks of this move (the first may be of racks before the
+        # subscription's first joint_states) names its joint_states by its stamp.
+        for k in moving[1:]:
+            assert stamps[k] in feedback, (k, stamps[k])
+            np.testing.assert_allclose(racks[k], feedback[stamps[k]], rtol=0, atol=tolerance)
+    assert all(np.diff([_ns(s.header.stamp) for s in estimates]) > 0)   # no state twice
+
+
 @pytest.mark.ros
 def test_invalid_goals_are_rejected_and_the_arm_does_not_move(stack):
     # Settle first: holding at the (quantised) measured racks moves them by < 1 encoder count.

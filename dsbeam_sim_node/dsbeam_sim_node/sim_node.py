@@ -146,6 +146,7 @@ class SimNode(GuardedNode):
         self.dt = 1.0 / values['rate']
         self._real_time = RealTimeSteps(self.dt, MAX_CATCH_UP / self.dt)
         self._published = None           # the snapshot of the last ArmState published
+        self._step_stamp = (0, 0)         # (sec, nanosec) of the servos' newest state
         self._state_encoder = ArmStateEncoder()
         self._visuals = (None, None, None)   # (snapshot, Path, MarkerArray) last published
         self._publish_loop = None
@@ -230,7 +231,7 @@ class SimNode(GuardedNode):
         tensions = self.snapshot.tensions
         # The node's ROS time is the system clock (use_sim_time is refused, node_tools), read
         # here without the Time object rclpy's Clock.now builds per call.
-        sec, nanosec = divmod(time.time_ns(), 1_000_000_000)
+        sec, nanosec = self._step_stamp = divmod(time.time_ns(), 1_000_000_000)
         self.joint_pub.publish(self._joint_encoder.encode(
             sec, nanosec, self.servos.measured(), self.servos.velocity,
             tensions if len(tensions) == 6 else self._no_tensions))
@@ -238,7 +239,10 @@ class SimNode(GuardedNode):
             self._publish_status()
 
     def _publish_state(self):
-        # Stamped as joint_states are (the system clock is this node's ROS time).
+        # Stamped on the system clock (this node's ROS time), as joint_states are: an arm that
+        # holds, or a scene loaded since the last state, now; racks that moved, with the stamp
+        # of the servo step they are from (the joint_states of the same racks), not the time
+        # of this publish up to a period later.
         sec, nanosec = divmod(time.time_ns(), 1_000_000_000)
         with self.callback_section():
             snapshot, model, racks = self.snapshot, self.model, None
@@ -246,6 +250,7 @@ class SimNode(GuardedNode):
             if snapshot is self._published and not np.array_equal(self.servos.rack,
                                                                    snapshot.racks):
                 racks = self.servos.rack.copy()
+                sec, nanosec = self._step_stamp
         if racks is not None:
             # The racks moved: evaluate the model again, outside the servo loop's lock (a
             # statics or disks solve takes milliseconds to seconds; the servos go on). Only

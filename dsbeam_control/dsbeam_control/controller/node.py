@@ -196,6 +196,8 @@ class ControllerNode(GuardedNode):
         self._tracker = RackStream(geometry, reanchor_step=TRACK_REANCHOR)
         self._streamed = None
         self._action = None
+        self._feedback_stamp = None     # (sec, nanosec) of the feedback core.measured is from
+        self._state_stamp = None        # the stamp of the last ~/arm_state published
         self._state_encoder = ArmStateEncoder()    # the ArmState of latest_snapshot, as bytes
 
         self.command_pub = self.create_publisher(RackCommand, 'rack_command', STREAM_DEPTH)
@@ -347,6 +349,7 @@ class ControllerNode(GuardedNode):
             return
         if np.isfinite(racks).all():
             self.core.on_feedback(racks, time.monotonic())
+            self._feedback_stamp = (msg.sec, msg.nanosec)
 
     def _rack_order(self, names):
         """Indices of the six racks in a joint_states name list (ValueError without one)."""
@@ -597,10 +600,12 @@ class ControllerNode(GuardedNode):
         # The estimate is made outside the callback lock (a late cycle of loop:=thread
         # otherwise): the core replaces, never mutates, the arrays read here.
         with self.callback_section():
-            mode, measured = self.core.mode, self.core.measured
-        if mode == Mode.WAITING:
+            mode, measured, stamp = self.core.mode, self.core.measured, self._feedback_stamp
+        # Stamped with the joint_states the racks came from (the time the estimate is of), and
+        # published once per new feedback: without one since the last state, nothing is new.
+        if mode == Mode.WAITING or stamp == self._state_stamp:
             return
-        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+        self._state_stamp = sec, nanosec = stamp
         snapshot = self.latest_snapshot
         if snapshot is None or not np.array_equal(measured, snapshot.racks):
             # The racks moved: a new estimate (else the same one, stamped now).
