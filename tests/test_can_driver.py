@@ -130,7 +130,19 @@ def test_out_of_limit_commands_are_refused_and_homing(driver):
     for positions in (np.full(6, 0.6), np.array([np.nan] * 6),
                       np.array([0.2, 0.3, 0.1, 0.2, 0.2, 0.2])):
         client.repeat(positions, 0.2)
+    # Bytes that are no RackCommand (the driver decodes the stream itself): a command cut
+    # short, one whose name list claims more entries than it carries, noise. Refused alike.
+    from rclpy.serialization import serialize_message
+
+    from dsbeam_msgs.msg import RackCommand
+    whole = serialize_message(RackCommand(name=list(RACKS), position=[0.3] * 6))
+    damaged = [whole[:-9], whole[:20] + b'\xff\xff\x00\x00' + whole[24:], bytes(range(7))]
+    for k in range(60):
+        client.command_pub.publish(damaged[k % len(damaged)])
+        client.spin_for(0.005)
+    client.spin_for(0.2)
     np.testing.assert_allclose(client.racks(), before, atol=g.encoder_step)
+    assert proc.proc.poll() is None
     away = rack_lengths_exact(g, [0.21, 1.0, 0, 0, 0])
     client.stream(away, 1.0)
     assert client.command('stop').success

@@ -111,6 +111,13 @@ def extract(ref, into):
     return [os.path.join(into, 'dsbeam_control'), os.path.join(into, 'dsbeam_sim_node')]
 
 
+def baseline_and_tree(ref, work):
+    """{'baseline': import paths of ``ref`` extracted under ``work``, 'this tree': this tree's}."""
+    return {'baseline': extract(ref, os.path.join(work, 'baseline')),
+            'this tree': [os.path.join(REPO, 'dsbeam_control'),
+                          os.path.join(REPO, 'dsbeam_sim_node')]}
+
+
 class Arm:
     """sim_node and controller of one version in ``namespace``, optionally profiled."""
 
@@ -478,9 +485,7 @@ def main(argv=None):
     work = tempfile.mkdtemp(prefix='dsbeam_cpu_')
     client = None
     try:
-        versions = {'baseline': extract(args.baseline, os.path.join(work, 'baseline')),
-                    'this tree': [os.path.join(REPO, 'dsbeam_control'),
-                                  os.path.join(REPO, 'dsbeam_sim_node')]}
+        versions = baseline_and_tree(args.baseline, work)
         client = Client()
         rows, cpu = [], {v: [] for v in versions}
         for k in range(args.rounds):

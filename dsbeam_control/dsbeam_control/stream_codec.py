@@ -123,11 +123,13 @@ class Decoder:
     def __call__(self, data):
         """The :class:`StreamMessage` in ``data`` (bytes)."""
         data = bytes(data)
+        if len(data) < 12:
+            raise ValueError('stream message of %d bytes: shorter than the encapsulation and '
+                             'a stamp (12 bytes)' % len(data))
         order = _ENCAPSULATIONS.get(data[:2])
-        if order is None or len(data) < 12:
+        if order is None:
             raise ValueError('stream message: encapsulation %r is not plain CDR (00 00 or 00 '
-                             '01), or shorter than a header (%d bytes)' % (data[:2].hex(),
-                                                                          len(data)))
+                             '01)' % data[:2].hex())
         sec, nanosec = struct.unpack_from(order + 'iI', data, 4)
         last = self._last
         if (last is not None and len(data) == len(last[0]) and data[:4] == last[0][:4]

@@ -144,7 +144,9 @@ GOOD = Encoder('dsbeam_base', ['rack_p0', 'rack_p1']).encode(1, 2, [0.1, 0.2], [
 
 def test_every_cut_of_a_message_is_refused_with_the_reason():
     for end in range(len(GOOD)):
-        with pytest.raises(ValueError, match='cut short|encapsulation|header'):
+        # Before the stamp's end the length is the reason, after it the field cut short.
+        with pytest.raises(ValueError, match='cut short' if end >= 12 else
+                           'message of %d bytes: shorter than' % end):
             decode(GOOD[:end])
 
 
@@ -161,7 +163,8 @@ def test_a_changed_byte_decodes_or_is_refused_never_anything_else(position, valu
 
 
 @pytest.mark.parametrize('data, reason', [
-    (b'\x01\x01\x00\x00' + GOOD[4:], 'encapsulation'),
+    (b'\x01\x01\x00\x00' + GOOD[4:], "encapsulation '0101' is not plain CDR"),
+    (GOOD[:2] + bytes(range(5)), 'of 7 bytes: shorter than'),
     (GOOD[:12] + struct.pack('<I', 0) + GOOD[16:], 'NUL'),
     (GOOD[:12] + struct.pack('<I', 2) + b'\xff\x00' + GOOD[18:], 'UTF-8|NUL'),
     (GOOD[:12] + struct.pack('<I', 12) + b'dsbeam_base!' + GOOD[28:], 'NUL'),

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 from rclpy.duration import Duration
 from sensor_msgs.msg import JointState
 
@@ -23,7 +24,7 @@ from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
 from dsbeam_msgs.srv import Command, InjectFault
 
 from ..drive.commands import CommandError
-from ..drive.sources import CommandInbox, stamp_seconds
+from ..drive.sources import CommandInbox
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
 from ..node_tools import (
     STREAM_DEPTH,
@@ -31,6 +32,8 @@ from ..node_tools import (
     command_sources_warning,
     run_node,
 )
+from ..polled import PolledSubscription
+from ..stream_codec import Decoder, Encoder
 from . import protocol as co
 from .settings import DriverSettings, SettingsError, declare_parameters
 
@@ -57,12 +60,15 @@ class CanDriverNode(GuardedNode):
         self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
         # This node runs on a single-threaded executor (the multi-threaded one falls short of
-        # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle applies the newest
-        # command itself; the services live on DriveServices, spun by a second thread, and
-        # wait for the cycle.
+        # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle takes the commands
+        # itself (polled, raw: no executor turn per command, no message objects; polled.py,
+        # stream_codec.py) and applies the newest; the services live on DriveServices, spun by
+        # a second thread, and wait for the cycle.
         self.inbox = CommandInbox(time.monotonic)
-        self.create_subscription(RackCommand, 'rack_command', self._on_command, 10)
-        self._joint_msg = JointState(name=list(RACK_NAMES))
+        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True)
+        self._decode = Decoder()
+        self._joint_encoder = Encoder('', RACK_NAMES)
+        self._no_effort = np.zeros(0)
         self._last_status = None
         self._load_mark = (time.monotonic(), 0)
         self.bus_load = 0.0
@@ -82,6 +88,7 @@ class CanDriverNode(GuardedNode):
 
     # ------------------------------------------------------------------------------ the cycle
     def _cycle(self):
+        self._commands.take(self._on_command)
         msg, refused = self.inbox.take()
         if refused is not None:
             self.drive.refused_commands += 1
@@ -92,22 +99,23 @@ class CanDriverNode(GuardedNode):
         if not self.master.has_feedback():
             return   # no rack position is known before every drive has answered a SYNC
         positions, velocities = self.drive.feedback()
-        msg = self._joint_msg
-        msg.header.stamp = self.get_clock().now().to_msg()
-        msg.position = positions.tolist()
-        msg.velocity = velocities.tolist()
-        self.joint_pub.publish(msg)
+        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+        self.joint_pub.publish(self._joint_encoder.encode(sec, nanosec, positions, velocities,
+                                                          self._no_effort))
         if (self.drive.state.state, self.drive.state.watchdog_tripped) != self._last_status:
             self._publish_status()
 
-    def _on_command(self, msg, info):
-        self.inbox.put(msg, info)      # the cycle applies the newest one (a reference swap)
+    def _on_command(self, raw, info):
+        try:
+            self.inbox.put(self._decode(raw), info)   # the cycle applies the newest one
+        except ValueError as exc:                     # bytes that are no RackCommand
+            self.drive.refused_commands += 1
+            self._log_refusal(exc)
 
     def _apply_command(self, msg):
         try:
             ok, code, reason = self.drive.command(
-                time.monotonic(), msg.name, msg.position, msg.velocity, msg.acceleration,
-                stamp_seconds(msg.header))
+                time.monotonic(), msg.name, msg.first, msg.second, msg.third, msg.stamp)
         except CommandError as exc:
             ok, code, reason = False, ErrorCode.OUT_OF_LIMITS, str(exc)
         if not ok and code == ErrorCode.OUT_OF_LIMITS:

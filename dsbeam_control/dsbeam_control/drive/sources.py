@@ -78,8 +78,3 @@ class CommandInbox:
         if msg is not None and self.sources.live(self._clock()):
             return None, TWO_COMMAND_SOURCES
         return msg, None
-
-
-def stamp_seconds(header):
-    """The ``std_msgs/Header`` stamp as seconds (float)."""
-    return header.stamp.sec + 1e-9 * header.stamp.nanosec
