@@ -26,17 +26,17 @@ def call_service(executor, client, request, timeout, resend=3.0):
     return call_with_resend(executor, client, request, timeout, resend)[0]
 
 
-def controller_diagnostic_name(node):
-    """The DiagnosticStatus name of the controller in ``node``'s namespace."""
+def controller_diagnostic_name(node, controller='controller'):
+    """The DiagnosticStatus name of the node ``controller`` in ``node``'s namespace."""
     from dsbeam_control.controller.node import diagnostic_name
-    return diagnostic_name(node.get_namespace().rstrip('/') + '/controller')
+    return diagnostic_name(node.get_namespace().rstrip('/') + '/' + controller)
 
 
-def wait_for_controller_mode(node, executor, wanted, timeout=10.0):
-    """Spin until the controller's diagnostics report mode ``wanted`` (sent on every change)."""
+def wait_for_controller_mode(node, executor, wanted, timeout=10.0, controller='controller'):
+    """Spin until the diagnostics of ``controller`` report mode ``wanted`` (sent on change)."""
     from diagnostic_msgs.msg import DiagnosticArray
     modes = []
-    name = controller_diagnostic_name(node)
+    name = controller_diagnostic_name(node, controller)
 
     def note(msg):
         for status in msg.status:

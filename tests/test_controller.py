@@ -62,9 +62,9 @@ class Stack:
         from dsbeam_msgs.srv import Command
         return self.call(Command, name, Command.Request())
 
-    def controller_mode(self, wanted, timeout=10.0):
-        """Wait until the controller's diagnostics report ``wanted``."""
-        return wait_for_controller_mode(self.node, self.executor, wanted, timeout)
+    def controller_mode(self, wanted, timeout=10.0, controller='controller'):
+        """Wait until the diagnostics of ``controller`` (this namespace's) report ``wanted``."""
+        return wait_for_controller_mode(self.node, self.executor, wanted, timeout, controller)
 
     def enable(self):
         """Enable the drives and wait until the controller takes goals (it saw the status)."""

@@ -201,10 +201,13 @@ def test_two_controllers_in_one_namespace_neither_moves_the_arm(ros_context, chi
         s.node.create_subscription(DriveStatus, 'drive_status', status.append, 50)
         assert spin_until(s.executor, lambda: status and 'two command sources' in status[-1]
                           .message, 30.0), other.stop()
-        # The first controller knows of the second once its own reader of rack_command has
-        # matched the second writer, which can come after the drives' reader did (a full run
-        # once asked it in between and it took the goal): wait until it reports the conflict.
-        assert s.controller_mode('SOURCE_CONFLICT', 30.0), other.stop()
+        # Each controller knows of the other once its own reader of rack_command has matched
+        # the other's writer, which can come after the drives' reader did (full runs asked one
+        # in between, the first once and the second once, and it took the goal): wait until
+        # both report the conflict.
+        for controller in ('controller', 'controller_b'):
+            assert s.controller_mode('SOURCE_CONFLICT', 30.0, controller), (controller,
+                                                                           other.stop())
         for name in ('controller/move_to', 'controller_b/move_to'):
             request = MoveTo.Request()
             request.goal.type = 0

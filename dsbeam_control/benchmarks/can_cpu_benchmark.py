@@ -2,8 +2,8 @@
 """CPU of can_driver taking a 250 Hz command stream, against a baseline commit, side by side.
 
 Run: ``ros2_ws/run python dsbeam_control/benchmarks/can_cpu_benchmark.py [--baseline REF]
-[--rounds N] [--seconds S]``. Writes ``results/can_cpu.md`` and ``results/can_cpu.csv`` beside
-this script.
+[--rounds N] [--seconds S] [--quick]``. Writes ``results/can_cpu.md`` and ``results/can_cpu.csv``
+beside this script (not with ``--quick``).
 
 can_driver, enabled, with the six emulated drives as a device of their own (``can_drives`` of
 this tree for both versions, on python-can's udp_multicast bus on loopback, as ``bringup --can
@@ -126,7 +126,11 @@ def main(argv=None):
                         help='git ref of the code to compare against (default %(default)s)')
     parser.add_argument('--rounds', type=int, default=3, help='rounds per version')
     parser.add_argument('--seconds', type=float, default=10.0, help='seconds per round')
+    parser.add_argument('--quick', action='store_true',
+                        help='one round of 2 s (a check of the script; nothing is written)')
     args = parser.parse_args(argv)
+    if args.quick:
+        args.rounds, args.seconds = 1, 2.0
     if args.rounds < 1 or not args.seconds > 0:
         parser.error('--rounds must be >= 1 and --seconds > 0, got %d and %g'
                      % (args.rounds, args.seconds))
@@ -159,6 +163,8 @@ def main(argv=None):
             '-' if v == 'baseline' else '%.2f' % (median[v] / median['baseline'])))
     text = '\n'.join(lines) + '\n'
     print(text)
+    if args.quick:
+        return 0
     write_results(RESULTS, 'can_cpu', text, [
         {'version': v, 'round': k + 1, 'cpu_cores': c}
         for v, values in cpu.items() for k, c in enumerate(values)])

@@ -608,7 +608,7 @@ class ControllerNode(GuardedNode):
         self._state_stamp = sec, nanosec = stamp
         snapshot = self.latest_snapshot
         if snapshot is None or not np.array_equal(measured, snapshot.racks):
-            # The racks moved: a new estimate (else the same one, stamped now).
+            # The racks moved: a new estimate (else the same one, stamped anew).
             try:
                 x, residual, vector = self._tracker.track(measured)
             except KinematicsError as exc:
