@@ -11,8 +11,8 @@ this tree for both versions, on python-can's udp_multicast bus on loopback, as `
 default 250 Hz from this script (raw RackCommand bytes from a thread woken at absolute
 deadlines); the CPU of the driver's process over ``--seconds`` is read from /proc, the
 versions alternating round by round. The baseline default is the commit before the driver
-took its commands polled, wrote joint_states as bytes and ran its cycle on a thread of its own
-(issue 25's changes to the nodes of the simulated arm, carried over to the driver).
+took its commands polled and wrote joint_states as bytes (issue 25's changes to the nodes of
+the simulated arm, carried over to the driver).
 """
 
 import argparse

@@ -23,7 +23,6 @@ from sensor_msgs.msg import JointState
 from dsbeam_msgs.msg import DriveEmergency, DriveStatus, ErrorCode, RackCommand
 from dsbeam_msgs.srv import Command, InjectFault
 
-from ..controller.loop import DeadlineLoop
 from ..drive.commands import CommandError
 from ..drive.sources import CommandInbox
 from ..kinematics import RACK_NAMES, ArmGeometry, GeometryError
@@ -44,7 +43,7 @@ class CanDriverNode(GuardedNode):
 
     def __init__(self):
         # Built once the parameters are read; destroy_node closes what was built.
-        self.drive = self.master = self.emulation = self._loop = None
+        self.drive = self.master = self.emulation = None
         super().__init__('can_driver')
         declare_parameters(self, self._apply_parameter)
         # A process-wide setting, so the node that owns the process sets it (see master.py).
@@ -60,15 +59,11 @@ class CanDriverNode(GuardedNode):
         self.joint_pub = self.create_publisher(JointState, 'joint_states', STREAM_DEPTH)
         self.status_pub = self.create_publisher(DriveStatus, 'drive_status', 10)
         self.emcy_pub = self.create_publisher(DriveEmergency, '~/emcy', 10)
-        # The cycle runs on a thread of its own woken at absolute deadlines (DeadlineLoop, as
-        # sim_node's servo step): no executor turn per cycle. It takes the commands itself
-        # (polled, raw: no message objects; polled.py, stream_codec.py) and applies the
-        # newest. The executor keeps the 10 Hz status and the parameters, holding the same
-        # lock as the cycle; the services live on DriveServices, spun by a second thread, and
-        # wait for the cycle (the multi-threaded executor fell short of 250 cycles/s here:
-        # benchmarks/can_executor_check.py).
-        self._lock = threading.RLock()
-        self.serialize_callbacks(self._lock)
+        # This node runs on a single-threaded executor (the multi-threaded one falls short of
+        # 250 cycles/s here: benchmarks/can_executor_check.py). The cycle takes the commands
+        # itself (polled, raw: no executor turn per command, no message objects; polled.py,
+        # stream_codec.py) and applies the newest; the services live on DriveServices, spun by
+        # a second thread, and wait for the cycle.
         self.inbox = CommandInbox(time.monotonic)
         self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True)
         self._decode = Decoder()
@@ -77,11 +72,8 @@ class CanDriverNode(GuardedNode):
         self._last_status = None
         self._load_mark = (time.monotonic(), 0)
         self.bus_load = 0.0
+        self.create_timer(1.0 / s.rate, self._cycle)
         self.create_timer(0.1, self._publish_status)
-        self._loop = DeadlineLoop(
-            1.0 / s.rate, self._cycle, name='can_cycle', lock=self._lock,
-            on_error=lambda exc: self.report_callback_error('cycle', exc),
-            capacity=1000).start()
         self.get_logger().info(
             'can_driver ready: %s %s at %d bit/s, drives %s, %s at %.6g Hz, worst-case bus '
             'load %.1f %% (ceiling %.0f %%)%s' % (
@@ -174,9 +166,7 @@ class CanDriverNode(GuardedNode):
             self.get_logger().info('EMCY error reset from %s (node %d)' % (rack, node_id))
 
     def destroy_node(self):
-        """Stop the cycle, the bus threads (and the emulated drives) before the node goes."""
-        if self._loop is not None:
-            self._loop.stop()
+        """Stop the bus threads (and the emulated drives) before the node goes."""
         if self.master is not None:
             self.master.close()
         if self.emulation is not None:
