@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from dsbeam_control.error_codes import ErrorCode
 from dsbeam_control.spinning import AwakeDeadline, spin_for
 from ros_helpers import HERE, call_service, spin_until, wait_for_controller_mode
 
@@ -503,7 +504,7 @@ def test_streaming_target_home_and_tracking_abort(ros_context, tmp_path):
         assert s.controller_mode('HOLDING', 20.0)
         s.spin_for(0.5)
         response = s.command('controller/home')
-        if response.error_code == -7:               # PREEMPTED by a late streamed target
+        if response.error_code == ErrorCode.PREEMPTED:    # by a late streamed target
             assert s.controller_mode('HOLDING', 20.0)
             response = s.command('controller/home')
         assert response.success, response.message

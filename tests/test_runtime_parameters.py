@@ -19,6 +19,7 @@ import time
 
 import numpy as np
 import pytest
+from dsbeam_control.error_codes import ErrorCode
 from ros_helpers import HERE, DriveClient, spin_until
 
 INSTALL = os.path.join(os.path.dirname(HERE), 'ros2_ws', 'install')
@@ -126,8 +127,8 @@ def _move(stack, config):
     stack.commands.clear()
     requested = time.time_ns()
     response = stack.move(config=config)
-    if response.error_code == -10:
-        # FEEDBACK_LOST: a whole-machine stall (1.5 s seen here) left the controller without
+    if response.error_code == ErrorCode.FEEDBACK_LOST:
+        # A whole-machine stall (1.5 s seen here) left the controller without
         # joint_states past its timeout when the goal came; it holds until they resume, as it
         # should. These checks are about parameters: the goal is asked again once it holds.
         assert stack.controller_mode('HOLDING', 20.0), response.message

@@ -99,7 +99,9 @@ class CanDriverNode(GuardedNode):
         if not self.master.has_feedback():
             return   # no rack position is known before every drive has answered a SYNC
         positions, velocities = self.drive.feedback()
-        sec, nanosec = divmod(self.get_clock().now().nanoseconds, 1_000_000_000)
+        # The node's ROS time is the system clock (use_sim_time is refused, node_tools), read
+        # without the Time object rclpy's Clock.now builds per call.
+        sec, nanosec = divmod(time.time_ns(), 1_000_000_000)
         self.joint_pub.publish(self._joint_encoder.encode(sec, nanosec, positions, velocities,
                                                           self._no_effort))
         if (self.drive.state.state, self.drive.state.watchdog_tripped) != self._last_status:
