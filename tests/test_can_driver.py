@@ -64,6 +64,13 @@ def test_enable_stream_and_feedback_like_the_simulator(driver):
     client.stream(goal, 0.5)
     np.testing.assert_allclose(client.racks(), goal, atol=g.encoder_step)
     assert len(client.joints) > 0.5 * 250 * 0.25                 # /joint_states streaming
+    # The command stream read best effort, the feedback written reliably (polled.py).
+    graph = client.node.get_subscriptions_info_by_topic('rack_command')
+    assert [i.qos_profile.reliability.name for i in graph if i.node_name == 'can_driver'] \
+        == ['BEST_EFFORT']
+    graph = client.node.get_publishers_info_by_topic('joint_states')
+    assert [i.qos_profile.reliability.name for i in graph if i.node_name == 'can_driver'] \
+        == ['RELIABLE']
     assert _status(client, lambda s: s.state == 1)               # following the stream
     load = client.status[-1].bus_load
     assert 0.02 < load <= 0.5, load                              # measured, under the ceiling

@@ -176,6 +176,55 @@ def test_arm_states_carry_the_stamp_of_the_racks_they_are_of(stack):
     assert all(np.diff([_ns(s.header.stamp) for s in estimates]) > 0)   # no state twice
 
 
+def _reliability(infos, node):
+    """The reliability policy names of the endpoints of ``node`` among graph ``infos``."""
+    return sorted(i.qos_profile.reliability.name for i in infos if i.node_name == node)
+
+
+@pytest.mark.ros
+def test_the_streams_are_read_best_effort_and_written_reliably(stack):
+    """The nodes' own readers of the 250 Hz streams are best effort, every writer reliable.
+
+    A reliable reader acknowledges each message, which woke both processes' middleware once
+    per message (doc/performance.md); the writers stay reliable, so a reliable reader (this
+    test's, a recorder's, ``ros2 topic echo``'s) still matches them and gets every message.
+    """
+    node = stack.node
+    deadline = AwakeDeadline(10.0)
+    while not deadline.expired():
+        graph = {(topic, kind): infos for topic in ('rack_command', 'joint_states',
+                                                    'drive_status')
+                 for kind, infos in (('writers', node.get_publishers_info_by_topic(topic)),
+                                     ('readers', node.get_subscriptions_info_by_topic(topic)))}
+        if all(graph[(t, 'readers')] and graph[(t, 'writers')]
+               for t in ('rack_command', 'joint_states', 'drive_status')):
+            break
+        time.sleep(0.05)
+    assert _reliability(graph[('rack_command', 'writers')], 'controller') == ['RELIABLE']
+    assert _reliability(graph[('joint_states', 'writers')], 'sim_node') == ['RELIABLE']
+    assert _reliability(graph[('drive_status', 'writers')], 'sim_node') == ['RELIABLE']
+    # The simulated drives' command reader; the controller's feedback reader and its read
+    # back of its own command stream; the drives' status (state changes) stays reliable.
+    assert _reliability(graph[('rack_command', 'readers')], 'sim_node') == ['BEST_EFFORT']
+    assert _reliability(graph[('rack_command', 'readers')], 'controller') == ['BEST_EFFORT']
+    assert _reliability(graph[('joint_states', 'readers')], 'controller') == ['BEST_EFFORT']
+    assert _reliability(graph[('drive_status', 'readers')], 'controller') == ['RELIABLE']
+    assert _reliability(graph[('rack_command', 'readers')], 'controller_tester') == ['RELIABLE']
+    # A reliable reader takes the stream whole: the writer's sequence numbers one by one.
+    from dsbeam_control.polled import PolledSubscription
+
+    from dsbeam_msgs.msg import RackCommand
+    reader = PolledSubscription(node, RackCommand, 'rack_command', 1000, raw=True)
+    while not deadline.expired() and reader.subscription.get_publisher_count() < 1:
+        time.sleep(0.05)
+    sequences = []
+    response = stack.move(config=[0.25, 0.0, 4.0, 0.0, 0.0])
+    assert response.success, response.message
+    stack.spin_for(response.planned_duration + 0.2)
+    reader.take(lambda raw, info: sequences.append(info['publication_sequence_number']))
+    assert len(sequences) > 100 and np.all(np.diff(sequences) == 1), sequences
+
+
 @pytest.mark.ros
 def test_invalid_goals_are_rejected_and_the_arm_does_not_move(stack):
     # Settle first: holding at the (quantised) measured racks moves them by < 1 encoder count.

@@ -73,7 +73,29 @@ def test_a_flood_costs_at_most_the_history_and_keeps_the_newest(node):
     assert seen[-1] == [39.0]
 
 
-@pytest.mark.parametrize('depth', [0, -1, 2.5, None])
+@pytest.mark.parametrize('depth', [0, -1, 2.5, None, True])
 def test_a_history_depth_below_one_is_refused(node, depth):
     with pytest.raises(ValueError, match='depth >= 1'):
         PolledSubscription(node[0], JointState, 'polled_bad', depth)
+
+
+def test_a_best_effort_reader_takes_a_reliable_writers_stream_in_order(node):
+    from rclpy.qos import ReliabilityPolicy
+    node, _ = node
+    polled = PolledSubscription(node, JointState, 'polled_best_effort', 10, raw=True,
+                                reliable=False)
+    assert polled.subscription.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert PolledSubscription(node, JointState, 'polled_reliable', 10).subscription \
+        .qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    pub = node.create_publisher(JointState, 'polled_best_effort', 10)     # reliable
+    _matched(pub)
+    for k in range(5):
+        pub.publish(JointState(position=[float(k)]))
+    seen = _wait_for(polled, 5, [])
+    assert [decode(raw).first.tolist() for raw, _ in seen] == [[float(k)] for k in range(5)]
+
+
+@pytest.mark.parametrize('reliable', [None, 0, 'yes'])
+def test_a_reliability_other_than_true_or_false_is_refused(node, reliable):
+    with pytest.raises(ValueError, match='reliable must be True or False'):
+        PolledSubscription(node[0], JointState, 'polled_bad', 10, reliable=reliable)

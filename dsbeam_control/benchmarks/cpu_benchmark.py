@@ -14,7 +14,9 @@ files, each stack in a namespace of its own.
 
 1. **One arm** (sim_node and controller, drives enabled): CPU of each process and its
    children (the controller's solver process) from /proc, over S s holding and S s moving
-   between two goals; N rounds, the versions alternating.
+   between two goals; N rounds, the versions alternating. Beside it the wake-ups per second
+   of each process's threads by kind (voluntary context switches, from /proc): on this
+   machine a wake-up costs tens of microseconds of CPU before any work (``wakeup_cost.py``).
 2. **Where the time goes**, one run per version under ``cpu_profiler.py``: thread CPU time of
    the named functions (their own time, without the named functions they call), holding and
    moving; executor turns are ``spin_once``'s own time (building and waiting on the wait set,
@@ -29,7 +31,9 @@ files, each stack in a namespace of its own.
    from the arm's own command stream (the stamp of the first moving command to that of the
    first at the target at rest) against its planned duration, and the longest gap between two
    commands of a stream, in control periods: while the moves ran (first goal to last
-   arrival), and over the whole stream (start-up, enabling and discovery too).
+   arrival), and over the whole stream (start-up, enabling and discovery too). The stream
+   watcher of this process is a reliable reader of both command streams (a lost sample would
+   read as a gap of the controller's): their writers acknowledge it, in both versions alike.
 """
 
 import argparse
@@ -111,17 +115,24 @@ def extract(ref, into):
     return [os.path.join(into, 'dsbeam_control'), os.path.join(into, 'dsbeam_sim_node')]
 
 
+def tree_paths():
+    """The import paths of this tree's two packages."""
+    return [os.path.join(REPO, 'dsbeam_control'), os.path.join(REPO, 'dsbeam_sim_node')]
+
+
 def baseline_and_tree(ref, work):
     """{'baseline': import paths of ``ref`` extracted under ``work``, 'this tree': this tree's}."""
-    return {'baseline': extract(ref, os.path.join(work, 'baseline')),
-            'this tree': [os.path.join(REPO, 'dsbeam_control'),
-                          os.path.join(REPO, 'dsbeam_sim_node')]}
+    return {'baseline': extract(ref, os.path.join(work, 'baseline')), 'this tree': tree_paths()}
 
 
 class Arm:
-    """sim_node and controller of one version in ``namespace``, optionally profiled."""
+    """sim_node and controller of one version in ``namespace``, optionally profiled.
 
-    def __init__(self, paths, namespace, profile_dir=None):
+    ``preload(name)``, when given, returns Python code each node's process runs before its
+    ``main`` (the modules beside this script import).
+    """
+
+    def __init__(self, paths, namespace, profile_dir=None, preload=None):
         self.namespace, self.procs, self.outputs = namespace, {}, {}
         for name, (package, module) in NODES.items():
             code = 'import sys; sys.path[:0] = %r; ' % (paths + [HERE])
@@ -129,6 +140,8 @@ class Arm:
                 out = os.path.join(profile_dir, '%s%s.jsonl' % (namespace.strip('/'), name))
                 self.outputs[name] = out
                 code += 'import cpu_profiler; cpu_profiler.install(%r, %r); ' % (TARGETS, out)
+            if preload:
+                code += preload(name) + '; '
             code += 'from %s import main; main()' % module
             argv = [sys.executable, '-c', code, '--ros-args', '-r', '__ns:=' + namespace,
                     '--params-file', share(package, 'config', name + '.yaml')]
@@ -139,6 +152,10 @@ class Arm:
     def cpu(self):
         """CPU seconds so far of each node's process and its children."""
         return {name: tree_cpu_seconds(proc.pid) for name, proc in self.procs.items()}
+
+    def wakeups(self):
+        """:func:`tree_wakeups` of each node's process."""
+        return {name: tree_wakeups(proc.pid) for name, proc in self.procs.items()}
 
     def dump_profiles(self, timeout=10.0):
         """Ask both profiled nodes for their totals; the newest line of each."""
@@ -169,20 +186,83 @@ def _lines(path):
     return len(open(path).read().splitlines()) if os.path.exists(path) else 0
 
 
-def tree_cpu_seconds(pid):
-    """CPU seconds of process ``pid`` and of its children (from /proc)."""
-    total = process_cpu_seconds(pid)
+def _children(pid):
+    """The ids of the processes whose parent is ``pid`` (from /proc)."""
+    found = []
     for entry in os.listdir('/proc'):
         if not entry.isdigit():
             continue
         try:
             with open('/proc/%s/stat' % entry) as stream:
-                parent = int(stream.read().rsplit(')', 1)[1].split()[1])
-            if parent == pid:
-                total += process_cpu_seconds(int(entry))
+                if int(stream.read().rsplit(')', 1)[1].split()[1]) == pid:
+                    found.append(int(entry))
+        except (OSError, ValueError, IndexError):
+            continue          # ended meanwhile
+    return found
+
+
+def tree_cpu_seconds(pid):
+    """CPU seconds of process ``pid`` and of its children (from /proc)."""
+    total = process_cpu_seconds(pid)
+    for child in _children(pid):
+        try:
+            total += process_cpu_seconds(child)
         except (OSError, ValueError, IndexError):
             continue          # ended meanwhile
     return total
+
+
+# The threads of a node's process by what wakes them (Fast DDS names its threads; Python's
+# threads keep the process's name): the middleware's timed events (heartbeats and
+# acknowledgements of reliable readers and writers), its receive threads (one per transport
+# port), and the node's own threads (its loops, the periodic tasks, the executor).
+WAKE_KINDS = (('middleware events', ('dds.ev',)), ('middleware receive', ('dds.shm', 'dds.udp')),
+              ('own threads', ()))
+
+
+def _wake_kind(comm):
+    for kind, prefixes in WAKE_KINDS:
+        if not prefixes or comm.startswith(prefixes):
+            return kind
+    return WAKE_KINDS[-1][0]
+
+
+def tree_wakeups(pid):
+    """{thread id: (kind, voluntary context switches so far)} of ``pid`` and its children.
+
+    A voluntary switch is a thread going to sleep (a wait, a lock, a read), so each wake-up
+    of it is one; counted from /proc.
+    """
+    threads = {}
+    for proc in [pid] + _children(pid):
+        try:
+            tids = os.listdir('/proc/%d/task' % proc)
+        except OSError:
+            continue
+        for tid in tids:
+            base = '/proc/%d/task/%s/' % (proc, tid)
+            try:
+                with open(base + 'comm') as stream:
+                    comm = stream.read().strip()
+                with open(base + 'status') as stream:
+                    status = stream.read()
+                count = int(status.split('\nvoluntary_ctxt_switches:')[1].split()[0])
+            except (OSError, ValueError, IndexError):
+                continue      # ended meanwhile
+            threads[int(tid)] = (_wake_kind(comm), count)
+    return threads
+
+
+def wakeups_per_second(before, after, elapsed):
+    """{kind: wake-ups per second} between two :func:`tree_wakeups` of the same process.
+
+    Only threads alive at both count (a thread started or ended between them has no span).
+    """
+    rates = {kind: 0.0 for kind, _ in WAKE_KINDS}
+    for tid, (kind, count) in after.items():
+        if tid in before:
+            rates[kind] += (count - before[tid][1]) / elapsed
+    return rates
 
 
 class Client:
@@ -278,14 +358,18 @@ def one_arm(client, paths, namespace, seconds, profile_dir=None):
         out = {}
         profiles = [arm.dump_profiles()] if profile_dir else []
         for phase in ('holding', 'moving'):
-            before, t0 = arm.cpu(), time.monotonic()
+            wakes, before, t0 = arm.wakeups(), arm.cpu(), time.monotonic()
             if phase == 'holding':
                 client.ros.spin_until(lambda: False, seconds)
             else:
                 keep_moving(client, namespace, seconds)
             after, elapsed = arm.cpu(), time.monotonic() - t0
+            wakes_after = arm.wakeups()
             for name in NODES:
                 out['%s_%s' % (phase, name)] = (after[name] - before[name]) / elapsed
+                for kind, rate in wakeups_per_second(wakes[name], wakes_after[name],
+                                                     elapsed).items():
+                    out['%s_%s_wakeups_%s' % (phase, name, kind.replace(' ', '_'))] = rate
             if profile_dir:
                 profiles.append(arm.dump_profiles())
         return out, profiles
@@ -532,6 +616,28 @@ def _median(runs, key):
     return statistics.median(r[key] for r in runs)
 
 
+def _wakeup_lines(base, now):
+    """The wake-up table of the report (its lines, a blank one first)."""
+    lines = ['', 'Wake-ups per second of each process (voluntary context switches of its '
+             'threads, from /proc, medians over the rounds): the middleware\'s timed events '
+             '(Fast DDS `dds.ev`: heartbeats and acknowledgements of reliable readers and '
+             'writers), its receive threads (`dds.shm`, `dds.udp`) and the node\'s own '
+             'threads (its loops, periodic tasks and executor; a wait for the interpreter '
+             'lock counts too):', '',
+             '| phase | version | process | %s | total |' % ' | '.join(
+                 kind for kind, _ in WAKE_KINDS), '|---|---|---|---|---|---|---|']
+    for phase in ('holding', 'moving'):
+        for v, runs in (('baseline', base), ('this tree', now)):
+            for node in NODES:
+                keys = ['%s_%s_wakeups_%s' % (phase, node, kind.replace(' ', '_'))
+                        for kind, _ in WAKE_KINDS]
+                rates = [_median(runs, key) for key in keys]
+                lines.append('| %s | %s | %s | %s | **%.0f** |' % (
+                    phase, v, node, ' | '.join('%.0f' % r for r in rates),
+                    statistics.median(sum(r[key] for key in keys) for r in runs)))
+    return lines
+
+
 def report(args, cpu, profiles, latency, two):
     """The results as the markdown text of results/cpu.md."""
     import platform
@@ -551,6 +657,7 @@ def report(args, cpu, profiles, latency, two):
                 phase, v, _median(runs, '%s_sim_node' % phase),
                 _median(runs, '%s_controller' % phase), together[v],
                 '%.2f' % (together[v] / together['baseline']) if v != 'baseline' else '-'))
+    lines += _wakeup_lines(base, now)
     lines += ['', 'Where the time goes (own thread CPU time of each part, in cores; one '
               'profiled run per version, the profiler\'s cost included):', '',
               '| process | part | baseline holding | baseline moving | this tree holding | '

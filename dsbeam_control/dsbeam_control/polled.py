@@ -14,10 +14,20 @@ event of a reader is waited on through the reader's own status condition, so the
 wake for every message it does not take (measured: 2,700 empty executor turns a second). A
 writer with incompatible QoS is thus not warned about on these topics; the node still says that
 nothing arrives (the controller's FEEDBACK_LOST, the drives' watchdog).
+
+The 250 Hz streams are read best effort (``reliable=False``), their writers stay reliable: a
+reliable reader acknowledges what it gets, so Fast DDS's event thread woke in both processes
+about once per message (heartbeats, the acknowledgement's delay) and the writer's receive
+thread once more for each acknowledgement (``doc/performance.md``). A control stream wants its
+newest sample, not a resent old one: a sample lost on the way is followed by the next one a
+period later (the drives' step guard allows for the time between the stamps, the watchdog
+and FEEDBACK_LOST still see a silent source). A best-effort reader matches a reliable writer,
+and the writers still serve reliable readers (a recorder, ``ros2 topic echo``) as before.
 """
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
 class PolledGroup(CallbackGroup):
@@ -51,19 +61,27 @@ class PolledSubscription:
     topic : str
         The topic name (relative names resolve as for any subscription of ``node``).
     depth : int
-        The reader's history (KEEP_LAST, reliable): at most this many messages wait between
-        two takes, and one take returns at most this many, so a flood costs a bounded time.
+        The reader's history (KEEP_LAST): at most this many messages wait between two takes,
+        and one take returns at most this many, so a flood costs a bounded time.
     raw : bool
         Take the serialized bytes instead of a message.
+    reliable : bool
+        A reliable reader (the default), or a best-effort one for a stream whose next sample
+        supersedes a lost one (see the module's notes).
     """
 
-    def __init__(self, node, msg_type, topic, depth, raw=False):
-        if not (isinstance(depth, int) and depth >= 1):
+    def __init__(self, node, msg_type, topic, depth, raw=False, reliable=True):
+        if isinstance(depth, bool) or not (isinstance(depth, int) and depth >= 1):
             raise ValueError('a polled subscription needs a history depth >= 1, got %r'
                              % (depth,))
+        if not isinstance(reliable, bool):
+            raise ValueError('reliable must be True or False, got %r' % (reliable,))
         self.depth = depth
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                         reliability=ReliabilityPolicy.RELIABLE if reliable
+                         else ReliabilityPolicy.BEST_EFFORT)
         self.subscription = node.create_subscription(
-            msg_type, topic, _never_called, depth, raw=raw, callback_group=PolledGroup(),
+            msg_type, topic, _never_called, qos, raw=raw, callback_group=PolledGroup(),
             event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
         self._handle = self.subscription.handle
         self._type, self._raw = msg_type, raw

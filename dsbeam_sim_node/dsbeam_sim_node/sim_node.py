@@ -136,7 +136,8 @@ class SimNode(GuardedNode):
         self.path_pub = self.create_publisher(Path, '~/backbone', 10)
         self.marker_pub = self.create_publisher(MarkerArray, '~/markers', 10)
         # Taken raw by the servo loop and decoded without message objects (stream_codec.py).
-        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True)
+        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True,
+                                            reliable=False)
         self._decode = Decoder()
         for name in ('enable', 'disable', 'stop', 'recover'):
             self.create_service(Command, 'drive/' + name, self._drive_service(name))

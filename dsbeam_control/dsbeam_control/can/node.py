@@ -65,7 +65,8 @@ class CanDriverNode(GuardedNode):
         # stream_codec.py) and applies the newest; the services live on DriveServices, spun by
         # a second thread, and wait for the cycle.
         self.inbox = CommandInbox(time.monotonic)
-        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True)
+        self._commands = PolledSubscription(self, RackCommand, 'rack_command', 10, raw=True,
+                                            reliable=False)
         self._decode = Decoder()
         self._joint_encoder = Encoder('', RACK_NAMES)
         self._no_effort = np.zeros(0)

@@ -207,8 +207,11 @@ class ControllerNode(GuardedNode):
             depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
         self.diag_pub = self.create_publisher(DiagnosticArray, 'diagnostics', 10)
         # The feedback and the drives' status are taken by the control cycle itself, at its
-        # start (polled.py): no executor turn per message.
-        self._joint_states = PolledSubscription(self, JointState, 'joint_states', 10, raw=True)
+        # start (polled.py): no executor turn per message. The 250 Hz feedback is read best
+        # effort (no acknowledgement per message; the next sample supersedes a lost one), the
+        # drives' state changes reliably.
+        self._joint_states = PolledSubscription(self, JointState, 'joint_states', 10, raw=True,
+                                                reliable=False)
         self._drive_status = PolledSubscription(self, DriveStatus, 'drive_status', 10)
         # The one feedback source and the one command source this controller trusts: two
         # writers on joint_states, drive_status or rack_command (its own stream, read back raw,
@@ -217,7 +220,7 @@ class ControllerNode(GuardedNode):
         self._monitors = tuple(self._sources.values())
         self._source_conflicts = {}
         self._own_topic = PolledSubscription(self, RackCommand, 'rack_command', STREAM_DEPTH,
-                                             raw=True)
+                                             raw=True, reliable=False)
         self._command_topic = self.resolve_topic_name('rack_command')
         self._read_back = True      # whether the graph shows another writer (until checked)
         # The callbacks that await the solver process share a reentrant group: in the default
