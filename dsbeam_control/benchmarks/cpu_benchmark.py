@@ -212,19 +212,19 @@ def tree_cpu_seconds(pid):
     return total
 
 
-# The threads of a node's process by what wakes them (Fast DDS names its threads; Python's
-# threads keep the process's name): the middleware's timed events (heartbeats and
-# acknowledgements of reliable readers and writers), its receive threads (one per transport
-# port), and the node's own threads (its loops, the periodic tasks, the executor).
-WAKE_KINDS = (('middleware events', ('dds.ev',)), ('middleware receive', ('dds.shm', 'dds.udp')),
+# The threads of a node's process by what wakes them (Fast DDS names its threads `dds.*`;
+# Python's threads keep the process's name): the middleware's timed events (heartbeats and
+# acknowledgements of reliable readers and writers), its other threads (a receive thread per
+# transport port, the shared-memory watchdog, the asynchronous writer), and the node's own
+# threads (its loops, the periodic tasks, the executor).
+WAKE_KINDS = (('middleware events', ('dds.ev',)), ('middleware transport', ('dds.',)),
               ('own threads', ()))
 
 
 def _wake_kind(comm):
-    for kind, prefixes in WAKE_KINDS:
-        if not prefixes or comm.startswith(prefixes):
-            return kind
-    return WAKE_KINDS[-1][0]
+    """The kind of WAKE_KINDS of a thread named ``comm`` (the last kind takes every name)."""
+    return next(kind for kind, prefixes in WAKE_KINDS
+                if not prefixes or comm.startswith(prefixes))
 
 
 def tree_wakeups(pid):
@@ -621,7 +621,9 @@ def _wakeup_lines(base, now):
     lines = ['', 'Wake-ups per second of each process (voluntary context switches of its '
              'threads, from /proc, medians over the rounds): the middleware\'s timed events '
              '(Fast DDS `dds.ev`: heartbeats and acknowledgements of reliable readers and '
-             'writers), its receive threads (`dds.shm`, `dds.udp`) and the node\'s own '
+             'writers), its other threads (the receive threads `dds.shm.<port>` and '
+             '`dds.udp.<port>`, the shared-memory watchdog, the asynchronous writer) and the '
+             'node\'s own '
              'threads (its loops, periodic tasks and executor; a wait for the interpreter '
              'lock counts too):', '',
              '| phase | version | process | %s | total |' % ' | '.join(
