@@ -6,22 +6,14 @@ order in the element length), so that every CI run holds the model against an im
 nobody here wrote. Large deflection (the secant stiffness), the issue's 5 %.
 """
 
-import importlib.util
-import os
-
 import pytest
 from dsbeam_control.kinematics.disk_design import DiskDesign
 from dsbeam_control.kinematics.disk_statics import PlanarDiskModel
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-SCRIPT = os.path.join(os.path.dirname(HERE), 'benchmarks', 'pyelastica_reference.py')
+from script_helpers import load_script
 
 
 def reference():
-    spec = importlib.util.spec_from_file_location('pyelastica_reference', SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('pyelastica_reference')
 
 
 @pytest.mark.parametrize('case', ['rod ends free, tip load', 'all racks rigid, centre load'])

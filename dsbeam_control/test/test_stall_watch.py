@@ -6,22 +6,15 @@ another waits for its deadline, is read back.
 """
 
 import faulthandler
-import importlib.util
-import os
 import re
 import threading
 
 from dsbeam_control.controller.loop import DeadlineLoop
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-SCRIPT = os.path.join(os.path.dirname(HERE), 'benchmarks', 'stall_watch.py')
+from script_helpers import load_script
 
 
 def stall_watch():
-    spec = importlib.util.spec_from_file_location('stall_watch', SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('stall_watch')
 
 
 def _dump_inside_a_cycle(path, block):
