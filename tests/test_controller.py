@@ -190,16 +190,25 @@ def test_the_streams_are_read_best_effort_and_written_reliably(stack):
     test's, a recorder's, ``ros2 topic echo``'s) still matches them and gets every message.
     """
     node = stack.node
+    # Every endpoint asserted below, by (topic, kind, node): waited for until the test's node
+    # has discovered each of them (endpoints are discovered one by one).
+    wanted = {('rack_command', 'writers', 'controller'), ('joint_states', 'writers', 'sim_node'),
+              ('drive_status', 'writers', 'sim_node'), ('rack_command', 'readers', 'sim_node'),
+              ('rack_command', 'readers', 'controller'),
+              ('joint_states', 'readers', 'controller'),
+              ('drive_status', 'readers', 'controller'),
+              ('rack_command', 'readers', 'controller_tester')}
     deadline = AwakeDeadline(10.0)
-    while not deadline.expired():
+    while True:
         graph = {(topic, kind): infos for topic in ('rack_command', 'joint_states',
                                                     'drive_status')
                  for kind, infos in (('writers', node.get_publishers_info_by_topic(topic)),
                                      ('readers', node.get_subscriptions_info_by_topic(topic)))}
-        if all(graph[(t, 'readers')] and graph[(t, 'writers')]
-               for t in ('rack_command', 'joint_states', 'drive_status')):
+        found = {(t, k, i.node_name) for (t, k), infos in graph.items() for i in infos}
+        if wanted <= found or deadline.expired():
             break
         time.sleep(0.05)
+    assert wanted <= found, wanted - found
     assert _reliability(graph[('rack_command', 'writers')], 'controller') == ['RELIABLE']
     assert _reliability(graph[('joint_states', 'writers')], 'sim_node') == ['RELIABLE']
     assert _reliability(graph[('drive_status', 'writers')], 'sim_node') == ['RELIABLE']
