@@ -182,8 +182,16 @@ def test_a_disks_scene_resolves_the_disks_and_says_why(sim):
     # off the servo loop), and the servos reach their target.
     assert client.command('enable').success
     target = rack_lengths_exact(g, [0.21, 0.0, 1.0, 0.0, 0.0])
+    first = len(client.joints)
     client.stream(target, 1.5)
     np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
+    # Each evaluation (about 0.1 s, here) runs on the model worker: the servo loop kept its
+    # rate meanwhile. Stamps are the servo steps' own times; on the loop's thread the
+    # evaluations would have stopped it for one in every 0.1 s or so of the stream.
+    stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                       for m in client.joints[first:]])
+    assert len(stamps) > 100
+    assert np.count_nonzero(np.diff(stamps) > 0.05) <= 2, np.sort(np.diff(stamps))[-5:]
     client.spin_for(0.5)
     state = client.fresh_state()
     assert state.tier == 'disks' and state.valid

@@ -11,6 +11,11 @@ per-cycle code can save (``doc/performance.md``). Measured in one process, threa
 side by side in one run: the loop's own wait (a lock acquired with a timeout, as
 ``DeadlineLoop`` waits) at 250 Hz; the same loop publishing one stream message (the raw bytes
 of a six-rack JointState, no subscriber) per wake-up; and the same publish back to back.
+
+A second table times the publish alone (thread CPU time around it, not the wait) after waits
+of different lengths: how much dearer the work after a wake-up is depends on how long the
+thread, and with it the processor, was idle before it (on a virtual machine the host may give
+an idle processor's core to other work meanwhile).
 """
 
 import argparse
@@ -36,6 +41,22 @@ def _waits(cycles, work):
         lock.acquire(True, max(0.0, deadline - time.monotonic()))
         work()
     return (time.thread_time() - start) / cycles
+
+
+def _after_idle(cycles, idle, work):
+    """Thread CPU time [s] of ``work()`` alone, each time after a wait of ``idle`` seconds."""
+    lock = threading.Lock()
+    lock.acquire()
+    spent = 0.0
+    for _ in range(cycles):
+        lock.acquire(True, idle)
+        start = time.thread_time()
+        work()
+        spent += time.thread_time() - start
+    return spent / cycles
+
+
+IDLES = (0.0005, 0.001, 0.002, 0.004, 0.01, 0.02)   # [s] waits before the work
 
 
 def _back_to_back(cycles, work):
@@ -69,11 +90,15 @@ def main(argv=None):
         def publish():
             publisher.publish(data)
         runs = {'wait only': [], 'wait, then one publish': [], 'publish back to back': []}
+        idle = {wait: [] for wait in IDLES}
         for k in range(3):
             print('round %d/3' % (k + 1), flush=True)
             runs['wait only'].append(_waits(args.cycles, lambda: None))
             runs['wait, then one publish'].append(_waits(args.cycles, publish))
             runs['publish back to back'].append(_back_to_back(args.cycles, publish))
+            for wait in IDLES:     # fewer cycles of the long waits: each round about 7 s
+                idle[wait].append(_after_idle(max(10, int(args.cycles * min(1.0, 0.004 / wait))),
+                                              wait, publish))
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -90,11 +115,21 @@ def main(argv=None):
                   after, after / median['publish back to back'],
                   median['publish back to back'], median['wait only'],
                   median['wait only'] * 1e-6 / PERIOD)]
+    alone = {wait: statistics.median(values) * 1e6 for wait, values in idle.items()}
+    back = median['publish back to back']
+    lines += ['', 'The publish alone (thread CPU time around it) after a wait of each length, '
+              'medians of the 3 rounds:', '',
+              '| wait before it [ms] | publish [us] | times its cost back to back |',
+              '|---|---|---|']
+    lines += ['| %g | %.1f | %.1f |' % (wait * 1e3, value, value / back)
+              for wait, value in alone.items()]
     text = '\n'.join(lines) + '\n'
     print(text)
     write_results(RESULTS, 'wakeup', text, [
         {'loop': name, 'round': k + 1, 'cpu_per_cycle_s': v}
-        for name, values in runs.items() for k, v in enumerate(values)])
+        for name, values in runs.items() for k, v in enumerate(values)] + [
+        {'loop': 'publish after a %g ms wait' % (wait * 1e3), 'round': k + 1,
+         'cpu_per_cycle_s': v} for wait, values in idle.items() for k, v in enumerate(values)])
     return 0
 
 

@@ -25,10 +25,14 @@ _STAMP = struct.Struct('<iI')
 
 
 class _Writer:
-    """Appends CDR fields to a buffer; alignment is relative to the payload (after 4 bytes)."""
+    """Appends CDR fields to a buffer; alignment is relative to the payload (after 4 bytes).
+
+    Notes where each run of doubles starts, and its length, in ``runs`` (offset, count).
+    """
 
     def __init__(self):
         self.buf = bytearray(_LE_HEADER)
+        self.runs = []
 
     def align(self, size):
         pad = (-(len(self.buf) - 4)) % size
@@ -38,6 +42,7 @@ class _Writer:
     def doubles(self, values):
         """Fixed-size float64 fields (consecutive: one alignment)."""
         self.align(8)
+        self.runs.append((len(self.buf), len(values)))
         self.buf += struct.pack('<%dd' % len(values), *values)
 
     def double_sequence(self, values):
@@ -45,6 +50,8 @@ class _Writer:
         self.buf += struct.pack('<I', len(values))
         if values:
             self.doubles(values)
+        else:
+            self.runs.append((len(self.buf), 0))
 
     def string(self, text):
         raw = text.encode('utf-8') + b'\x00'
@@ -127,44 +134,82 @@ class ArmStateEncoder:
 
     :meth:`encode` returns the bytes of ``snapshot`` stamped (sec, nanosec): the fields are
     written only when the snapshot is not the one encoded before (snapshots are replaced,
-    never mutated), otherwise the stamp alone.
+    never mutated), otherwise the stamp alone. A snapshot of the same layout as the one before
+    (the same strings and sequence lengths: a moving arm's states) has only its doubles
+    written into the bytes of the one before, at the places the full encoding noted.
     """
 
     def __init__(self, frame_id=FRAME):
         self.frame_id = frame_id
         self._snapshot = None
         self._buffer = None
+        self._layout = None           # the layout key of _buffer
+        self._runs = ()               # (offset, struct of the run) of each run of doubles
 
     def encode(self, snapshot, sec, nanosec):
         """The ArmState bytes of ``snapshot`` with header stamp (sec [s], nanosec [ns])."""
         if snapshot is not self._snapshot:
-            self._buffer = encode_fields(snapshot, self.frame_id)
+            groups = _double_groups(snapshot)
+            layout = _layout(snapshot, self.frame_id)
+            if layout == self._layout:
+                buffer = self._buffer
+                for (offset, run), values in zip(self._runs, groups, strict=True):
+                    if run is not None:
+                        run.pack_into(buffer, offset, *values)
+            else:
+                writer = _write(snapshot, groups, self.frame_id)
+                self._buffer, self._layout = writer.buf, layout
+                self._runs = tuple((offset, struct.Struct('<%dd' % n) if n else None)
+                                   for offset, n in writer.runs)
             self._snapshot = snapshot
         _STAMP.pack_into(self._buffer, 4, sec, nanosec)
         return bytes(self._buffer)
 
 
-def encode_fields(snapshot, frame_id=FRAME):
-    """A bytearray with the ArmState of ``snapshot`` (stamp zero: bytes 4 to 12)."""
+def _layout(snapshot, frame_id):
+    """What fixes where the doubles of a snapshot's ArmState lie: its strings and lengths."""
+    return (frame_id, bool(snapshot.valid), '' if snapshot.valid else snapshot.message,
+            snapshot.tier, snapshot.tier_reason, tuple(snapshot.ignored), len(snapshot.racks),
+            len(snapshot.rack_strain), len(snapshot.tensions))
+
+
+def _double_groups(snapshot):
+    """The runs of doubles of a snapshot's ArmState, in the order of the message."""
     tip_angle, mean_angle, direction, offset = arm_state_angles(snapshot.x,
                                                                 snapshot.tip_position)
-    x = [float(v) for v in snapshot.x]
+    return ([float(v) for v in snapshot.x],                   # length, a[2], b[2]
+            tip_angle + mean_angle,
+            [float(c) for c in snapshot.tip_position] + list(
+                quaternion_floats(snapshot.tip_rotation)),
+            direction + (offset,),                            # mean_angle_line, offset
+            [float(v) for v in snapshot.racks], [float(v) for v in snapshot.rack_strain],
+            [float(v) for v in snapshot.tensions], [float(snapshot.residual)],
+            [float(snapshot.bay_buckling)])
+
+
+def encode_fields(snapshot, frame_id=FRAME):
+    """A bytearray with the ArmState of ``snapshot`` (stamp zero: bytes 4 to 12)."""
+    return _write(snapshot, _double_groups(snapshot), frame_id).buf
+
+
+def _write(snapshot, groups, frame_id):
+    """The _Writer that wrote the whole ArmState of ``snapshot`` (its doubles ``groups``)."""
+    x, angles, pose, line, racks, strain, tensions, residual, buckling = groups
     w = _Writer()
     w.buf += b'\x00' * 8                       # header.stamp (sec, nanosec), written later
     w.string(frame_id)
     w.doubles(x)                               # configuration: length, a[2], b[2]
-    w.doubles(tip_angle + mean_angle)
-    w.doubles([float(c) for c in snapshot.tip_position] + list(
-        quaternion_floats(snapshot.tip_rotation)))
-    w.doubles(direction + (offset,))           # mean_angle_line, tip_line_offset
+    w.doubles(angles)
+    w.doubles(pose)
+    w.doubles(line)                            # mean_angle_line, tip_line_offset
     w.strings(RACK_NAMES)
-    for values in (snapshot.racks, snapshot.rack_strain, snapshot.tensions):
-        w.double_sequence([float(v) for v in values])
-    w.doubles([float(snapshot.residual)])
+    for values in (racks, strain, tensions):
+        w.double_sequence(values)
+    w.doubles(residual)
     w.boolean(bool(snapshot.valid))
     w.string('' if snapshot.valid else snapshot.message)
     w.string(snapshot.tier)
     w.string(snapshot.tier_reason)
     w.strings(list(snapshot.ignored))
-    w.doubles([float(snapshot.bay_buckling)])
-    return w.buf
+    w.doubles(buckling)
+    return w

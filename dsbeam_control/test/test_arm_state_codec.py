@@ -1,5 +1,6 @@
 """ArmState bytes: our encoder against rclpy's serializer, and the float angles against numpy."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -132,3 +133,21 @@ def test_a_held_snapshot_is_restamped_a_new_one_encoded():
         1.0] * 6
     # The encoder's buffer is its own: the returned bytes do not change with the next stamp.
     assert bytes(encode_fields(snap))[12:] == first[12:]
+
+
+@settings(max_examples=100, deadline=None)
+@given(first=st.lists(snapshots(), min_size=1, max_size=4), data=st.data())
+def test_one_encoder_writes_every_snapshot_as_a_fresh_encoding_would(first, data):
+    # A moving arm: snapshots of one layout with new values, then a new layout (a scene, an
+    # invalid state), and back; one encoder throughout, as a node's.
+    encoder, k = ArmStateEncoder(), 0
+    for snapshot in first:
+        moved = dataclasses.replace(
+            snapshot, racks=snapshot.racks + 1e-3, residual=data.draw(FINITE),
+            x=snapshot.x * data.draw(st.floats(0.5, 1.0)), tensions=snapshot.tensions * 2.0,
+            tip_position=snapshot.tip_position[::-1].copy(), bay_buckling=data.draw(SPECIAL))
+        for snap in (snapshot, moved, moved, first[0]):
+            k += 1
+            data_bytes = encoder.encode(snap, k, 7)
+            assert data_bytes[12:] == bytes(encode_fields(snap))[12:]
+            assert deserialize_message(data_bytes, ArmState).header.stamp.sec == k

@@ -13,7 +13,11 @@ from dsbeam_control.kinematics import (
     rack_lengths_first_order,
 )
 from dsbeam_control.kinematics.configuration import configuration_problem
-from dsbeam_control.kinematics.estimation import consistency_direction
+from dsbeam_control.kinematics.estimation import (
+    COLUMN_SCALE,
+    consistency_direction,
+    inverse_and_direction,
+)
 from dsbeam_control.kinematics.racks import rack_jacobian
 from kin_helpers import random_configurations
 
@@ -146,3 +150,26 @@ def test_refusals(geometry):
     # Equal racks are inconsistent (convergent racks are longer when straight): a residual.
     est = configuration_from_racks(geometry, [0.5] * 6, validate=False)
     assert est.x[0] == pytest.approx(0.5, abs=1e-3) and est.residual < -1e-4
+
+
+def test_one_decomposition_gives_the_pseudo_inverse_and_the_consistency_direction(geometry,
+                                                                                   rng):
+    # Across the arm (short and long L, strong bends): what np.linalg.pinv and a second SVD
+    # gave, scaled and unscaled; and the inverse is a left inverse of the Jacobian.
+    for x in random_configurations(geometry, rng, 100):
+        jac = rack_jacobian(geometry, x)
+        for scale in (COLUMN_SCALE, None):
+            inverse, direction = inverse_and_direction(jac, scale)
+            expected = (np.linalg.pinv(jac) if scale is None
+                        else np.linalg.pinv(jac * scale) * scale[:, None])
+            np.testing.assert_allclose(inverse, expected, rtol=1e-9,
+                                       atol=1e-12 * np.abs(expected).max())
+            np.testing.assert_allclose(direction, consistency_direction(jac), atol=1e-9)
+            np.testing.assert_allclose(inverse @ jac, np.eye(5), atol=1e-8)
+            assert abs(direction @ jac).max() < 1e-12 * np.abs(jac).max()
+    # A rank-deficient matrix: the dropped singular values are dropped as pinv drops them.
+    flat = np.zeros((6, 5))
+    flat[:, 0] = 1.0
+    inverse, direction = inverse_and_direction(flat)
+    np.testing.assert_allclose(inverse, np.linalg.pinv(flat), atol=1e-15)
+    assert abs(np.linalg.norm(direction) - 1.0) < 1e-12 and abs(direction @ flat).max() < 1e-12

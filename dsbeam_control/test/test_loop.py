@@ -11,6 +11,7 @@ import pytest
 from dsbeam_control.controller.loop import (
     SWITCH_INTERVAL,
     DeadlineLoop,
+    OnDemand,
     PeriodicTasks,
     StopSignal,
     set_realtime_priority,
@@ -92,6 +93,72 @@ def test_the_cycle_holds_the_lock_and_its_wait_is_recorded():
     assert loop.stop()
     assert held and all(held)
     assert loop.profile()['lock_wait_max_s'] >= 5 * PERIOD
+
+
+def test_the_after_work_runs_after_each_cycle_outside_the_lock_and_its_errors_are_reported():
+    lock, order, errors = threading.Lock(), [], []
+
+    def after():
+        order.append(('after', _held(lock)))
+        if len(order) == 4:
+            raise RuntimeError('after two fails')
+    loop = DeadlineLoop(PERIOD, lambda: order.append(('cycle', _held(lock))), lock=lock,
+                        on_error=errors.append, after=after)
+    assert _run_until(loop, lambda: len(order) >= 10)
+    # Cycle and after in turn, the cycle under the lock, the after work without it; a failing
+    # after is reported like a failing cycle, and the loop goes on.
+    pairs = order[:len(order) // 2 * 2]
+    assert pairs == [('cycle', True), ('after', False)] * (len(pairs) // 2)
+    assert [str(e) for e in errors] == ['after two fails']
+
+
+def test_periodic_tasks_run_from_a_faster_loop_keep_their_own_rate():
+    # The 50 Hz state run from a 250 Hz loop whose wake-ups are up to a tenth of a period early
+    # or late: every fifth cycle, 50 a second, none skipped and none doubled.
+    clock, calls = _Clock(), []
+    tasks = PeriodicTasks([(0.02, lambda: calls.append(clock.now))], clock)
+    rng = np.random.default_rng(7)
+    start = clock.now
+    for k in range(1000):                 # 4 s
+        clock.now = start + 0.004 * k + rng.uniform(-4e-4, 4e-4)
+        tasks()
+    assert len(calls) == 200
+    gaps = np.diff(calls)
+    assert gaps.min() > 0.015 and gaps.max() < 0.025
+
+
+def test_on_demand_work_runs_once_per_request_made_while_idle():
+    started, release, errors = [], threading.Event(), []
+
+    def job():
+        started.append(time.monotonic())
+        release.wait(30.0)
+        if len(started) == 2:
+            raise ValueError('job two fails')
+    work = OnDemand(job, 'worker', errors.append)
+    assert not work.busy
+    assert work.request() and work.busy
+    assert not work.request()          # busy: dropped, not queued
+    release.set()
+    end = time.monotonic() + 30.0
+    while work.busy and time.monotonic() < end:
+        time.sleep(0.005)
+    assert not work.busy and len(started) == 1
+    assert work.request()              # idle again: runs again, and its error is reported
+    while (work.busy or not errors) and time.monotonic() < end:
+        time.sleep(0.005)
+    assert len(started) == 2 and [str(e) for e in errors] == ['job two fails']
+    assert work.request()              # the thread went on after the error
+    while work.busy and time.monotonic() < end:
+        time.sleep(0.005)
+    assert len(started) == 3
+    assert work.stop() and not work.request()    # stopped: no more runs
+    assert len(started) == 3
+
+
+def test_on_demand_work_that_was_never_asked_stops_at_once():
+    work = OnDemand(lambda: None, 'worker', lambda exc: None)
+    assert work.stop() and not work.request()
 
 
 def test_a_loop_stops_from_its_own_cycle():

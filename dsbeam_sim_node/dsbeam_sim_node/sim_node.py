@@ -14,9 +14,11 @@ and ``~/load_scene`` (dsbeam_msgs/LoadScene), served by a companion node on its 
 
 The servo loop runs on a thread of its own, woken at absolute deadlines (DeadlineLoop, as the
 controller's): each step takes the rack commands that arrived (polled.py), steps the servos and
-publishes ``joint_states``. The lower-rate work (arm state, visuals, status) runs on a second
-thread (PeriodicTasks); the executor only serves the requests; all share one lock with the
-servo loop. The arm state and the visuals are computed again only when the racks moved.
+publishes ``joint_states``; after a step, when due, it publishes the arm state (a heavy model,
+statics or disks, is evaluated on a worker thread instead). The visuals and the status at 10 Hz
+run on a second thread (PeriodicTasks); the executor only serves the requests; all share one
+lock with the servo loop. The arm state and the visuals are computed again only when the racks
+moved.
 """
 
 import collections
@@ -28,6 +30,7 @@ from dsbeam_control.arm_state_codec import ArmStateEncoder
 from dsbeam_control.controller.loop import (
     MAX_PRIORITY,
     DeadlineLoop,
+    OnDemand,
     PeriodicTasks,
     share_interpreter_lock_promptly,
 )
@@ -91,7 +94,7 @@ class SimNode(GuardedNode):
 
     def __init__(self):
         self.drive = None      # built once the parameters are read
-        self._loop = None
+        self._loop = self._heavy_state = None
         super().__init__('sim_node')
         # The servo loop runs on its own thread; the callbacks share its state under this lock.
         self._lock = threading.RLock()
@@ -153,16 +156,26 @@ class SimNode(GuardedNode):
         self._publish_loop = None
         self._joint_encoder = Encoder('', RACK_NAMES)
         self._no_tensions = np.zeros(6)
+        # The arm state at state_rate runs on the servo loop's thread, after a step (the
+        # loop's ``after``): on a thread of its own it woke once more per state and contended
+        # with the loop for the interpreter lock (doc/performance.md). A model that takes
+        # milliseconds to seconds (statics, disks) is evaluated on a thread of its own instead,
+        # woken only for it; the servos go on meanwhile.
+        self._heavy_state = OnDemand(
+            self._publish_state, 'model_worker',
+            lambda exc: self.report_callback_error('model worker', exc))
         self._loop = DeadlineLoop(
             self.dt, self._step, name='servo_loop', lock=self._lock,
             on_error=lambda exc: self.report_callback_error('servo loop', exc),
-            priority=values['loop_priority'], capacity=1000).start()
+            priority=values['loop_priority'], capacity=1000,
+            after=PeriodicTasks([(1.0 / values['state_rate'], self._state_due)])).start()
         if self._loop.priority_refused:
             self.get_logger().warning('%s: the servo loop runs with normal scheduling'
                                       % self._loop.priority_refused)
-        # The lower-rate work on a thread of its own, not on the executor (polled.py says why).
-        tasks = PeriodicTasks([(1.0 / values['state_rate'], self._publish_state),
-                               (1.0 / values['visual_rate'], self._publish_visuals),
+        # The visuals and the status at 10 Hz on a thread of their own, not on the executor
+        # (polled.py says why) nor on the servo loop (a backbone and its markers take
+        # milliseconds).
+        tasks = PeriodicTasks([(1.0 / values['visual_rate'], self._publish_visuals),
                                (STATUS_PERIOD, self._publish_status)])
         self._publish_loop = DeadlineLoop(
             tasks.period, tasks, name='publish_loop',
@@ -239,6 +252,16 @@ class SimNode(GuardedNode):
         if (self.drive.state, self.drive.watchdog_tripped) != self._last_status:
             self._publish_status()
 
+    def _state_due(self):
+        # On the servo loop's thread. The running model's evaluation is the one thread's
+        # at a time: a heavy one runs on the worker, and while it does, it publishes.
+        if self._heavy_state.busy:
+            return
+        if self.model.physics == 'kinematic':
+            self._publish_state()
+        else:
+            self._heavy_state.request()
+
     def _publish_state(self):
         # Stamped on the system clock (this node's ROS time), as joint_states are: an arm that
         # holds, or a scene loaded since the last state, now; racks that moved, with the stamp
@@ -253,9 +276,9 @@ class SimNode(GuardedNode):
                 racks = self.servos.rack.copy()
                 sec, nanosec = self._step_stamp
         if racks is not None:
-            # The racks moved: evaluate the model again, outside the servo loop's lock (a
-            # statics or disks solve takes milliseconds to seconds; the servos go on). Only
-            # this thread evaluates the running model.
+            # The racks moved: evaluate the model again, outside the servo loop's lock (the
+            # services wait on it; a statics or disks solve, on the worker, takes milliseconds
+            # to seconds). One thread at a time evaluates the running model (_state_due).
             fresh = model.evaluate(racks)
             with self.callback_section():
                 if model is self.model and self.snapshot is snapshot:
@@ -306,8 +329,8 @@ class SimNode(GuardedNode):
         return handle
 
     def destroy_node(self):
-        """Stop the servo and publish loops before the node goes."""
-        for loop in (self._loop, self._publish_loop):
+        """Stop the servo and publish loops and the model worker before the node goes."""
+        for loop in (self._loop, self._publish_loop, self._heavy_state):
             if loop is not None:
                 loop.stop()
         return super().destroy_node()

@@ -37,7 +37,7 @@ from ..kinematics import (
     solve_ik,
 )
 from ..kinematics.configuration import as_config_vector, check_configuration, configuration_problem
-from ..kinematics.estimation import consistency_direction
+from ..kinematics.estimation import inverse_and_direction
 from ..kinematics.ik import start_table, validate_target
 from ..kinematics.racks import DEFAULT_NODES, ExactRacksFloats, exact_jacobian
 
@@ -142,6 +142,7 @@ class ControllerCore:
         self._measured_time = None
         self._projector = None
         self._projector_age = 0
+        self._config_racks = (None, None)   # (config, its racks) of the last projection
         # The exact rack map in float arithmetic, as the simulator's stream evaluates it.
         self._racks = ExactRacksFloats(geometry, DEFAULT_NODES)
         self._tracking_since = None
@@ -553,20 +554,26 @@ class ControllerCore:
             return q, v, a
         if self._projector is None or self._projector_age >= _JACOBIAN_REFRESH:
             jac = exact_jacobian(self.geometry, x)
-            self._projector = (np.linalg.pinv(jac), consistency_direction(jac))
+            self._projector = inverse_and_direction(jac)
             self._projector_age = 0
         self._projector_age += 1
         pinv, n = self._projector
+        # The racks of the last configuration are the last command's: kept, not evaluated
+        # again (one rack evaluation less per cycle; the identity says whether they are its).
+        config, racks = self._config_racks
+        if config is not x:
+            racks = self._racks(x)
         # Two chord steps: one left an error (the Jacobian is up to _JACOBIAN_REFRESH cycles
         # old) that the next cycle made up; after a late cycle (3 periods of motion) followed
         # by a short one, that was a step up to 5 % over the velocity limit of its own time
         # (test_every_command_step_is_within_the_velocity_limit_of_its_own_time).
-        x = x + pinv @ (q - self._racks(x))
+        x = x + pinv @ (q - racks)
         x = x + pinv @ (q - self._racks(x))
         if configuration_problem(self.geometry, x):
             return q, v, a
-        self.config = x
-        return self._racks(x), v - n * (n @ v), a - n * (n @ a)
+        racks = self._racks(x)
+        self.config, self._config_racks = x, (x, racks)
+        return racks, v - n * (n @ v), a - n * (n @ a)
 
 
 @dataclasses.dataclass

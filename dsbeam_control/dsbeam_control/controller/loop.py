@@ -112,15 +112,21 @@ class DeadlineLoop:
         The monotonic clock [s] the deadlines are counted on.
     capacity : int
         How many cycles the lateness and lock-wait rings keep.
+    after : callable, optional
+        Called with no argument after each cycle, outside ``lock`` (errors as the cycle's):
+        lower-rate work that wants the same wake-up (a :class:`PeriodicTasks`) instead of a
+        thread of its own, which would wake once more and contend for the interpreter lock
+        with the loop whenever their work overlaps.
     """
 
     def __init__(self, period, cycle, name='control_loop', on_error=None, lock=None,
-                 priority=0, clock=time.monotonic, capacity=30000):
+                 priority=0, clock=time.monotonic, capacity=30000, after=None):
         period = float(period)
         if not period > 0.0:
             raise ValueError('a loop period must be > 0 s, got %r' % period)
         self.period = period
         self._cycle = cycle
+        self._after = after
         self._lock = lock if lock is not None else contextlib.nullcontext()
         # Per cycle, in preallocated rings: how late the thread ran after its deadline (the
         # scheduler and the interpreter lock), and how long it then waited for ``lock``.
@@ -195,10 +201,18 @@ class DeadlineLoop:
                     lock_wait[k] = clock() - woke
                     self._cycle()
             except Exception as exc:  # noqa: BLE001 - the loop's boundary: report, go on
-                if self._on_error is None:
-                    raise
-                self._on_error(exc)
+                self._report(exc)
             self.cycles += 1
+            if self._after is not None:
+                try:
+                    self._after()
+                except Exception as exc:  # noqa: BLE001 - as the cycle's
+                    self._report(exc)
+
+    def _report(self, exc):
+        if self._on_error is None:
+            raise exc
+        self._on_error(exc)
 
 
 class PeriodicTasks:
@@ -237,3 +251,60 @@ class PeriodicTasks:
             if now + self._slack >= self._due[k]:
                 self._due[k] = max(self._due[k] + period, now + period - self._slack)
                 fn()
+
+
+class OnDemand:
+    """Run ``job()`` on a daemon thread of its own, once per :meth:`request` made while idle.
+
+    For work a loop wants done now and then but cannot wait for (a model evaluation that takes
+    milliseconds to seconds): :meth:`request` never blocks; a request while the job still runs
+    is dropped (``busy`` says so), so the newest state is taken when the job next runs. The
+    thread sleeps until asked; it is started by the first request.
+
+    Parameters
+    ----------
+    job : callable
+        Called with no argument.
+    name : str
+        The thread's name.
+    on_error : callable
+        ``on_error(exc)`` for an exception of ``job``; the thread goes on.
+    """
+
+    def __init__(self, job, name, on_error):
+        self._job, self._on_error = job, on_error
+        self._wake = threading.Event()
+        self._stopped = False
+        self.busy = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def request(self):
+        """Have the job run now, unless it is running; whether it was started."""
+        if self.busy or self._stopped:
+            return False
+        self.busy = True
+        if not self._thread.is_alive():
+            self._thread.start()
+        self._wake.set()
+        return True
+
+    def stop(self, timeout=1.0):
+        """End the thread after the job it runs (waiting up to ``timeout`` s); whether it ended."""
+        self._stopped = True
+        self._wake.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def _run(self):
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            if self._stopped:
+                return
+            try:
+                self._job()
+            except Exception as exc:  # noqa: BLE001 - the thread's boundary: report, go on
+                self._on_error(exc)
+            finally:
+                self.busy = False

@@ -240,21 +240,29 @@ class ControllerNode(GuardedNode):
                      cancel_callback=lambda _: CancelResponse.ACCEPT,
                      goal_service_qos_profile=SERVICE_QOS, result_service_qos_profile=SERVICE_QOS,
                      cancel_service_qos_profile=SERVICE_QOS)
-        # The estimate and the diagnostics on a thread of their own, not on the executor
-        # (polled.py says why); both take the callback lock themselves, only to read the core.
-        tasks = PeriodicTasks([(STATE_PERIOD, self._publish_state),
-                               (DIAGNOSTICS_PERIOD, self._publish_diagnostics),
-                               (WRITERS_PERIOD, self._check_command_writers)])
+        # The lower-rate work runs off the executor (polled.py says why) and takes the callback
+        # lock itself, only to read the core. The 50 Hz estimate runs on the control loop's
+        # thread, after a cycle's command is out (DeadlineLoop's ``after``): on a thread of its
+        # own it woke 50 times a second more and, while a state overlapped a cycle, both
+        # threads waited for the interpreter lock in turn (doc/performance.md). The
+        # diagnostics and the graph check (a second or more of work now and then, 10 Hz at
+        # most) keep a thread of their own; with loop:=timer the estimate joins them.
+        state = [(STATE_PERIOD, self._publish_state)]
+        slow = [(DIAGNOSTICS_PERIOD, self._publish_diagnostics),
+                (WRITERS_PERIOD, self._check_command_writers)]
+        threaded = values['loop'] == 'thread'
+        tasks = PeriodicTasks(slow if threaded else state + slow)
         self._state_loop = DeadlineLoop(
             tasks.period, tasks, name='state_loop',
             on_error=lambda exc: self.report_callback_error('state loop', exc),
             capacity=100).start()
-        if values['loop'] == 'thread':
+        if threaded:
             self._loop = DeadlineLoop(
                 1.0 / rate, self._cycle, name='control_loop', lock=self._core_lock,
                 on_error=lambda exc: self.report_callback_error('control loop', exc),
                 priority=values['loop_priority'],
-                capacity=len(self.stats.periods)).start()   # the same window as the stats
+                capacity=len(self.stats.periods),   # the same window as the stats
+                after=PeriodicTasks(state)).start()
             if self._loop.priority_refused:
                 self.get_logger().warning('%s: the loop runs with normal scheduling'
                                           % self._loop.priority_refused)

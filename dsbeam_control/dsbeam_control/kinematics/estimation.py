@@ -118,8 +118,29 @@ def _solve_scaled(jac, rhs):
 def consistency_direction(jac):
     """Return the unit left null vector of a (6, 5) Jacobian (convergent sum >= 0)."""
     u, _, _ = np.linalg.svd(jac, full_matrices=True)
-    n = u[:, -1]
+    return _signed_direction(u[:, -1])
+
+
+def _signed_direction(n):
     return n if n[3:].sum() >= 0 else -n
+
+
+def inverse_and_direction(jac, scale=None):
+    """The least-squares inverse (5, 6) of a (6, 5) Jacobian and its consistency direction (6,).
+
+    One SVD for both (a stream's Jacobian refresh needs both: two decompositions cost twice):
+    the inverse is ``np.linalg.pinv(jac * scale) * scale[:, None]`` (singular values under 1e-15
+    of the largest dropped, as ``pinv`` drops them; ``scale`` (5,) puts the columns on
+    comparable scales, :data:`COLUMN_SCALE`; None: unscaled), the direction that of
+    :func:`consistency_direction` (scaling columns keeps their span, so the left null vector).
+    """
+    scaled = jac if scale is None else jac * scale
+    u, s, vt = np.linalg.svd(scaled, full_matrices=True)
+    keep = s > 1e-15 * s[0]
+    inverse = (vt[keep].T / s[keep]) @ u[:, :len(s)][:, keep].T
+    if scale is not None:
+        inverse = inverse * scale[:, None]
+    return inverse, _signed_direction(u[:, -1])
 
 
 def configuration_from_racks(geometry, racks, rack_map=None, nodes=DEFAULT_NODES,

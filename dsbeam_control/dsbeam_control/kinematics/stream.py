@@ -31,7 +31,7 @@ steps and take a full solve (one state in 35 along the moves of
 
 import numpy as np
 
-from .estimation import COLUMN_SCALE, configuration_from_racks, consistency_direction
+from .estimation import COLUMN_SCALE, configuration_from_racks, inverse_and_direction
 from .racks import ExactRacksFloats, exact_jacobian
 from .validation import finite_array
 
@@ -105,8 +105,7 @@ class RackStream:
 
     def _take_jacobian(self, x):
         self._jac = exact_jacobian(self.geometry, x, self.nodes)
-        self._solve = np.linalg.pinv(self._jac * COLUMN_SCALE) * COLUMN_SCALE[:, None]
-        self._direction = consistency_direction(self._jac)
+        self._solve, self._direction = inverse_and_direction(self._jac, COLUMN_SCALE)
 
     def propose(self, racks, converge=None, steps=REFINE_STEPS, bounded=False):
         """One chord step towards ``racks`` (6,) [m], not yet taken (:meth:`accept` takes it).
