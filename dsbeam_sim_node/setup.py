@@ -24,6 +24,7 @@ setup(
     entry_points={
         'console_scripts': [
             'sim_node = dsbeam_sim_node.sim_node:main',
+            'sim_arm = dsbeam_sim_node.sim_node:main_arm',
         ],
     },
 )

@@ -23,7 +23,7 @@ class Stack:
     """sim_node and controller as child processes, plus the test's client node."""
 
     def __init__(self, context, controller_params=(), driver_params=(LOADED_WATCHDOG,),
-                 namespace='/'):
+                 namespace='/', one_process=False):
         import rclpy
         from dsbeam_control.bringup import Stack as ChildStack
         from rclpy.executors import SingleThreadedExecutor
@@ -35,7 +35,8 @@ class Stack:
         # trips the shipped 0.2 s watchdog, the 0.25 s feedback timeout and the 2 mm tracking
         # abort. Later parameters win, so a test's own settings override these.
         self.children = ChildStack(sim=True, params=[*LOADED_MACHINE, *controller_params],
-                                   quiet=True, driver_params=driver_params, namespace=namespace)
+                                   quiet=True, driver_params=driver_params, namespace=namespace,
+                                   one_process=one_process)
         # The test's node lives in the arm's namespace: its relative names are that arm's.
         self.node = rclpy.create_node('controller_tester', namespace=namespace, context=context)
         self.executor = SingleThreadedExecutor(context=context)
@@ -116,9 +117,13 @@ def time_steps(commands):
 
 @pytest.fixture
 def stack(ros_context, request):
-    # Parametrized indirectly by a test that runs with either loop (the node's default if not).
+    # Parametrized indirectly by a test that runs with either loop (the node's default if not),
+    # or with both nodes in one process (sim_arm, bringup --one-process).
     loop = getattr(request, 'param', None)
-    s = Stack(ros_context, controller_params=['loop:=%s' % loop] if loop else [])
+    if loop == 'one_process':
+        s = Stack(ros_context, one_process=True)
+    else:
+        s = Stack(ros_context, controller_params=['loop:=%s' % loop] if loop else [])
     s.enable()
     yield s
     assert s.children.alive(), 'a node died during the test'
@@ -126,6 +131,7 @@ def stack(ros_context, request):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('stack', ['thread', 'one_process'], indirect=True)
 def test_move_to_tip_target_within_tolerance_in_the_planned_time(stack):
     target, direction = np.array([0.04, 0.0, 0.22]), [0.45, 0.0, 1.0]
     response = stack.move(tip=target, direction=direction)
@@ -140,6 +146,7 @@ def _ns(stamp):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize('stack', ['thread', 'one_process'], indirect=True)
 def test_arm_states_carry_the_stamp_of_the_racks_they_are_of(stack):
     """While the arm moves, each ArmState is stamped as the joint_states of its racks were.
 
@@ -309,7 +316,7 @@ def test_stop_decelerates_to_a_hold(stack):
 
 
 @pytest.mark.ros
-@pytest.mark.parametrize('stack', ['timer', 'thread'], indirect=True)
+@pytest.mark.parametrize('stack', ['timer', 'thread', 'one_process'], indirect=True)
 def test_follow_a_five_waypoint_trajectory_with_feedback(stack):
     from dsbeam_control.ros_msgs import duration_msg
     from rclpy.action import ActionClient
@@ -629,3 +636,43 @@ def test_bad_parameter_values_are_refused_with_a_reason(stack):
     # The controller still moves with the new setting.
     response = stack.move(config=[0.22, 0, 1.0, 0, 0])
     assert response.success, response.message
+
+
+@pytest.mark.ros
+def test_the_one_process_arm_is_the_two_nodes_each_with_its_own_parameters(ros_context):
+    """sim_arm (bringup --one-process): both nodes in one process, as they are apart.
+
+    Their names in the stack's namespace, each its own value of a parameter both declare
+    (``rate``) and of its own ones, a goal reached, and a clean exit of the whole process on
+    the stop signal.
+    """
+    from dsbeam_control.kinematics import ArmGeometry, rack_lengths_exact
+    from rcl_interfaces.srv import GetParameters
+    stack = Stack(ros_context, controller_params=['rate:=200.0'],
+                  driver_params=[LOADED_WATCHDOG, 'rate:=300.0'], namespace='/solo',
+                  one_process=True)
+    try:
+        assert stack.children.names == ['sim_arm']
+        wanted = {('sim_node', '/solo'), ('controller', '/solo')}
+        assert spin_until(stack.executor, lambda: wanted <= set(
+            stack.node.get_node_names_and_namespaces()), 20.0)
+
+        def value(node, name):
+            answer = stack.call(GetParameters, node + '/get_parameters',
+                                GetParameters.Request(names=[name]))
+            return answer.values[0].double_value
+        assert value('sim_node', 'rate') == 300.0 and value('controller', 'rate') == 200.0
+        assert value('sim_node', 'watchdog_timeout') == 3.0
+        assert value('controller', 'tracking_tolerance') == 0.01
+        stack.enable()
+        goal = [0.25, 0.0, 2.0, 0.0, 0.0]
+        response = stack.move(config=goal)
+        assert response.success, response.message
+        stack.spin_for(response.planned_duration + 0.3)
+        g = ArmGeometry.default()
+        np.testing.assert_allclose(stack.racks(), rack_lengths_exact(g, goal),
+                                   atol=2 * g.encoder_step)
+        assert stack.children.alive()
+    finally:
+        stack.close()
+    assert stack.children.children[0].returncode == 0

@@ -13,14 +13,17 @@ the rest down with it would only remove the diagnostics. bringup ends when every
 ended, or on SIGINT / SIGTERM.
 """
 
+import contextlib
 import json
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import zlib
 
+import yaml
 from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
 from .can.drives import DEFAULT_GROUP
@@ -61,23 +64,33 @@ class Stack:
     the port given. ``emulate`` with ``can``: True starts the emulated drives as a device of
     their own (``can_drives``, a process beside can_driver on a udp_multicast bus of this
     stack's own port); ``'in_process'`` runs them inside can_driver on the virtual bus (its
-    ``inject_fault`` service needs them there).
+    ``inject_fault`` service needs them there). ``one_process`` with ``sim``: sim_node and the
+    controller in one process (``sim_arm``): the same nodes, names and parameters, the streams
+    between them delivered inside the process.
     """
 
     def __init__(self, sim=True, scene=None, params=(), quiet=False, can=False, emulate=False,
-                 driver_params=(), namespace='/', record=None, view=None, controller=True):
+                 driver_params=(), namespace='/', record=None, view=None, controller=True,
+                 one_process=False):
+        if one_process and not (sim and controller):
+            raise ValueError('one_process runs sim_node and the controller together: it needs '
+                             'sim and controller')
         self.children = []
         self.names = []
         self.reported = set()
         self._out = subprocess.DEVNULL if quiet else None
         self._namespace = namespace
+        self._overrides = None      # the parameter file of a one-process arm's own values
         if record:
             # JSON text is a YAML string: a folder named "true" or "12" stays a string.
             self._start('dsbeam_control', 'recorder',
                         ['bag_path:=' + json.dumps(os.path.abspath(record))], params_file=False)
         if sim:
             extra = ['scene_file:=%s' % os.path.abspath(scene)] if scene else []
-            self._start('dsbeam_sim_node', 'sim_node', extra + list(driver_params))
+            if one_process:
+                self._start_arm(extra + list(driver_params), list(params))
+            else:
+                self._start('dsbeam_sim_node', 'sim_node', extra + list(driver_params))
         if can:
             extra = []
             if emulate == 'in_process':
@@ -95,7 +108,7 @@ class Stack:
                     a for p in driver_params for a in ('-p', p)], ros=False)
                 extra = bus
             self._start('dsbeam_control', 'can_driver', extra + list(driver_params))
-        if controller:      # False: the benchmarks' ceiling, a bare publisher in its place
+        if controller and not one_process:  # False: the benchmarks' ceiling, a bare publisher
             self._start('dsbeam_control', 'controller', list(params))
         if view is not None and view is not False:
             port = [] if view is True else ['port:=%d' % view]
@@ -116,6 +129,32 @@ class Stack:
         self.children.append(subprocess.Popen(argv, stdout=self._out, stderr=self._out,
                                               start_new_session=True))
         self.names.append(name)
+
+    def _start_arm(self, driver_params, params):
+        """sim_node and the controller in one process: both parameter files, then their own.
+
+        A ``-p`` would set a name for every node of the process (both have ``rate``), so each
+        node's own values go into a parameter file of sections by node name.
+        """
+        files = [share('dsbeam_sim_node', 'config', 'sim_node.yaml'),
+                 share('dsbeam_control', 'config', 'controller.yaml')]
+        if driver_params or params:
+            sections = {}
+            for node, values in (('sim_node', driver_params), ('controller', params)):
+                sections['/**/' + node] = {'ros__parameters': dict(
+                    parameter_item(p) for p in values)}
+            with tempfile.NamedTemporaryFile('w', suffix='.yaml', prefix='sim_arm_',
+                                             delete=False) as stream:
+                yaml.safe_dump(sections, stream)
+            self._overrides = stream.name
+            files.append(stream.name)
+        argv = [executable('dsbeam_sim_node', 'sim_arm'), '--ros-args', '-r',
+                '__ns:=' + self._namespace]
+        for path in files:
+            argv += ['--params-file', path]
+        self.children.append(subprocess.Popen(argv, stdout=self._out, stderr=self._out,
+                                              start_new_session=True))
+        self.names.append('sim_arm')
 
     def alive(self):
         """Whether every child still runs."""
@@ -142,6 +181,10 @@ class Stack:
         named = list(zip(self.names, self.children, strict=True))
         self._stop([c for n, c in named if n != 'recorder'], grace)
         self._stop([c for n, c in named if n == 'recorder'], grace)
+        if self._overrides is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self._overrides)
+            self._overrides = None
 
     @staticmethod
     def _stop(children, grace):
@@ -157,6 +200,14 @@ class Stack:
                 child.wait(timeout=grace)
 
 
+def parameter_item(text):
+    """(name, value) of a ``name:=value`` parameter (the value read as YAML, as ``-p`` does)."""
+    name, sep, value = text.partition(':=')
+    if not sep or not name:
+        raise ValueError('a parameter is name:=value, got %r' % (text,))
+    return name, yaml.safe_load(value)
+
+
 def main(args):
     """Run the stack until interrupted; return the exit code."""
     if args.sim == args.can:
@@ -169,6 +220,10 @@ def main(args):
     if args.scene and not args.sim:
         print('bringup: --scene goes with --sim', file=sys.stderr)
         return 2
+    if args.one_process and not args.sim:
+        print('bringup: --one-process goes with --sim (sim_node and the controller in one '
+              'process)', file=sys.stderr)
+        return 2
     events = []
 
     def note(signum, frame):
@@ -180,7 +235,8 @@ def main(args):
     def stop_requested():
         return any(e in (signal.SIGINT, signal.SIGTERM) for e in events)
     stack = Stack(sim=args.sim, scene=args.scene, can=args.can, emulate=args.emulate,
-                  namespace=args.namespace, record=args.record, view=args.view or None)
+                  namespace=args.namespace, record=args.record, view=args.view or None,
+                  one_process=args.one_process)
     try:
         while stack.any_alive() and not stop_requested():
             for name, status in stack.newly_ended():

@@ -346,7 +346,16 @@ def _spin_quietly(executor):
         pass   # the main thread shuts the context down: this thread just ends
 
 
-def run_node(factory, args=None, companion=None, until=None, on_stop=None):
+def _spin_on_thread(node, name):
+    """(node, its executor, the daemon thread spinning it), started."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    thread = threading.Thread(target=_spin_quietly, args=(executor,), name=name, daemon=True)
+    thread.start()
+    return node, executor, thread
+
+
+def run_node(factory, args=None, companion=None, until=None, on_stop=None, others=()):
     """rclpy.init, spin ``factory()`` until SIGINT/SIGTERM or shutdown, destroy it, try_shutdown.
 
     SIGINT and SIGTERM only set a flag, read between executor turns (every 0.1 s at most):
@@ -357,7 +366,10 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     thread (services that wait for the main node's timer). ``until(node)``, if given, ends the
     run as a signal would once it returns true (checked between executor turns).
     ``on_stop(node, executor)``, if given, runs once the run ends, before the node is destroyed
-    (the recorder drains what is still queued).
+    (the recorder drains what is still queued). ``others``: factories (no argument) of more
+    nodes for this process, each spun by its own executor on a daemon thread as the companion
+    (composition: messages between nodes of one process are delivered in the process, without
+    the middleware's transport); they are destroyed first, in reverse order.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -365,16 +377,14 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     def request_stop(signum, frame):
         stop.set()
     previous = {s: signal.signal(s, request_stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = side = side_executor = side_thread = None
+    node = None
+    spun = []          # (node, executor, thread) of the companion and the others
     try:
         node = factory()
         if companion is not None:
-            side = companion(node)
-            side_executor = SingleThreadedExecutor()
-            side_executor.add_node(side)
-            side_thread = threading.Thread(target=_spin_quietly, args=(side_executor,),
-                                           name='companion', daemon=True)
-            side_thread.start()
+            spun.append(_spin_on_thread(companion(node), 'companion'))
+        for make in others:
+            spun.append(_spin_on_thread(make(), 'spin_' + make.__name__))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         # Everything built so far (modules, the node, its entities) lives as long as the
@@ -389,14 +399,19 @@ def run_node(factory, args=None, companion=None, until=None, on_stop=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if side_executor is not None:
-            # The companion's spin ends before its node goes: a thread still waiting inside
-            # rclpy at exit aborts the process ("terminate called without an active exception").
+        # Each side spin ends before its node goes: a thread still waiting inside rclpy at
+        # exit aborts the process ("terminate called without an active exception").
+        for side, side_executor, side_thread in reversed(spun):
             side_executor.shutdown(timeout_sec=2.0)
             side_thread.join(timeout=2.0)
-        for n in (side, node):
-            if n is not None:
-                n.destroy_node()
+            side.destroy_node()
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown()
         for s, handler in previous.items():
             signal.signal(s, handler)
+        # The frozen objects go back to the collector: the nodes' reference cycles are freed
+        # before the interpreter exits (nanobind otherwise reports Ruckig's objects leaked).
+        spun = node = None
+        gc.unfreeze()
+        gc.collect()

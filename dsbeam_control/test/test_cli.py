@@ -122,6 +122,7 @@ def test_statics_operation():
     ([], 'exactly one of --sim'), (['--sim', '--can'], 'exactly one of --sim'),
     (['--sim', '--emulate'], '--emulate goes with --can'),
     (['--can', '--scene', 'x.yaml'], '--scene goes with --sim'),
+    (['--can', '--one-process'], '--one-process goes with --sim'),
 ])
 def test_bringup_refuses_unclear_stacks(flags, match):
     proc = subprocess.run([DSBEAM, 'bringup', *flags], capture_output=True, text=True, timeout=30)
@@ -170,3 +171,26 @@ def test_follow_with_a_time_beyond_ros_time_answers_in_one_json_line(tmp_path):
     assert proc.returncode != 0 and 'Traceback' not in proc.stderr, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert not out['success'] and 'does not fit a ROS duration' in out['message'], out
+
+
+def test_a_one_process_stack_needs_the_simulator_and_the_controller():
+    from dsbeam_control.bringup import Stack
+    for kwargs in ({'sim': False, 'can': True}, {'controller': False}):
+        with pytest.raises(ValueError, match='needs sim and controller'):
+            Stack(one_process=True, **kwargs)
+
+
+@pytest.mark.parametrize('text, expected', [
+    ('rate:=300.0', ('rate', 300.0)), ('loop:=timer', ('loop', 'timer')),
+    ('servo_quantise:=false', ('servo_quantise', False)), ('scene_file:=/a/b:c.yaml',
+                                                         ('scene_file', '/a/b:c.yaml'))])
+def test_one_process_parameters_are_read_as_ros_reads_them(text, expected):
+    from dsbeam_control.bringup import parameter_item
+    assert parameter_item(text) == expected
+
+
+@pytest.mark.parametrize('text', ['rate=3', ':=3', 'rate'])
+def test_a_parameter_without_its_name_or_value_is_refused_by_name(text):
+    from dsbeam_control.bringup import parameter_item
+    with pytest.raises(ValueError, match='name:=value, got'):
+        parameter_item(text)

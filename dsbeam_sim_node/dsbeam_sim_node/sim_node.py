@@ -441,5 +441,16 @@ def main(args=None):
     run_node(SimNode, args, companion=SceneServices)
 
 
+def main_arm(args=None):
+    """Run the simulator and the controller in one process (``ros2 run dsbeam_sim_node sim_arm``).
+
+    The nodes, their names, parameters and interfaces are those of ``sim_node`` and
+    ``controller`` run apart (give both parameter files); the streams between them are
+    delivered inside the process, without the middleware's transport (doc/performance.md).
+    """
+    from dsbeam_control.controller.node import ControllerNode
+    run_node(SimNode, args, companion=SceneServices, others=(ControllerNode,))
+
+
 if __name__ == '__main__':
     main()

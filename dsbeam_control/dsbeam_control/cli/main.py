@@ -121,6 +121,9 @@ def _ros_parsers(sub):
     b.add_argument('--emulate', action='store_true',
                    help='with --can: emulated CiA 402 drives as a device of their own (the '
                    'can_drives process, on a udp_multicast bus that stays on this host)')
+    b.add_argument('--one-process', action='store_true',
+                   help='with --sim: sim_node and the controller in one process (sim_arm; '
+                   'the streams between them stay in the process)')
     b.add_argument('--record', metavar='DIR', help='record the run to the rosbag2 bag DIR')
     b.add_argument('--view', action='store_true',
                    help='serve the live 3D view for Foxglove on ws://127.0.0.1:8765')
