@@ -1,4 +1,4 @@
-"""Controller and simulator as separate processes over real DDS: the sim-in-the-loop tests."""
+"""Controller and simulator over real DDS, apart or in one process: sim-in-the-loop tests."""
 
 import json
 import os

@@ -1,20 +1,26 @@
 #!/usr/bin/env python3
-"""One arm in one process against one arm in two: sim_arm beside sim_node and controller.
+"""Two arms at once, their CPU paired window by window: one process against two, or a baseline.
 
-Run: ``ros2_ws/run python dsbeam_control/benchmarks/composition_benchmark.py [--windows N]
-[--seconds S] [--quick]``. Writes ``results/composition.md`` and ``results/composition.csv``
-beside this script.
+Run: ``ros2_ws/run python dsbeam_control/benchmarks/paired_cpu_benchmark.py [--baseline REF]
+[--windows N] [--seconds S] [--quick]``. Writes ``results/paired_one_process.md`` and ``.csv``
+(without ``--baseline``) or ``results/paired_baseline.md`` and ``.csv`` beside this script, and
+the section between the ``paired-one-process`` or ``paired-baseline`` markers of
+dsbeam_control/doc/performance.md.
 
-Two arms of this tree run at once, each in a namespace of its own: ``/apart``, sim_node and
-the controller as two processes (as ``ros2 run`` starts them), and ``/together``, both nodes
-in one process (``sim_arm``, ``bringup --sim --one-process``), drives enabled. Both are
-measured over the same windows (S s each, N per phase), holding and then both moving between
-the same two goals: each window gives each arm's CPU (its processes and their children, from
-/proc) and their ratio, so a machine that speeds up or slows down from one minute to the next
-moves both alike (this machine's speed moves by more than the difference between single runs
-of either). Beside it the wake-ups per second of each arm's threads by kind (as
-``cpu_benchmark.py`` counts them), moving. Each arm's neighbour is the other arm: both run
-with one more arm beside them than a lone arm would.
+Two arms run at once, each in a namespace of its own, drives enabled, and are measured over the
+same windows (S s each, N per phase), holding and then both moving between the same two goals:
+each window gives each arm's CPU (its processes and their children, from /proc) and their
+ratio, so a machine that speeds up or slows down from one minute to the next moves both alike
+(this machine's speed moves by more than the difference between single runs of either, see
+``cpu_benchmark.py``). Beside it the wake-ups per second of each arm's threads by kind (as
+``cpu_benchmark.py`` counts them), moving. Each arm's neighbour is the other arm: both run with
+one more arm beside them than a lone arm would.
+
+- Without ``--baseline``: this tree's sim_node and controller as two processes (``/first``, as
+  ``ros2 run`` starts them) against both nodes in one process (``/second``, ``sim_arm``,
+  ``bringup --sim --one-process``).
+- With ``--baseline REF``: REF's two processes (taken out of git, as ``cpu_benchmark.py`` does)
+  against this tree's two processes.
 """
 
 import argparse
@@ -23,10 +29,11 @@ import platform
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
-from dsbeam_control.benchmarking import GOALS, write_results
+from dsbeam_control.benchmarking import GOALS, update_readme_section, write_results
 from dsbeam_control.bringup import share
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -59,7 +66,7 @@ class OneProcessArm:
     stop = cpu_benchmark.Arm.stop
 
 
-ARMS = ('/apart', '/together')
+ARMS = ('/first', '/second')
 
 
 def _total(readings):
@@ -96,9 +103,9 @@ def measure(arms, client, phase, windows, seconds):
             elapsed = time.monotonic() - t0
             row = {ns: (_total(arm.cpu()) - before[ns]) / elapsed for ns, arm in arms.items()}
             rows.append(row)
-            print('%s, window %d/%d: apart %.3f, together %.3f cores (ratio %.3f)' % (
-                phase, w + 1, windows, row['/apart'], row['/together'],
-                row['/together'] / row['/apart']), flush=True)
+            print('%s, window %d/%d: first %.3f, second %.3f cores (ratio %.3f)' % (
+                phase, w + 1, windows, row['/first'], row['/second'],
+                row['/second'] / row['/first']), flush=True)
         elapsed = time.monotonic() - t_wakes
         for ns, arm in arms.items():
             after = arm.wakeups()
@@ -119,6 +126,9 @@ def main(argv=None):
     """Start both arms, measure holding and moving; print and save the figures."""
     parser = argparse.ArgumentParser(allow_abbrev=False,
                                      description=__doc__.split('\n\n', 1)[0])
+    parser.add_argument('--baseline', metavar='REF',
+                        help='git ref whose two processes the first arm runs (default: this '
+                        'tree\'s two processes against its one process)')
     parser.add_argument('--windows', type=int, default=6, help='windows per phase (default 6)')
     parser.add_argument('--seconds', type=float, default=10.0,
                         help='seconds per window (default 10)')
@@ -130,51 +140,59 @@ def main(argv=None):
     if args.windows < 1 or not args.seconds > 0:
         parser.error('--windows must be at least 1 and --seconds > 0, got %d and %g'
                      % (args.windows, args.seconds))
+    if args.baseline:
+        labels = ('%s, two processes' % args.baseline, 'this tree, two processes')
+    else:
+        labels = ('two processes', 'one process')
     client = cpu_benchmark.Client()
     arms = {}
-    try:
-        arms['/apart'] = cpu_benchmark.Arm(cpu_benchmark.tree_paths(), '/apart')
-        arms['/together'] = OneProcessArm('/together')
-        for ns in ARMS:
-            client.enable(ns)
-        client.ros.spin_until(lambda: False, 2.0)
-        results = {phase: measure(arms, client, phase, args.windows, args.seconds)
-                   for phase in ('holding', 'moving')}
-    finally:
-        for arm in arms.values():
-            arm.stop()
-        client.close()
-    text = report(results, args)
+    with tempfile.TemporaryDirectory() as work:
+        try:
+            first = (cpu_benchmark.extract(args.baseline, work) if args.baseline
+                     else cpu_benchmark.tree_paths())
+            arms['/first'] = cpu_benchmark.Arm(first, '/first')
+            arms['/second'] = (cpu_benchmark.Arm(cpu_benchmark.tree_paths(), '/second')
+                               if args.baseline else OneProcessArm('/second'))
+            for ns in ARMS:
+                client.enable(ns)
+            client.ros.spin_until(lambda: False, 2.0)
+            results = {phase: measure(arms, client, phase, args.windows, args.seconds)
+                       for phase in ('holding', 'moving')}
+        finally:
+            for arm in arms.values():
+                arm.stop()
+            client.close()
+    text = report(results, args, labels)
     print(text)
     if not args.quick:
-        write_results(RESULTS, 'composition', text, [
-            {'phase': phase, 'window': w + 1, 'apart_cores': row['/apart'],
-             'together_cores': row['/together']}
+        stem = 'paired_baseline' if args.baseline else 'paired_one_process'
+        write_results(RESULTS, stem, text, [
+            {'phase': phase, 'window': w + 1, 'first': labels[0], 'first_cores': row['/first'],
+             'second': labels[1], 'second_cores': row['/second']}
             for phase, (rows, _) in results.items() for w, row in enumerate(rows)])
+        update_readme_section(stem.replace('_', '-'), text)
     return 0
 
 
-def report(results, args):
-    """The tables of a run."""
-    lines = ['One arm in one process (sim_arm) against one arm in two (sim_node, controller) '
-             '(%s, Python %s, %s, %d cores): both arms at once, %d windows of %g s per phase; '
-             'fractions of one core, medians over the windows; the ratio is the median of '
-             'the windows\' ratios.' % (platform.machine(), platform.python_version(),
-                                       time.strftime('%Y-%m-%d %H:%M'), os.cpu_count(),
-                                       args.windows, args.seconds), '',
-             '| phase | two processes | one process | ratio | ratio range |',
-             '|---|---|---|---|---|']
+def report(results, args, labels):
+    """The tables of a run; ``labels``: the names of the first and the second arm."""
+    lines = ['Two arms at once, paired window by window: %s against %s (%s, Python %s, %s, %d '
+             'cores); %d windows of %g s per phase; fractions of one core, medians over the '
+             'windows; the ratio (second to first) is the median of the windows\' ratios.' % (
+                 labels[0], labels[1], platform.machine(), platform.python_version(),
+                 time.strftime('%Y-%m-%d %H:%M'), os.cpu_count(), args.windows, args.seconds),
+             '', '| phase | %s | %s | ratio | ratio range |' % labels, '|---|---|---|---|---|']
     for phase, (rows, _) in results.items():
-        ratios = [r['/together'] / r['/apart'] for r in rows]
+        ratios = [r['/second'] / r['/first'] for r in rows]
         lines.append('| %s | %.3f | %.3f | **%.2f** | %.2f to %.2f |' % (
-            phase, statistics.median(r['/apart'] for r in rows),
-            statistics.median(r['/together'] for r in rows), statistics.median(ratios),
+            phase, statistics.median(r['/first'] for r in rows),
+            statistics.median(r['/second'] for r in rows), statistics.median(ratios),
             min(ratios), max(ratios)))
     lines += ['', 'Wake-ups per second while moving (voluntary context switches, from /proc; '
               'the kinds of cpu_benchmark.py):', '',
               '| arm | ' + ' | '.join(kind for kind, _ in cpu_benchmark.WAKE_KINDS)
               + ' | total |', '|---|' + '---|' * (len(cpu_benchmark.WAKE_KINDS) + 1)]
-    for ns, label in (('/apart', 'two processes'), ('/together', 'one process')):
+    for ns, label in zip(ARMS, labels, strict=True):
         rates = results['moving'][1][ns]
         lines.append('| %s | %s | **%.0f** |' % (
             label, ' | '.join('%.0f' % rates.get(kind, 0.0)
