@@ -155,6 +155,26 @@ def test_scenes_load_and_a_malformed_one_is_refused(sim):
 
 
 
+@pytest.mark.ros
+def test_a_state_rate_above_the_servo_rate_gives_one_state_per_servo_step(ros_context,
+                                                                          child_process):
+    # The arm state runs after a servo step: at most one per step, whatever state_rate asks.
+    proc = child_process([SIM, '--ros-args', '-p', 'rate:=100.0', '-p', 'state_rate:=500.0'])
+    client = DriveClient(ros_context)
+    try:
+        assert spin_until(client.executor, lambda: client.joints and client.state, 20.0), \
+            'sim_node did not come up: ' + proc.stop()
+        client.spin_for(0.5)
+        joints, states = len(client.joints), len(client.state)
+        client.spin_for(2.0)
+        new_joints, new_states = len(client.joints) - joints, len(client.state) - states
+        assert new_joints > 50 and 0 < new_states <= new_joints + 2, (new_joints, new_states)
+        assert proc.proc.poll() is None, 'sim_node died: ' + proc.stop()
+    finally:
+        client.executor.shutdown()
+        client.node.destroy_node()
+
+
 DISK_SCENE = """name: twisting disks
 loads: [{s: 0.1, force: [0.0, 0.5, 0.0]}]
 racks: elastic

@@ -76,7 +76,7 @@ SIM_PARAMETERS = (
     Param('rate', 250.0, 'servo step and joint_states rate [Hz]', 10.0, 2000.0),
     Param('loop_priority', 0, 'SCHED_FIFO priority of the servo loop thread; 0: normal '
           'scheduling; refused by the system: normal scheduling and a warning', 0, MAX_PRIORITY),
-    Param('state_rate', 50.0, 'arm state rate [Hz]', 1.0, 500.0),
+    Param('state_rate', 50.0, 'arm state rate [Hz] (at most one per servo step)', 1.0, 500.0),
     Param('visual_rate', 10.0, 'path/markers rate [Hz]', 0.1, 60.0),
     Param('watchdog_timeout', 0.2, 'command timeout [s]', 0.01, 10.0, read_only=False),
     Param('initial_length', 0.2, 'starting L, straight [m]', 0.0, 10.0),
