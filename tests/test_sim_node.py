@@ -205,13 +205,17 @@ def test_a_disks_scene_resolves_the_disks_and_says_why(sim):
     first = len(client.joints)
     client.stream(target, 1.5)
     np.testing.assert_allclose(client.racks(), target, atol=2 * g.encoder_step)
-    # Each evaluation (about 0.1 s, here) runs on the model worker: the servo loop kept its
-    # rate meanwhile. Stamps are the servo steps' own times; on the loop's thread the
-    # evaluations would have stopped it for one in every 0.1 s or so of the stream.
+    # Each evaluation (a tenth of a second or more) runs on the model worker: the servo loop
+    # kept its rate meanwhile. Stamps are the servo steps' own times; on the loop's thread
+    # the evaluations, due every 20 ms, would have stopped it again and again: 8 gaps over
+    # 50 ms, 40 % of the stream's time, when tried. A machine stall makes one long gap, or a
+    # few short ones: it fails one of the two ways asked here at most, the evaluations both.
     stamps = np.array([m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
                        for m in client.joints[first:]])
     assert len(stamps) > 100
-    assert np.count_nonzero(np.diff(stamps) > 0.05) <= 2, np.sort(np.diff(stamps))[-5:]
+    gaps = np.diff(stamps)
+    long = gaps[gaps > 0.05]
+    assert long.size <= 2 or long.sum() < (stamps[-1] - stamps[0]) / 6, np.sort(gaps)[-5:]
     client.spin_for(0.5)
     state = client.fresh_state()
     assert state.tier == 'disks' and state.valid

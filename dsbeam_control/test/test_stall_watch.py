@@ -23,7 +23,9 @@ def _dump_inside_a_cycle(path, block):
     with open(path, 'w') as out:
         def cycle():
             if not done.is_set():
-                faulthandler.dump_traceback_later(0.05, repeat=False, file=out)
+                # Half a second on: the idle loop, started just before, has long been in
+                # its deadline wait by then, even on a loaded machine.
+                faulthandler.dump_traceback_later(0.5, repeat=False, file=out)
                 block()
                 done.set()
         busy = DeadlineLoop(0.01, cycle, name='busy').start()
@@ -39,7 +41,7 @@ def _dump_inside_a_cycle(path, block):
 
 
 def _wait_two_seconds():
-    # Far longer than the dump's 50 ms: a loaded machine still dumps while it waits.
+    # Far longer than the dump's 0.5 s: a loaded machine still dumps while it waits.
     threading.Event().wait(2.0)
 
 

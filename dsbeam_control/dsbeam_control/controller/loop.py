@@ -298,7 +298,10 @@ class OnDemand:
 
     def _run(self):
         while True:
-            self._wake.wait()
+            if not self._wake.wait(1.0):      # a second at a time: stopped is seen then too
+                if self._stopped:
+                    return
+                continue
             self._wake.clear()
             if self._stopped:
                 return
